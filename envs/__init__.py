@@ -1,0 +1,26 @@
+"""Grid-world environments of the paper, as Gymnasium environments, with their maps and planners.
+
+``import envs`` registers ``GridNav-M1-v0``, ``GridNav-M2-v0`` and ``GridNav-v0`` (any map via ``map=``).
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from envs.generate import random_map
+from envs.gridmap import GridMap, MapError, builtin_map_path, load_map, parse_map
+from envs.gridnav import GridNavEnv
+
+__all__ = ["GridMap", "GridNavEnv", "MapError", "builtin_map_path", "load_map", "parse_map", "random_map"]
+
+#: Default time limit of every registered configuration, in steps.
+MAX_EPISODE_STEPS = 1000
+
+_ENTRY_POINT = "envs.gridnav:GridNavEnv"
+_REGISTERED = {
+    "GridNav-M1-v0": {"map": "m1"},
+    "GridNav-M2-v0": {"map": "m2"},
+    "GridNav-v0": {},
+}
+
+for _env_id, _kwargs in _REGISTERED.items():
+    if _env_id not in registry:
+        register(id=_env_id, entry_point=_ENTRY_POINT, kwargs=_kwargs, max_episode_steps=MAX_EPISODE_STEPS)

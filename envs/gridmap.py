@@ -1,0 +1,199 @@
+"""Grid maps: the text format, its validation, and the loaded `GridMap`.
+
+Map text format, one row per line, top row first:
+
+- ``#`` obstacle, ``.`` free, ``S`` start (free), ``G`` goal (free);
+- lines starting with ``;`` are comments, blank lines are ignored;
+- every row has the same width; exactly one ``S`` and one ``G``; G reachable from S.
+
+Coordinates are ``(row, col)`` with ``(0, 0)`` the top-left cell.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+Cell = tuple[int, int]
+
+OBSTACLE_CHAR = "#"
+FREE_CHAR = "."
+START_CHAR = "S"
+GOAL_CHAR = "G"
+COMMENT_CHAR = ";"
+_CHARS = {OBSTACLE_CHAR, FREE_CHAR, START_CHAR, GOAL_CHAR}
+
+#: Moves in action order: 0 up, 1 down, 2 left, 3 right, as (d_row, d_col).
+MOVES: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
+
+BUILTIN_MAPS = ("m1", "m2")
+
+
+class MapError(ValueError):
+    """A map that cannot be used; the message names the file and the line/column."""
+
+
+@dataclass(frozen=True, eq=False)
+class GridMap:
+    """A static grid world.
+
+    Attributes:
+        obstacles: bool array of shape (height, width), True where a cell is an obstacle.
+        start: the start cell (row, col).
+        goal: the goal cell (row, col).
+        source: where the map came from (a file path or ``"<text>"``), used in messages.
+    """
+
+    obstacles: np.ndarray
+    start: Cell
+    goal: Cell
+    source: str = "<text>"
+
+    @property
+    def height(self) -> int:
+        return int(self.obstacles.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.obstacles.shape[1])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height, self.width
+
+    def in_bounds(self, cell: Cell) -> bool:
+        return 0 <= cell[0] < self.height and 0 <= cell[1] < self.width
+
+    def is_free(self, cell: Cell) -> bool:
+        """True when ``cell`` is inside the grid and not an obstacle."""
+        return self.in_bounds(cell) and not self.obstacles[cell]
+
+    def free_cells(self) -> list[Cell]:
+        """All free cells in row-major order."""
+        rows, cols = np.nonzero(~self.obstacles)
+        return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True)]
+
+    def neighbours(self, cell: Cell) -> list[tuple[int, Cell]]:
+        """``(action, next_cell)`` for every move from ``cell`` into a free cell."""
+        out = []
+        for action, (dr, dc) in enumerate(MOVES):
+            nxt = (cell[0] + dr, cell[1] + dc)
+            if self.is_free(nxt):
+                out.append((action, nxt))
+        return out
+
+    def to_text(self) -> str:
+        """The map in the text format (no comments), newline-terminated."""
+        rows = []
+        for r in range(self.height):
+            row = []
+            for c in range(self.width):
+                if (r, c) == self.start:
+                    row.append(START_CHAR)
+                elif (r, c) == self.goal:
+                    row.append(GOAL_CHAR)
+                else:
+                    row.append(OBSTACLE_CHAR if self.obstacles[r, c] else FREE_CHAR)
+            rows.append("".join(row))
+        return "\n".join(rows) + "\n"
+
+    def __getstate__(self) -> dict:
+        return {"text": self.to_text(), "source": self.source}
+
+    def __setstate__(self, state: dict) -> None:
+        loaded = parse_map(state["text"], state["source"])
+        for name in ("obstacles", "start", "goal", "source"):
+            object.__setattr__(self, name, getattr(loaded, name))
+
+
+def reachable(obstacles: np.ndarray, start: Cell, goal: Cell) -> bool:
+    """True when ``goal`` can be reached from ``start`` by 4-connected moves over free cells."""
+    height, width = obstacles.shape
+    seen = np.zeros_like(obstacles, dtype=bool)
+    seen[start] = True
+    queue = deque([start])
+    while queue:
+        r, c = queue.popleft()
+        if (r, c) == goal:
+            return True
+        for dr, dc in MOVES:
+            nr, nc = r + dr, c + dc
+            if 0 <= nr < height and 0 <= nc < width and not obstacles[nr, nc] and not seen[nr, nc]:
+                seen[nr, nc] = True
+                queue.append((nr, nc))
+    return False
+
+
+def parse_map(text: str, source: str = "<text>") -> GridMap:
+    """Parse and validate map text; raise `MapError` naming ``source`` and the line/column."""
+    rows: list[tuple[int, str]] = []  # (1-based line number, row text)
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.rstrip()
+        if not line or line.lstrip().startswith(COMMENT_CHAR):
+            continue
+        rows.append((number, line))
+    if not rows:
+        raise MapError(f"{source}: the map is empty (no rows of '#', '.', 'S', 'G').")
+    width = len(rows[0][1])
+    starts: list[tuple[int, int, Cell]] = []
+    goals: list[tuple[int, int, Cell]] = []
+    obstacles = np.zeros((len(rows), width), dtype=bool)
+    for r, (number, line) in enumerate(rows):
+        if len(line) != width:
+            raise MapError(
+                f"{source}: line {number}: row has {len(line)} cells but the first row has {width}."
+            )
+        for c, char in enumerate(line):
+            if char not in _CHARS:
+                raise MapError(
+                    f"{source}: line {number}, column {c + 1}: unknown character {char!r} "
+                    "(expected '#', '.', 'S' or 'G')."
+                )
+            obstacles[r, c] = char == OBSTACLE_CHAR
+            if char == START_CHAR:
+                starts.append((number, c + 1, (r, c)))
+            elif char == GOAL_CHAR:
+                goals.append((number, c + 1, (r, c)))
+    for label, char, found in (("start", START_CHAR, starts), ("goal", GOAL_CHAR, goals)):
+        if not found:
+            raise MapError(f"{source}: no {label} cell '{char}' in the map.")
+        if len(found) > 1:
+            where = ", ".join(f"line {n} column {c}" for n, c, _ in found)
+            raise MapError(f"{source}: {len(found)} {label} cells '{char}' (at {where}); exactly one is allowed.")
+    (s_line, s_col, start), (g_line, g_col, goal) = starts[0], goals[0]
+    if not reachable(obstacles, start, goal):
+        raise MapError(
+            f"{source}: line {g_line}, column {g_col}: the goal is unreachable from the start "
+            f"at line {s_line}, column {s_col}."
+        )
+    return GridMap(obstacles=obstacles, start=start, goal=goal, source=source)
+
+
+def builtin_map_path(name: str) -> Path:
+    """Path of a map shipped with the package (``"m1"`` or ``"m2"``)."""
+    return Path(str(resources.files("envs") / "maps" / f"{name}.txt"))
+
+
+def load_map(spec: GridMap | str | Path) -> GridMap:
+    """Load a map from a `GridMap`, a built-in name (``m1``/``m2``), a file path, or map text.
+
+    A string holding a newline, or made only of map characters, is map text; anything else is a path.
+    """
+    if isinstance(spec, GridMap):
+        return spec
+    if isinstance(spec, str) and spec in BUILTIN_MAPS:
+        spec = builtin_map_path(spec)
+    if isinstance(spec, str) and ("\n" in spec or (spec and set(spec) <= _CHARS)):
+        return parse_map(spec)
+    path = Path(spec)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise MapError(f"{path}: map file not found.") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MapError(f"{path}: cannot read the map file ({exc.__class__.__name__}).") from None
+    return parse_map(text, str(path))
