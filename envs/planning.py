@@ -7,6 +7,7 @@ A turn is a change of direction between two consecutive moves (a reversal counts
 from __future__ import annotations
 
 import heapq
+import itertools
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,7 +26,7 @@ def count_turns(path: Sequence[Cell]) -> int:
     """
     turns = 0
     heading: Cell | None = None
-    for (r0, c0), (r1, c1) in zip(path, path[1:], strict=False):
+    for (r0, c0), (r1, c1) in itertools.pairwise(path):
         move = (r1 - r0, c1 - c0)
         if move == (0, 0):
             continue
@@ -110,4 +111,4 @@ def optimum(spec: MapLike) -> dict[str, int]:
 
 def path_actions(path: Sequence[Cell]) -> list[int]:
     """The actions (0 up, 1 down, 2 left, 3 right) that follow ``path``."""
-    return [MOVES.index((r1 - r0, c1 - c0)) for (r0, c0), (r1, c1) in zip(path, path[1:], strict=False)]
+    return [MOVES.index((r1 - r0, c1 - c0)) for (r0, c0), (r1, c1) in itertools.pairwise(path)]
