@@ -1,0 +1,51 @@
+"""Tabular Q-learning by the paper's Eq. 1, the paper's "existing method" comparator.
+
+Q_new(s, a) = (1 - alpha) Q_old(s, a) + alpha (r + gamma max_a' Q(s', a')), with no bootstrap from a terminal
+state. The state is the robot's cell, which on a static map is all the observation holds.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from harness.config import ExperimentConfig
+from harness.recorder import EpisodeRecorder
+from harness.schedules import EpisodeSchedule
+
+
+def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_dir: Path) -> int:
+    """Train a Q-table until the recorder stops it; save ``qtable.npy``; return the table's size."""
+    params = config.qlearning
+    index = recorder.evaluator.index
+    table = np.full((len(index), 4), params.initial_q, dtype=np.float64)
+    schedule = EpisodeSchedule(config.exploration)
+    rng = np.random.default_rng(config.seed)
+    env.action_space.seed(config.seed)
+    recorder.q_table = lambda: table
+    recorder.epsilon = lambda: schedule.value
+    timesteps, first = 0, True
+    while True:
+        _, info = env.reset(seed=config.seed if first else None)
+        first, state, reward_sum, done = False, index[info["position"]], 0.0, False
+        while not done:
+            if rng.random() < schedule.value:
+                action = int(rng.integers(4))
+            else:
+                action = int(table[state].argmax())
+            _, reward, terminated, truncated, info = env.step(action)
+            timesteps += 1
+            nxt = index[info["position"]]
+            target = reward if terminated else reward + params.gamma * table[nxt].max()
+            table[state, action] = (1 - params.alpha) * table[state, action] + params.alpha * target
+            reward_sum += float(info.get("paper_reward", reward))
+            state, done = nxt, terminated or truncated
+        stop = recorder.end_episode(timesteps=timesteps, steps=info["steps"], reward=reward_sum,
+                                    success=info["is_success"], collision=info["collision"], turns=info["turns"])
+        schedule.advance()
+        if stop:
+            break
+    np.save(run_dir / "qtable.npy", table)
+    return int(table.size)

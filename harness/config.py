@@ -1,0 +1,240 @@
+"""The experiment config: one typed, validated object, the single source of truth for a run.
+
+A config is YAML data (``yaml.safe_load`` only). Its keys are a public contract addressed by dotted path
+(``dqn.learning_rate``, ``exploration.initial``...) from ``--set``, sweep specs and tests.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from harness.errors import ConfigError
+from harness.registry import ACTIVATIONS, ALGORITHMS, LOSSES
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class EnvConfig(_Strict):
+    """``env``: a registered Gymnasium id and the keyword arguments passed to ``gymnasium.make``."""
+
+    id: str = "GridNav-M1-v0"
+    kwargs: dict[str, Any] = Field(default_factory=dict)
+
+
+class DQNConfig(_Strict):
+    """``dqn``: Stable-Baselines3 DQN keywords, plus the loss (``mse``, the paper's, or ``huber``, SB3's)."""
+
+    learning_rate: float = Field(0.01, gt=0)
+    gamma: float = Field(0.95, ge=0, le=1)
+    buffer_size: int = Field(20000, ge=1)
+    batch_size: int = Field(32, ge=1)
+    train_freq: int = Field(1, ge=1)
+    gradient_steps: int = Field(1, ge=1)
+    learning_starts: int = Field(32, ge=0)
+    target_update_interval: int = Field(200, ge=1)
+    tau: float = Field(1.0, gt=0, le=1)
+    max_grad_norm: float = Field(10.0, gt=0)
+    n_steps: int = Field(1, ge=1)
+    loss: str = "mse"
+
+    @field_validator("loss")
+    @classmethod
+    def _known_loss(cls, value: str) -> str:
+        if value not in LOSSES:
+            raise ValueError(f"unknown loss {value!r}; choose one of {sorted(LOSSES)}")
+        return value
+
+
+class QLearningConfig(_Strict):
+    """``qlearning``: tabular Q-learning by the paper's Eq. 1 (alpha the learning rate)."""
+
+    alpha: float = Field(0.1, gt=0, le=1)
+    gamma: float = Field(0.95, ge=0, le=1)
+    initial_q: float = 0.0
+
+
+class PolicyConfig(_Strict):
+    """``policy``: the Q-network's hidden layer sizes and activation (paper Fig. 3: 128, 128, ReLU)."""
+
+    net_arch: list[int] = Field(default_factory=lambda: [128, 128])
+    activation: str = "relu"
+
+    @field_validator("net_arch")
+    @classmethod
+    def _positive_layers(cls, value: list[int]) -> list[int]:
+        if any(size < 1 for size in value):
+            raise ValueError("every layer size must be >= 1")
+        return value
+
+    @field_validator("activation")
+    @classmethod
+    def _known_activation(cls, value: str) -> str:
+        if value not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {value!r}; choose one of {sorted(ACTIVATIONS)}")
+        return value
+
+
+class ExplorationConfig(_Strict):
+    """``exploration``: epsilon of epsilon-greedy, updated once per episode.
+
+    ``exponential``: epsilon_e = max(final, initial * decay**e) after e finished episodes (Algorithm 1).
+    ``linear``: epsilon goes from ``initial`` to ``final`` over ``decay_episodes`` episodes, then stays.
+    The paper's "exploration factor" is ``initial``.
+    """
+
+    schedule: Literal["exponential", "linear"] = "exponential"
+    initial: float = Field(0.9, ge=0, le=1)
+    final: float = Field(0.01, ge=0, le=1)
+    decay: float = Field(0.99, gt=0, le=1)
+    decay_episodes: int = Field(500, ge=1)
+
+
+class BudgetConfig(_Strict):
+    """``budget``: training stops at whichever limit comes first (episodes, environment timesteps)."""
+
+    episodes: int | None = Field(1000, ge=1)
+    timesteps: int | None = Field(200_000, ge=1)
+
+    @model_validator(mode="after")
+    def _some_limit(self) -> BudgetConfig:
+        if self.episodes is None and self.timesteps is None:
+            raise ValueError("set at least one of budget.episodes and budget.timesteps")
+        return self
+
+
+class ConvergenceConfig(_Strict):
+    """``convergence``: the run has converged at episode e when the greedy rollouts after episodes
+    e .. e + window - 1 all reach the goal."""
+
+    window: int = Field(20, ge=1)
+
+
+class ExperimentConfig(_Strict):
+    """One training run: what to train, on what, for how long, and how to judge it."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    seed: int = Field(0, ge=0)
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    algo: str = "dqn"
+    dqn: DQNConfig = Field(default_factory=DQNConfig)
+    qlearning: QLearningConfig = Field(default_factory=QLearningConfig)
+    policy: PolicyConfig = Field(default_factory=PolicyConfig)
+    exploration: ExplorationConfig = Field(default_factory=ExplorationConfig)
+    budget: BudgetConfig = Field(default_factory=BudgetConfig)
+    convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
+    early_stop: bool = False
+    torch_threads: int = Field(1, ge=1)
+
+    @field_validator("algo")
+    @classmethod
+    def _known_algo(cls, value: str) -> str:
+        if value not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {value!r}; choose one of {list(ALGORITHMS)}")
+        return value
+
+    def to_yaml(self) -> str:
+        """The config as YAML; loading it back gives an equal config."""
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
+# --- loading ---------------------------------------------------------------------------------------------
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping with ``yaml.safe_load``; `ConfigError` if missing, malformed or not a mapping."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), "", "file not found.") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), "", f"cannot read the file ({exc.__class__.__name__}).") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError(str(path), "", f"malformed YAML{where}.") from None
+    if not isinstance(data, dict):
+        raise ConfigError(str(path), "", "expected a YAML mapping of keys to values.")
+    return data
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse one ``--set KEY=VALUE``; VALUE is read as a YAML scalar (``0.1``, ``true``, ``null``, ``[1, 2]``)."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError("--set", text, "expected KEY=VALUE with a dotted KEY, e.g. dqn.learning_rate=0.1.")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        raise ConfigError("--set", key.strip(), f"cannot parse the value {raw!r} as YAML.") from None
+    return key.strip(), value
+
+
+def set_dotted(data: dict[str, Any], key: str, value: Any, source: str = "--set") -> None:
+    """Set ``data[a][b][c] = value`` for ``key = "a.b.c"``, creating mappings on the way."""
+    parts = key.split(".")
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(source, ".".join(parts[: i + 1]), "is not a mapping, so it has no sub-keys.")
+        node = child
+    node[parts[-1]] = value
+
+
+def apply_overrides(data: dict[str, Any], overrides: dict[str, Any], source: str = "--set") -> dict[str, Any]:
+    """A deep copy of ``data`` with every dotted override applied."""
+    data = copy.deepcopy(data)
+    for key, value in overrides.items():
+        set_dotted(data, key, value, source)
+    return data
+
+
+def _first_error(exc: ValidationError) -> tuple[str, str]:
+    error = exc.errors()[0]
+    key = ".".join(str(part) for part in error["loc"])
+    message = error["msg"].removeprefix("Value error, ")
+    if error["type"] == "extra_forbidden":
+        message = "unknown key."
+    elif error["type"] == "missing":
+        message = "required key is missing."
+    return key, message
+
+
+def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
+    """Validate a config mapping; the first problem is raised as a `ConfigError` naming ``source`` and the key."""
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as exc:
+        key, message = _first_error(exc)
+        raise ConfigError(source, key, message) from None
+
+
+def _resolve_map_path(data: dict[str, Any], base_dir: Path) -> None:
+    """Make a relative ``env.kwargs.map`` file path absolute, relative to the config file when it exists there."""
+    kwargs = (data.get("env") or {}).get("kwargs") if isinstance(data.get("env"), dict) else None
+    if not isinstance(kwargs, dict) or not isinstance(kwargs.get("map"), str):
+        return
+    spec = kwargs["map"]
+    if "\n" in spec or spec in ("m1", "m2") or Path(spec).is_absolute():
+        return
+    candidate = base_dir / spec
+    if candidate.exists():
+        kwargs["map"] = str(candidate.resolve())
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
+    """Read, override and validate an experiment config file."""
+    data = read_yaml(path)
+    data = apply_overrides(data, overrides or {})
+    _resolve_map_path(data, Path(path).parent)
+    return validate(data, str(path))

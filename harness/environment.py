@@ -1,0 +1,39 @@
+"""Building the configured environment, and turning what can go wrong into a `ConfigError`."""
+
+from __future__ import annotations
+
+import re
+
+import gymnasium as gym
+
+import envs  # noqa: F401 - registers the GridNav environments
+from envs import GridNavEnv, MapError
+from harness.config import ExperimentConfig
+from harness.errors import ConfigError
+
+
+def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:
+    """``gymnasium.make(config.env.id, **config.env.kwargs)``; bad ids, options and maps become `ConfigError`."""
+    try:
+        env = gym.make(config.env.id, **config.env.kwargs)
+    except gym.error.Error as exc:
+        raise ConfigError(source, "env.id", f"unknown environment id {config.env.id!r} ({exc}).") from None
+    except MapError as exc:
+        raise ConfigError(source, "env.kwargs.map", str(exc)) from None
+    except TypeError as exc:
+        match = re.search(r"unexpected keyword argument '(\w+)'", str(exc))
+        key = f"env.kwargs.{match.group(1)}" if match else "env.kwargs"
+        raise ConfigError(source, key, f"{config.env.id} does not take this option.") from None
+    except ValueError as exc:
+        named = [k for k in config.env.kwargs if str(exc).startswith(k)]
+        key = f"env.kwargs.{named[0]}" if named else "env.kwargs"
+        raise ConfigError(source, key, f"{exc}.") from None
+    if not isinstance(env.unwrapped, GridNavEnv):
+        env.close()
+        raise ConfigError(source, "env.id", f"{config.env.id!r} is not a GridNav environment.")
+    return env
+
+
+def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
+    """Build the environment once and close it, so that a bad option fails before any run folder exists."""
+    make_env(config, source).close()
