@@ -21,10 +21,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set))
     s = result.summary
+    greedy = {k: v for k, v in s["final_greedy"].items() if k != "path"}
     print(f"{result.run_dir}: convergence_episode={s['convergence_episode']} episodes={s['episodes']} "
-          f"timesteps={s['timesteps']} final_greedy={json.dumps({k: v for k, v in s['final_greedy'].items() if k != 'path'})} "
-          f"optimal={json.dumps(s['optimal'])} wall_seconds={s['wall_seconds']} fps={s['fps']}"
-          f"{' DIVERGED' if s['diverged'] else ''}")
+          f"timesteps={s['timesteps']} final_greedy={json.dumps(greedy)} optimal={json.dumps(s['optimal'])} "
+          f"wall_seconds={s['wall_seconds']} fps={s['fps']}{' DIVERGED' if s['diverged'] else ''}")
     return 0
 
 

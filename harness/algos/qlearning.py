@@ -31,10 +31,7 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
         _, info = env.reset(seed=config.seed if first else None)
         first, state, reward_sum, done = False, index[info["position"]], 0.0, False
         while not done:
-            if rng.random() < schedule.value:
-                action = int(rng.integers(4))
-            else:
-                action = int(table[state].argmax())
+            action = int(rng.integers(4)) if rng.random() < schedule.value else int(table[state].argmax())
             _, reward, terminated, truncated, info = env.step(action)
             timesteps += 1
             nxt = index[info["position"]]
