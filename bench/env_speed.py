@@ -129,8 +129,9 @@ def summarise(cases: list[Case], steps: int) -> list[dict]:
                 "min": min(case.rates[mode]),
                 "max": max(case.rates[mode]),
                 "episodes": case.episodes[mode][0],
-                # the action sequence is the same in every repeat, and so is the episode count
-                "mean_episode_steps": steps / max(case.episodes[mode][0], 1),
+                # the action sequence is the same in every repeat, and so is the episode count;
+                # None when no episode ended (no time limit in raw mode)
+                "mean_episode_steps": steps / case.episodes[mode][0] if case.episodes[mode][0] else None,
                 "ratio_to_baseline": median / baseline[mode] if mode in baseline else None,
             })
     return records
@@ -145,8 +146,9 @@ def format_table(records: list[dict]) -> str:
         header += f"  {mode + ' steps/s':>14}{'min-max':>22}{'x MG':>7}"
     lines = [header, "-" * len(header)]
     for name, modes in by_case.items():
-        raw = modes["raw"]
-        line = f"{name:<26}{raw['grid']:>6}{raw['mean_episode_steps']:>8.1f}"
+        make = modes["make"]
+        ep_len = "-" if make["mean_episode_steps"] is None else f"{make['mean_episode_steps']:.1f}"
+        line = f"{name:<26}{make['grid']:>6}{ep_len:>8}"
         for mode in MODES:
             r = modes[mode]
             ratio = "n/a" if r["ratio_to_baseline"] is None else f"{r['ratio_to_baseline']:.2f}"
@@ -189,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     records = summarise(cases, args.steps)
     print(f"env_speed: {args.steps:,} random steps x {args.repeats} repeats; median steps/s (min-max); "
           f"x MG = median / {BASELINE} median, same mode; "
-          "ep len = steps per episode (raw)")
+          "ep len = steps per episode (make)")
     print(format_table(records))
     if args.json is not None:
         result = {

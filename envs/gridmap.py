@@ -101,14 +101,6 @@ class GridMap:
             rows.append("".join(row))
         return "\n".join(rows) + "\n"
 
-    def __getstate__(self) -> dict:
-        return {"text": self.to_text(), "source": self.source}
-
-    def __setstate__(self, state: dict) -> None:
-        loaded = parse_map(state["text"], state["source"])
-        for name in ("obstacles", "start", "goal", "source"):
-            object.__setattr__(self, name, getattr(loaded, name))
-
 
 def reachable(obstacles: np.ndarray, start: Cell, goal: Cell) -> bool:
     """True when ``goal`` can be reached from ``start`` by 4-connected moves over free cells."""
