@@ -1,4 +1,4 @@
-"""The ``harness`` command line: ``train``, ``check`` (and ``sweep``, ``report`` where installed)."""
+"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``report``."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from harness.errors import ConfigError
 
@@ -47,26 +48,46 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted key (repeatable)")
         if name == "train":
             p.add_argument("--out", default=None, help="run folder (default runs/<name>/seed-<N>/)")
-    _add_optional_commands(sub)
+    p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
+    p.add_argument("spec", help="sweep spec (YAML)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--storage", default=None,
+                   help="Optuna storage URL, e.g. postgresql+psycopg2://user@host/db (default: a journal file "
+                        "in the sweep folder)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of every cell's base config")
+    p.add_argument("--out", default=None, help="sweep folder (default runs/<name>/)")
+    p = sub.add_parser("report", help="write report.md and figures for a sweep or run folder")
+    p.add_argument("dir", help="a sweep folder (runs/<name>/) or a run folder (with summary.json)")
     return parser
 
 
-def _add_optional_commands(sub: argparse._SubParsersAction) -> None:
-    """Commands of later parts of the harness (sweep, report, tune) register themselves here."""
-    try:
-        from harness import sweep_cli
-    except ImportError:
-        return
-    sweep_cli.add_commands(sub)
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from harness.sweep import run_sweep
+
+    run, final = run_sweep(args.spec, seeds=args.seeds, workers=args.workers, storage=args.storage,
+                           overrides=_overrides(args.set), out=args.out)
+    print(f"{run.sweep_dir}: {final.complete} runs complete, {final.failed} failed; "
+          f"table in {run.sweep_dir}/trend_table.md")
+    print((Path(run.sweep_dir) / "trend_table.md").read_text(encoding="utf-8"))
+    return 0 if final.failed == 0 else 1
 
 
-COMMANDS = {"train": _cmd_train, "check": _cmd_check}
+def _cmd_report(args: argparse.Namespace) -> int:
+    from harness.report import write_report
+
+    path = write_report(args.dir)
+    print(f"report: {path}")
+    return 0
+
+
+COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "report": _cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; a user error prints one ``error: FILE: KEY: ...`` line and returns 2."""
     args = build_parser().parse_args(argv)
-    handler = COMMANDS.get(args.command) or args.handler
+    handler = COMMANDS[args.command]
     try:
         return handler(args)
     except ConfigError as exc:

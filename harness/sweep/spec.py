@@ -1,0 +1,147 @@
+"""Sweep specs: which cells (config variants) to run, over how many seeds, and what the paper reports for each.
+
+A spec is YAML data validated like an experiment config. ``mode``:
+
+- ``zip``: row i takes the i-th value of every list in ``params`` (the paper's trend tables);
+- ``grid``: the Cartesian product of the lists;
+- ``configs``: one cell per experiment file in ``configs`` (the paper's section 4.4 comparison).
+
+For ``harness tune``, ``params`` values are ranges ``{low, high, log}`` instead of lists.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from harness.config import ExperimentConfig, _first_error, apply_overrides, load_config, read_yaml, validate
+from harness.errors import ConfigError
+
+
+class Range(BaseModel):
+    """A search range for ``harness tune``: a float in [low, high], sampled on a log scale when ``log``."""
+
+    model_config = ConfigDict(extra="forbid")
+    low: float
+    high: float
+    log: bool = False
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Range:
+        if not self.low < self.high:
+            raise ValueError("low must be smaller than high")
+        if self.log and self.low <= 0:
+            raise ValueError("a log range needs low > 0")
+        return self
+
+
+class SweepSpec(BaseModel):
+    """A validated sweep spec (see the module docstring and the README, "Sweep spec")."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    base: str | None = None
+    mode: Literal["zip", "grid", "configs"] = "zip"
+    params: dict[str, list[Any] | Range] = Field(default_factory=dict)
+    configs: list[str] = Field(default_factory=list)
+    seeds: int = Field(5, ge=1)
+    paper: list[dict[str, Any] | None] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SweepSpec:
+        if self.mode == "configs":
+            if not self.configs:
+                raise ValueError("mode 'configs' needs a non-empty 'configs' list of experiment files")
+            if self.params:
+                raise ValueError("mode 'configs' takes no 'params'")
+        else:
+            if self.base is None:
+                raise ValueError(f"mode {self.mode!r} needs 'base', the experiment config every cell starts from")
+            lists = {k: v for k, v in self.params.items() if isinstance(v, list)}
+            if self.mode == "zip" and len({len(v) for v in lists.values()}) > 1:
+                lengths = ", ".join(f"{k}: {len(v)}" for k, v in lists.items())
+                raise ValueError(f"in mode 'zip' every params list must have the same length ({lengths})")
+            if any(len(v) == 0 for v in lists.values()):
+                raise ValueError("every params list needs at least one value")
+        return self
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One row of a sweep: its index, the swept values by dotted key, its config, and the paper's numbers."""
+
+    index: int
+    values: dict[str, Any]
+    config: ExperimentConfig
+    paper: dict[str, Any] | None
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A loaded sweep: the spec, the file it came from, and its expanded cells."""
+
+    spec: SweepSpec
+    source: Path
+    cells: list[Cell]
+
+    @property
+    def swept_keys(self) -> list[str]:
+        return list(self.spec.params) if self.spec.mode != "configs" else ["config"]
+
+    def fingerprint(self) -> str:
+        """A hash of every cell's effective config: a study holds one sweep, never two mixed."""
+        data = [c.config.model_dump(mode="json") for c in self.cells]
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _rows(spec: SweepSpec) -> list[dict[str, Any]]:
+    lists = {k: v for k, v in spec.params.items() if isinstance(v, list)}
+    if not lists:
+        return [{}]
+    if spec.mode == "zip":
+        return [dict(zip(lists, values, strict=True)) for values in zip(*lists.values(), strict=True)]
+    return [dict(zip(lists, values, strict=True)) for values in itertools.product(*lists.values())]
+
+
+def _cell_config(data: dict[str, Any], values: dict[str, Any], name: str, source: str) -> ExperimentConfig:
+    merged = apply_overrides(data, {**values, "name": name}, source)
+    try:
+        return validate(merged, source)
+    except ConfigError as exc:
+        key = f"params.{exc.key}" if exc.key in values else exc.key
+        raise ConfigError(source, key, exc.problem) from None
+
+
+def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Sweep:
+    """Read and validate a sweep spec and every cell's config; ``overrides`` apply to every cell's base."""
+    path = Path(path)
+    raw = read_yaml(path)
+    try:
+        spec = SweepSpec.model_validate(raw)
+    except ValidationError as exc:
+        key, message = _first_error(exc)
+        raise ConfigError(str(path), key, message) from None
+    overrides = overrides or {}
+    cells: list[Cell] = []
+    if spec.mode == "configs":
+        for i, name in enumerate(spec.configs):
+            config = load_config(path.parent / name, overrides)
+            cells.append(Cell(i, {"config": config.name}, config, None))
+    else:
+        base_path = path.parent / str(spec.base)
+        if not base_path.exists():
+            raise ConfigError(str(path), "base", f"experiment config {base_path} not found.")
+        base = load_config(base_path, overrides).model_dump(mode="json")
+        for i, values in enumerate(_rows(spec)):
+            cells.append(Cell(i, values, _cell_config(base, values, f"{spec.name}-cell{i}", str(path)), None))
+    if spec.paper is not None:
+        if len(spec.paper) != len(cells):
+            raise ConfigError(str(path), "paper", f"has {len(spec.paper)} rows but the sweep has {len(cells)} cells.")
+        cells = [Cell(c.index, c.values, c.config, spec.paper[c.index]) for c in cells]
+    return Sweep(spec, path, cells)

@@ -1,0 +1,173 @@
+"""The trend table: one row per sweep cell, our medians over seeds beside the paper's numbers (Tables 3 and 4)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from harness.sweep.spec import Sweep
+
+#: Columns after the swept keys; the ``paper_*`` columns hold the paper's row (empty where it has none).
+TABLE_COLUMNS = ("seeds", "converged_seeds", "convergence_episode", "max_steps", "min_steps",
+                 "paper_convergence_episode", "paper_max_steps", "paper_min_steps")
+
+NO_CONVERGENCE = "No convergence"
+
+
+def _median(values: Sequence[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return float(np.median(present)) if present else None
+
+
+def bootstrap_interval(values: Sequence[float], level: float = 0.95, resamples: int = 2000,
+                       seed: int = 0) -> tuple[float, float] | None:
+    """Percentile bootstrap interval of the median of ``values`` (None for fewer than 2 values)."""
+    if len(values) < 2:
+        return None
+    rng = np.random.default_rng(seed)
+    data = np.asarray(values, dtype=float)
+    medians = np.median(rng.choice(data, size=(resamples, len(data)), replace=True), axis=1)
+    tail = (1 - level) / 2 * 100
+    return float(np.percentile(medians, tail)), float(np.percentile(medians, 100 - tail))
+
+
+def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
+    """One row per cell from the runs' summaries keyed by (cell, seed).
+
+    ``convergence_episode`` is the median over the seeds that converged (empty if none did), ``max_steps`` and
+    ``min_steps`` the medians over seeds; ``converged_seeds`` counts the seeds with a convergence episode.
+    """
+    rows = []
+    for cell in sweep.cells:
+        runs = [s for (index, _), s in sorted(summaries.items()) if index == cell.index]
+        conv = [s["convergence_episode"] for s in runs if s["convergence_episode"] is not None]
+        paper = cell.paper or {}
+        rows.append({
+            **cell.values,
+            "seeds": len(runs),
+            "converged_seeds": len(conv),
+            "convergence_episode": _median(conv),
+            "max_steps": _median([s["max_steps"] for s in runs]),
+            "min_steps": _median([s["min_steps"] for s in runs]),
+            "paper_convergence_episode": paper.get("convergence_episode"),
+            "paper_max_steps": paper.get("max_steps"),
+            "paper_min_steps": paper.get("min_steps"),
+            "_conv_values": conv,
+            "_has_paper": cell.paper is not None,
+        })
+    return pd.DataFrame(rows)
+
+
+def _fmt(value: Any) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return str(value)
+
+
+def convergence_text(row: pd.Series) -> str:
+    """Our convergence cell: the median (and 95% bootstrap interval), or "No convergence" when fewer than half
+    of the seeds converged."""
+    if row["seeds"] == 0 or 2 * row["converged_seeds"] < row["seeds"]:
+        return NO_CONVERGENCE
+    interval = bootstrap_interval(row["_conv_values"])
+    text = _fmt(row["convergence_episode"])
+    return f"{text} [{_fmt(round(interval[0], 1))}, {_fmt(round(interval[1], 1))}]" if interval else text
+
+
+def verdict(row: pd.Series) -> str:
+    """Plain words on how our convergence compares with the paper's."""
+    if not row["_has_paper"]:
+        return "-"
+    ours_converged = convergence_text(row) != NO_CONVERGENCE
+    paper = row["paper_convergence_episode"]
+    paper_converged = paper is not None and not (isinstance(paper, float) and math.isnan(paper))
+    if not ours_converged and not paper_converged:
+        return "agrees: neither converges"
+    if ours_converged and not paper_converged:
+        return "differs: we converge, the paper does not"
+    if not ours_converged:
+        return f"differs: the paper converges at {_fmt(paper)}, we do not"
+    interval = bootstrap_interval(row["_conv_values"])
+    if interval and interval[0] <= paper <= interval[1]:
+        return "consistent: the paper's episode lies in our interval"
+    faster = "earlier" if row["convergence_episode"] < paper else "later"
+    return f"differs: we converge {faster} ({_fmt(row['convergence_episode'])} vs {_fmt(paper)})"
+
+
+def to_csv_frame(table: pd.DataFrame) -> pd.DataFrame:
+    """The table as ``trend_table.csv`` holds it (no helper columns)."""
+    return table.drop(columns=["_conv_values", "_has_paper"])
+
+
+def _paper_convergence_text(row: pd.Series) -> str:
+    value = row["paper_convergence_episode"]
+    if not row["_has_paper"]:
+        return "-"
+    return NO_CONVERGENCE if value is None or (isinstance(value, float) and math.isnan(value)) else _fmt(value)
+
+
+def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
+    """The table as Markdown: ours beside the paper's, with a verdict column."""
+    header = [*keys, "seeds", "converged", "convergence episode (95% CI)", "paper", "max steps", "paper",
+              "min steps", "paper", "verdict"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for _, row in table.iterrows():
+        paper_text = _paper_convergence_text(row)
+        cells = [*(_fmt(row[k]) for k in keys), _fmt(row["seeds"]), f"{row['converged_seeds']}/{row['seeds']}",
+                 convergence_text(row), paper_text, _fmt(row["max_steps"]), _fmt(row["paper_max_steps"]),
+                 _fmt(row["min_steps"]), _fmt(row["paper_min_steps"]), verdict(row)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
+    """The section 4.4 comparison: one row per experiment config, plus the planner's optimum.
+
+    ``success_rate`` is the fraction of seeds whose final greedy path reaches the goal; ``path_length`` and
+    ``turns`` are medians over those seeds; ``wall_seconds`` the median run time.
+    """
+    rows = []
+    optimal = None
+    for cell in sweep.cells:
+        runs = [s for (index, _), s in sorted(summaries.items()) if index == cell.index]
+        ok = [s for s in runs if s["final_greedy"]["success"]]
+        conv = [s["convergence_episode"] for s in runs if s["convergence_episode"] is not None]
+        optimal = optimal or (runs[0]["optimal"] if runs else None)
+        paper = cell.paper or {}
+        rows.append({
+            "config": cell.config.name, "algo": cell.config.algo, "seeds": len(runs),
+            "converged_seeds": len(conv), "convergence_episode": _median(conv),
+            "success_rate": len(ok) / len(runs) if runs else None,
+            "path_length": _median([s["final_greedy"]["path_length"] for s in ok]),
+            "turns": _median([s["final_greedy"]["turns"] for s in ok]),
+            "wall_seconds": _median([s["wall_seconds"] for s in runs]),
+            "paper_convergence_episode": paper.get("convergence_episode"), "paper_turns": paper.get("turns"),
+        })
+    if optimal:
+        rows.append({"config": "planner optimum (BFS)", "algo": "planner", "path_length": optimal["path_length"],
+                     "turns": optimal["turns"]})
+    return pd.DataFrame(rows)
+
+
+def comparison_markdown(table: pd.DataFrame) -> str:
+    """The comparison as Markdown, ours beside the paper's claims."""
+    header = ["config", "algo", "converged", "convergence episode", "paper", "greedy success", "path length",
+              "turns", "paper turns", "wall s"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for _, row in table.iterrows():
+        planner = row["algo"] == "planner"
+        conv = "-" if planner else (NO_CONVERGENCE if 2 * row["converged_seeds"] < row["seeds"]
+                                    else _fmt(row["convergence_episode"]))
+        success = "-" if planner else f"{row['success_rate']:.0%}"
+        converged = "-" if planner else f"{int(row['converged_seeds'])}/{int(row['seeds'])}"
+        cells = [row["config"], row["algo"], converged, conv, _fmt(row.get("paper_convergence_episode")), success,
+                 _fmt(row["path_length"]), _fmt(row["turns"]), _fmt(row.get("paper_turns")),
+                 _fmt(row.get("wall_seconds"))]
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    return "\n".join(lines) + "\n"
