@@ -26,3 +26,33 @@ lint: install
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
+
+# --- the main jobs -----------------------------------------------------------------------------------------
+WORKERS ?= 2
+SWEEP   := $(HARNESS) sweep --workers $(WORKERS)
+
+sweep-m1: install  ## the paper's Table 3 beside ours: runs/sweep-m1/trend_table.md and report.md
+	$(SWEEP) sweeps/m1.yaml
+	$(HARNESS) report runs/sweep-m1
+
+sweep-m2: install  ## the paper's Table 4 beside ours: runs/sweep-m2/
+	$(SWEEP) sweeps/m2.yaml
+	$(HARNESS) report runs/sweep-m2
+
+compare-m1: install  ## section 4.4: proposed DQN vs classic DQN vs Q-learning vs planner on M1
+	$(SWEEP) sweeps/compare-m1.yaml
+	$(HARNESS) report runs/compare-m1
+
+compare-m2: install
+	$(SWEEP) sweeps/compare-m2.yaml
+	$(HARNESS) report runs/compare-m2
+
+report: install  ## (re)write report.md and figures of every sweep folder under runs/
+	@for d in runs/*/; do [ -f "$$d/sweep.json" ] && $(HARNESS) report "$$d" || true; done
+
+smoke: install  ## 2 cells x 2 seeds, tiny budget, 2 workers, plus its report (CI runs it)
+	$(SWEEP) sweeps/smoke.yaml --set budget.episodes=30 --out runs/smoke
+	$(HARNESS) report runs/smoke
+
+tensorboard: install  ## TensorBoard on runs/ (every run writes its event files to runs/.../tb/)
+	$(VENV)/bin/tensorboard --logdir runs --bind_all

@@ -1,0 +1,199 @@
+"""``harness report DIR``: the paper's figures and tables for a sweep folder or a single run folder.
+
+Figures (PNG, matplotlib's Agg backend):
+
+- ``steps_per_episode.png``: training-episode length over episodes (paper Figs. 7 and 9), the median over
+  seeds with the band between the lowest and highest seed, smoothed over a few episodes;
+- ``greedy_paths.png``: the final greedy path of every seed drawn on the map beside the planner's optimum
+  (paper Figs. 8 and 10).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from envs.gridmap import GridMap
+from envs.planning import fewest_turn_shortest_path
+from harness.config import ExperimentConfig
+from harness.environment import make_env
+from harness.errors import ConfigError
+
+SMOOTH_EPISODES = 10
+
+
+def _map_of(config: ExperimentConfig) -> GridMap:
+    env = make_env(config)
+    grid = env.unwrapped.grid
+    env.close()
+    return grid
+
+
+def _smooth(values: np.ndarray, window: int = SMOOTH_EPISODES) -> np.ndarray:
+    return pd.Series(values).rolling(window, min_periods=1).mean().to_numpy()
+
+
+def _stack(curves: list[list[float]]) -> np.ndarray:
+    """Curves of unequal length as one (seeds, episodes) array padded with NaN."""
+    length = max(len(c) for c in curves)
+    out = np.full((len(curves), length), np.nan)
+    for i, curve in enumerate(curves):
+        out[i, : len(curve)] = _smooth(np.asarray(curve, dtype=float))
+    return out
+
+
+def plot_steps(ax: Any, curves: list[list[float]], title: str) -> None:
+    """Median episode length over seeds, with the min-max band across seeds."""
+    if not curves:
+        ax.set_title(f"{title}\n(no finished runs)")
+        return
+    data = _stack(curves)
+    episodes = np.arange(1, data.shape[1] + 1)
+    ax.fill_between(episodes, np.nanmin(data, axis=0), np.nanmax(data, axis=0), alpha=0.25, label="seed range")
+    ax.plot(episodes, np.nanmedian(data, axis=0), lw=1.2, label=f"median of {len(curves)} seeds")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(f"steps (mean of {SMOOTH_EPISODES})")
+    ax.legend(fontsize=7)
+
+
+def plot_paths(ax: Any, grid: GridMap, paths: list[list[list[int]] | None], title: str) -> None:
+    """The map, the planner's fewest-turn shortest path (dashed) and the learned greedy paths."""
+    ax.imshow(np.where(grid.obstacles, 0.15, 1.0), cmap="gray", vmin=0, vmax=1)
+    optimum = fewest_turn_shortest_path(grid) or []
+    if optimum:
+        rows, cols = zip(*optimum, strict=True)
+        ax.plot(cols, rows, "--", color="tab:green", lw=2.5, label="planner optimum")
+    for i, path in enumerate(p for p in paths if p):
+        rows, cols = zip(*path, strict=True)
+        jitter = (i - len(paths) / 2) * 0.04
+        ax.plot(np.array(cols) + jitter, np.array(rows) + jitter, "-", color="tab:blue", lw=1.2, alpha=0.7,
+                label="greedy (per seed)" if i == 0 else None)
+    ax.plot(*grid.start[::-1], "o", color="tab:orange")
+    ax.plot(*grid.goal[::-1], "*", color="tab:red", ms=12)
+    ax.set_title(title, fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.legend(fontsize=7, loc="lower left")
+
+
+def _figure(panels: int) -> tuple[Any, list[Any]]:
+    cols = min(panels, 3)
+    rows = -(-panels // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.6 * rows), squeeze=False)
+    flat = list(axes.ravel())
+    for ax in flat[panels:]:
+        ax.set_visible(False)
+    return fig, flat[:panels]
+
+
+def _save(fig: Any, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# --- a single run --------------------------------------------------------------------------------------------
+
+
+def run_report(run_dir: Path) -> Path:
+    """Figures and ``report.md`` for one run folder."""
+    summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    config = ExperimentConfig.model_validate(
+        __import__("yaml").safe_load((run_dir / "config.yaml").read_text(encoding="utf-8")))
+    episodes = pd.read_csv(run_dir / "episodes.csv")
+    fig, (ax,) = _figure(1)
+    plot_steps(ax, [episodes["steps"].tolist()], f"{config.name} seed {config.seed}")
+    _save(fig, run_dir / "steps_per_episode.png")
+    fig, (ax,) = _figure(1)
+    plot_paths(ax, _map_of(config), [summary["final_greedy"]["path"]], f"{config.name}: final greedy path")
+    _save(fig, run_dir / "greedy_paths.png")
+    greedy, optimal = summary["final_greedy"], summary["optimal"]
+    text = f"""# Run report: {config.name}, seed {config.seed}
+
+| measure | ours | planner optimum |
+|---|---|---|
+| convergence episode (window {config.convergence.window}) | {summary['convergence_episode'] or 'No convergence'} | - |
+| maximum steps | {summary['max_steps']} | - |
+| minimum steps | {summary['min_steps'] if summary['min_steps'] is not None else '-'} | - |
+| final greedy path reaches the goal | {greedy['success']} | True |
+| final greedy path length | {greedy['path_length']} | {optimal['path_length']} |
+| final greedy turns | {greedy['turns']} | {optimal['turns']} |
+| episodes / timesteps | {summary['episodes']} / {summary['timesteps']} | - |
+| wall seconds / fps | {summary['wall_seconds']} / {summary['fps']} | - |
+
+![steps per episode](steps_per_episode.png)
+
+![greedy path](greedy_paths.png)
+"""
+    path = run_dir / "report.md"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+# --- a sweep -------------------------------------------------------------------------------------------------
+
+
+def sweep_report(sweep_dir: Path) -> Path:
+    """Trend table, figures and ``report.md`` for a sweep folder (read from its study)."""
+    from harness.sweep import SweepRun, collect, write_tables
+    from harness.sweep.spec import load_sweep
+
+    meta = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
+    run = SweepRun(meta["spec"], meta["overrides"], str(sweep_dir), meta["storage"], meta["seeds"])
+    sweep = load_sweep(run.spec_path, run.overrides)
+    table_path = write_tables(run, sweep)
+    summaries, curves = collect(run, sweep)
+    labels = [", ".join(f"{k}={v}" for k, v in cell.values.items()) or cell.config.name for cell in sweep.cells]
+    fig, axes = _figure(len(sweep.cells))
+    for cell, ax, label in zip(sweep.cells, axes, labels, strict=True):
+        cell_curves = [c["steps"] for (i, _), c in sorted(curves.items()) if i == cell.index and c.get("steps")]
+        plot_steps(ax, cell_curves, label)
+    _save(fig, sweep_dir / "steps_per_episode.png")
+    fig, axes = _figure(len(sweep.cells))
+    for cell, ax, label in zip(sweep.cells, axes, labels, strict=True):
+        paths = [s["final_greedy"]["path"] for (i, _), s in sorted(summaries.items()) if i == cell.index]
+        plot_paths(ax, _map_of(cell.config), paths, label)
+    _save(fig, sweep_dir / "greedy_paths.png")
+    done = len(summaries)
+    total = len(run.targets(sweep))
+    text = f"""# Sweep report: {sweep.spec.name}
+
+Spec `{meta['spec']}`, {len(sweep.cells)} cells x {run.seeds} seeds ({done}/{total} runs complete),
+overrides {meta['overrides'] or 'none'}. Ours are medians over seeds; the paper's numbers come from one run each.
+"Convergence" is the first episode after which the greedy policy reaches the goal {_window(sweep)} times in a row.
+
+{table_path.read_text(encoding='utf-8').split(chr(10), 2)[2]}
+## Steps per episode (paper Figs. 7 and 9)
+
+![steps per episode](steps_per_episode.png)
+
+## Final greedy paths beside the planner's optimum (paper Figs. 8 and 10)
+
+![greedy paths](greedy_paths.png)
+"""
+    path = sweep_dir / "report.md"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _window(sweep: Any) -> int:
+    return sweep.cells[0].config.convergence.window if sweep.cells else 0
+
+
+def write_report(directory: str | Path) -> Path:
+    """Write ``report.md`` and the figures into a sweep folder or a run folder; return the report's path."""
+    directory = Path(directory)
+    if (directory / "sweep.json").exists():
+        return sweep_report(directory)
+    if (directory / "summary.json").exists():
+        return run_report(directory)
+    raise ConfigError(str(directory), "", "neither a sweep folder (no sweep.json) nor a run folder (no summary.json).")
