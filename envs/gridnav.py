@@ -42,6 +42,9 @@ class GridNavEnv(gym.Env):
     ## Observation Space
     ``Box(-1, 1, (height, width), float32)``: the 2-D grid the paper's network flattens, with cell codes
     0.0 free, -1.0 obstacle, 0.5 goal, 1.0 agent (the agent's code replaces the cell it stands on).
+    With ``observe_heading=True``: ``Box(-1, 1, (2, height, width), float32)``, channel 0 that grid and channel 1
+    zero but at the agent's cell, which holds its heading, the direction of its last move: 0.0 none yet,
+    0.25 up, 0.5 down, 0.75 left, 1.0 right. A turn penalty needs it: without it the state is not Markov.
 
     ## Rewards
     +1 on reaching the goal, -1 on moving into an obstacle or off the grid, 0 otherwise (paper Eq. 4).
@@ -54,8 +57,9 @@ class GridNavEnv(gym.Env):
     (``info["collision"] = True``). With ``on_collision="stay"`` the robot stays where it was and the
     episode goes on. ``truncated`` only comes from the time limit (``max_episode_steps``).
 
-    ``info`` always holds ``position`` (row, col), ``steps`` and ``turns`` so far, ``is_success`` and
-    ``collision``; a turn is a move whose direction differs from the previous move's.
+    ``info`` always holds ``position`` (row, col), ``heading`` (the last move's action, None before the first),
+    ``steps`` and ``turns`` so far, ``is_success`` and ``collision``; a turn is a move whose direction differs
+    from the previous move's.
 
     ## Registered Configurations
     - ``GridNav-M1-v0``: map M1 (9x9), ``max_episode_steps=1000``.
@@ -67,6 +71,7 @@ class GridNavEnv(gym.Env):
         on_collision: ``"terminate"`` or ``"stay"``.
         step_penalty: reward subtracted on every non-goal step (>= 0).
         turn_penalty: reward subtracted on every change of direction (>= 0).
+        observe_heading: add the heading channel to the observation.
         render_mode: ``"ansi"``, ``"rgb_array"``, ``"human"`` or None.
         cell_pixels: side of one cell in ``rgb_array`` images, in pixels.
     """
@@ -79,6 +84,7 @@ class GridNavEnv(gym.Env):
         on_collision: Literal["terminate", "stay"] = "terminate",
         step_penalty: float = 0.0,
         turn_penalty: float = 0.0,
+        observe_heading: bool = False,
         render_mode: str | None = None,
         cell_pixels: int = 16,
     ) -> None:
@@ -92,10 +98,12 @@ class GridNavEnv(gym.Env):
         self.on_collision = on_collision
         self.step_penalty = float(step_penalty)
         self.turn_penalty = float(turn_penalty)
+        self.observe_heading = bool(observe_heading)
         self.render_mode = render_mode
         self.cell_pixels = int(cell_pixels)
         self.action_space = spaces.Discrete(4)
-        self.observation_space = spaces.Box(-1.0, 1.0, shape=self.grid.shape, dtype=np.float32)
+        shape = (2, *self.grid.shape) if self.observe_heading else self.grid.shape
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=shape, dtype=np.float32)
         self._base = self._background(self.grid)
         self._free = ~self.grid.obstacles
         self.position: Cell = self.grid.start
@@ -110,14 +118,20 @@ class GridNavEnv(gym.Env):
         base[grid.goal] = GOAL
         return base
 
-    def observation_at(self, cell: Cell) -> np.ndarray:
-        """The observation with the agent at ``cell`` (a fresh array)."""
-        obs = self._base.copy()
-        obs[cell] = AGENT
+    def observation_at(self, cell: Cell, heading: int | None = None) -> np.ndarray:
+        """The observation with the agent at ``cell`` heading ``heading`` (a fresh array)."""
+        if not self.observe_heading:
+            obs = self._base.copy()
+            obs[cell] = AGENT
+            return obs
+        obs = np.zeros((2, *self.grid.shape), dtype=np.float32)
+        obs[0] = self._base
+        obs[0][cell] = AGENT
+        obs[1][cell] = 0.0 if heading is None else (heading + 1) / 4.0
         return obs
 
     def _info(self, success: bool = False, collision: bool = False) -> dict[str, Any]:
-        return {"position": self.position, "steps": self.steps, "turns": self.turns,
+        return {"position": self.position, "heading": self.heading, "steps": self.steps, "turns": self.turns,
                 "is_success": success, "collision": collision}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -126,7 +140,7 @@ class GridNavEnv(gym.Env):
         self.heading = None
         self.steps = 0
         self.turns = 0
-        return self.observation_at(self.position), self._info()
+        return self.observation_at(self.position, self.heading), self._info()
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         action = int(action)
@@ -135,7 +149,7 @@ class GridNavEnv(gym.Env):
         self.steps += 1
         if not (0 <= row < self._free.shape[0] and 0 <= col < self._free.shape[1] and self._free[row, col]):
             terminated = self.on_collision == "terminate"
-            return (self.observation_at(self.position), -1.0 - self.step_penalty, terminated, False,
+            return (self.observation_at(self.position, self.heading), -1.0 - self.step_penalty, terminated, False,
                     self._info(collision=True))
         reward = 0.0
         if self.heading is not None and action != self.heading:
@@ -145,7 +159,7 @@ class GridNavEnv(gym.Env):
         self.position = (row, col)
         success = self.position == self.grid.goal
         reward += 1.0 if success else -self.step_penalty
-        return self.observation_at(self.position), reward, success, False, self._info(success=success)
+        return self.observation_at(self.position, self.heading), reward, success, False, self._info(success=success)
 
     def action_masks(self) -> np.ndarray:
         """Bool array of the 4 actions, True where the move leads into a free cell (sb3-contrib convention)."""

@@ -96,6 +96,23 @@ class ExplorationConfig(_Strict):
     decay_episodes: int = Field(500, ge=1)
 
 
+class AidsConfig(_Strict):
+    """``aids``: learning aids within the paper's assumptions, all off by default (the paper's literal setting).
+
+    - ``action_masking``: exploration and the greedy choice take only moves into free cells (the robot senses
+      nearby obstacles, section 3); ``mask_target``: the TD target's max ignores blocked moves too.
+    - ``shaping``: potential-based reward shaping from the Manhattan distance to the known target
+      (`envs.wrappers.PotentialShaping`, magnitude ``shaping_scale``); the reported reward stays the paper's.
+
+    Turn-aware learning is an environment option: ``env.kwargs.turn_penalty`` with ``observe_heading: true``.
+    """
+
+    action_masking: bool = False
+    mask_target: bool = False
+    shaping: bool = False
+    shaping_scale: float = Field(1.0, gt=0)
+
+
 class BudgetConfig(_Strict):
     """``budget``: training stops at whichever limit comes first (episodes, environment timesteps)."""
 
@@ -120,17 +137,23 @@ class ExperimentConfig(_Strict):
     """One training run: what to train, on what, for how long, and how to judge it."""
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=2**32 - 1)  # numpy.random.seed takes 0 .. 2**32 - 1
     env: EnvConfig = Field(default_factory=EnvConfig)
     algo: str = "dqn"
     dqn: DQNConfig = Field(default_factory=DQNConfig)
     qlearning: QLearningConfig = Field(default_factory=QLearningConfig)
     policy: PolicyConfig = Field(default_factory=PolicyConfig)
     exploration: ExplorationConfig = Field(default_factory=ExplorationConfig)
+    aids: AidsConfig = Field(default_factory=AidsConfig)
     budget: BudgetConfig = Field(default_factory=BudgetConfig)
     convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
     early_stop: bool = False
     torch_threads: int = Field(1, ge=1)
+
+    @property
+    def gamma(self) -> float:
+        """The discount factor of the configured algorithm."""
+        return self.dqn.gamma if self.algo == "dqn" else self.qlearning.gamma
 
     @field_validator("algo")
     @classmethod

@@ -8,12 +8,14 @@ import gymnasium as gym
 
 import envs  # noqa: F401 - registers the GridNav environments
 from envs import GridNavEnv, MapError
+from envs.wrappers import PotentialShaping
 from harness.config import ExperimentConfig
 from harness.errors import ConfigError
 
 
 def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:
-    """``gymnasium.make(config.env.id, **config.env.kwargs)``; bad ids, options and maps become `ConfigError`."""
+    """``gymnasium.make(config.env.id, **config.env.kwargs)``, shaped if ``aids.shaping``; bad ids, options and
+    maps become `ConfigError`."""
     try:
         env = gym.make(config.env.id, **config.env.kwargs)
     except gym.error.Error as exc:
@@ -22,7 +24,9 @@ def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:
         raise ConfigError(source, "env.kwargs.map", str(exc)) from None
     except TypeError as exc:
         match = re.search(r"unexpected keyword argument '(\w+)'", str(exc))
-        key = f"env.kwargs.{match.group(1)}" if match else "env.kwargs"
+        if match is None:  # an option it takes, given a value of the wrong type
+            raise ConfigError(source, "env.kwargs", f"an option has a value of the wrong type ({exc}).") from None
+        key = f"env.kwargs.{match.group(1)}"
         raise ConfigError(source, key, f"{config.env.id} does not take this option.") from None
     except ValueError as exc:
         named = [k for k in config.env.kwargs if str(exc).startswith(k)]
@@ -31,6 +35,8 @@ def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:
     if not isinstance(env.unwrapped, GridNavEnv):
         env.close()
         raise ConfigError(source, "env.id", f"{config.env.id!r} is not a GridNav environment.")
+    if config.aids.shaping:
+        env = PotentialShaping(env, gamma=config.gamma, scale=config.aids.shaping_scale)
     return env
 
 

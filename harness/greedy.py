@@ -1,7 +1,8 @@
-"""The greedy policy's path from the start, from one batched evaluation of Q over every free cell.
+"""The greedy policy's path from the start, from one batched evaluation of Q over every state.
 
-On a static map the observation is a function of the agent's cell alone, so the greedy action of every
-cell comes from a single forward pass; the rollout then only follows a lookup table.
+On a static map the observation is a function of the agent's cell (and, with ``observe_heading``, its heading)
+alone, so the greedy action of every state comes from a single forward pass; the rollout then only follows a
+lookup table.
 """
 
 from __future__ import annotations
@@ -15,8 +16,10 @@ from envs.gridmap import MOVES, Cell
 from envs.gridnav import GridNavEnv
 from envs.planning import count_turns
 
-#: Q-values of a batch of observations: (N, height, width) float32 -> (N, 4).
+#: Q-values of a batch of observations: (N, *observation shape) float32 -> (N, 4).
 QFunction = Callable[[np.ndarray], np.ndarray]
+#: A state: the agent's cell and heading (the last move's action; None when the env does not observe it).
+State = tuple[Cell, int | None]
 
 
 @dataclass(frozen=True)
@@ -43,39 +46,47 @@ class GreedyPath:
 class GreedyEvaluator:
     """Rolls out the greedy policy of a Q-function on one environment's map.
 
-    The rollout stops at the goal, at a collision (a move into an obstacle or off the grid) or when a cell
+    States are every free cell (times the 5 headings None, up, down, left, right when the env observes its
+    heading), in `states` order; `observations` holds their observations, `blocked` their moves into obstacles.
+    The rollout stops at the goal, at a collision (a move into an obstacle or off the grid) or when a state
     repeats (a loop: a deterministic policy on a static map never leaves it).
     """
 
     def __init__(self, env: GridNavEnv) -> None:
         self.grid = env.grid
         self.cells: list[Cell] = self.grid.free_cells()
-        self.index = {cell: i for i, cell in enumerate(self.cells)}
-        self.observations = np.stack([env.observation_at(cell) for cell in self.cells])
-        self._next = np.full((len(self.cells), 4), -1, dtype=np.int64)  # -1: collision
-        for i, (row, col) in enumerate(self.cells):
+        self.with_heading = bool(env.observe_heading)
+        headings: tuple[int | None, ...] = (None, 0, 1, 2, 3) if self.with_heading else (None,)
+        self.states: list[State] = [(cell, h) for cell in self.cells for h in headings]
+        self.index = {state: i for i, state in enumerate(self.states)}
+        self.observations = np.stack([env.observation_at(cell, h) for cell, h in self.states])
+        self._next = np.full((len(self.states), 4), -1, dtype=np.int64)  # -1: collision
+        for i, ((row, col), _) in enumerate(self.states):
             for action, (d_row, d_col) in enumerate(MOVES):
-                self._next[i, action] = self.index.get((row + d_row, col + d_col), -1)
+                state = ((row + d_row, col + d_col), action if self.with_heading else None)
+                self._next[i, action] = self.index.get(state, -1)
         self.blocked = self._next < 0
 
+    def state_of(self, cell: Cell, heading: int | None = None) -> int:
+        """Index of the state of an agent at ``cell`` whose last move was ``heading``."""
+        return self.index[(cell, heading if self.with_heading else None)]
+
     def q_values(self, q_function: QFunction) -> np.ndarray:
-        """Q-values of every free cell, shape (cells, 4), in `cells` order."""
+        """Q-values of every state, shape (states, 4), in `states` order."""
         return np.asarray(q_function(self.observations), dtype=np.float64)
 
     def rollout(self, actions: np.ndarray) -> GreedyPath:
-        """Follow ``actions`` (one per free cell, in `cells` order) from the start."""
-        i = self.index[self.grid.start]
-        goal = self.index[self.grid.goal]
+        """Follow ``actions`` (one per state, in `states` order) from the start."""
+        i = self.state_of(self.grid.start)
         visited = {i}
-        path = [self.cells[i]]
-        while i != goal:
+        path = [self.grid.start]
+        while path[-1] != self.grid.goal:
             j = int(self._next[i, actions[i]])
             if j < 0:
                 return GreedyPath(path, "collision")
+            path.append(self.states[j][0])
             if j in visited:
-                path.append(self.cells[j])
                 return GreedyPath(path, "loop")
             visited.add(j)
-            path.append(self.cells[j])
             i = j
         return GreedyPath(path, "goal")

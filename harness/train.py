@@ -15,7 +15,7 @@ import torch
 
 from envs.planning import optimum
 from harness.algos import RUNNERS
-from harness.config import ExperimentConfig, load_config
+from harness.config import ExperimentConfig, apply_overrides, load_config, validate
 from harness.environment import check_env_config, make_env
 from harness.greedy import GreedyEvaluator
 from harness.recorder import EpisodeRecorder
@@ -52,14 +52,13 @@ def resolve(config: ExperimentConfig | str | Path, seed: int | None = None,
         source = "config"
         data = config.model_dump()
         if overrides:
-            from harness.config import apply_overrides, validate
-
             config = validate(apply_overrides(data, overrides), source)
     else:
         source = str(config)
         config = load_config(config, overrides)
     if seed is not None:
-        config = config.model_copy(update={"seed": seed})
+        # model_copy(update=...) would skip validation, letting a negative --seed reach the seeding calls.
+        config = validate({**config.model_dump(), "seed": seed}, "--seed")
     check_env_config(config, source)
     return config, source
 
@@ -111,7 +110,8 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
 
     writer = SummaryWriter(log_dir=str(run_dir / "tb"))
     bar = _progress_bar(config, progress)
-    recorder = EpisodeRecorder(config, GreedyEvaluator(env.unwrapped), writer=writer, progress=bar)
+    recorder = EpisodeRecorder(config, GreedyEvaluator(env.unwrapped), writer=writer, progress=bar,
+                               mask_blocked=config.aids.action_masking)
     try:
         params = RUNNERS[config.algo](config, env, recorder, run_dir)
     finally:

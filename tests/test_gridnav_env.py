@@ -308,7 +308,8 @@ def test_time_limit_truncates_an_ordinary_walk():
 def test_reset_info_holds_position_steps_and_turns():
     env = GridNavEnv(map="m2")
     _, info = env.reset(seed=0)
-    assert info == {"position": (0, 0), "steps": 0, "turns": 0, "is_success": False, "collision": False}
+    assert info == {"position": (0, 0), "heading": None, "steps": 0, "turns": 0, "is_success": False,
+                    "collision": False}
 
 
 def test_reset_clears_steps_turns_and_position():

@@ -3,34 +3,86 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.dqn.policies import DQNPolicy
 
+from harness.algos.masking import action_masks
 from harness.config import ExperimentConfig
 from harness.recorder import EpisodeRecorder
 from harness.registry import ACTIVATIONS, LOSSES
 from harness.schedules import EpisodeSchedule
 
 
+class PaperPolicy(DQNPolicy):
+    """SB3's DQN policy, which only switches train/eval mode when the mode changes.
+
+    SB3 sets the mode on every ``predict`` and every ``train`` call, walking all modules each time: a tenth of a
+    training step for this small network, and a no-op for it (no dropout, no batch norm).
+    """
+
+    def set_training_mode(self, mode: bool) -> None:
+        if mode != self.training:
+            super().set_training_mode(mode)
+
+
 class PaperDQN(DQN):
-    """SB3's `DQN` with a configurable TD loss.
+    """SB3's `DQN` with a configurable TD loss and optional action masking.
 
     SB3 hard-codes the Huber loss in ``train``; the paper (section 3.7) uses mean-squared error. ``train`` below
-    is SB3 2.9's, with the one loss line replaced by ``LOSSES[loss]``.
+    is SB3 2.9's, with the loss line replaced by ``LOSSES[loss]`` and, with ``mask_target``, the target's max
+    taken over the moves into free cells only.
 
     Args:
         loss: ``"mse"`` (the paper's) or ``"huber"`` (SB3's); see `harness.registry.LOSSES`.
+        action_masking: exploration and the greedy choice take only moves into free cells
+            (`harness.algos.masking`).
+        mask_target: the TD target's max ignores blocked moves.
         **kwargs: every `stable_baselines3.DQN` argument.
     """
 
-    def __init__(self, *args: Any, loss: str = "mse", **kwargs: Any) -> None:
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": PaperPolicy}
+
+    def __init__(self, *args: Any, loss: str = "mse", action_masking: bool = False, mask_target: bool = False,
+                 **kwargs: Any) -> None:
         self.loss = loss
+        self.action_masking = action_masking
+        self.mask_target = mask_target
         super().__init__(*args, **kwargs)
+
+    def masked_action(self, observations: np.ndarray, explore: bool) -> np.ndarray:
+        """A random free move per observation when ``explore``, else the greedy move among the free ones."""
+        obs = torch.as_tensor(observations)
+        masks = action_masks(obs)
+        if explore:
+            return np.array([np.random.choice(np.flatnonzero(m)) for m in masks.numpy()])
+        with torch.no_grad():
+            q = self.q_net(obs)
+        return q.masked_fill(~masks, -torch.inf).argmax(dim=1).numpy()
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None,
+                       n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        if not self.action_masking:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        explore = self.num_timesteps < learning_starts or np.random.rand() < self.exploration_rate
+        action = self.masked_action(self._last_obs, explore)
+        return action, action
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
+                deterministic: bool = False) -> tuple[np.ndarray, Any]:
+        if not self.action_masking:
+            return super().predict(observation, state, episode_start, deterministic)
+        batched = observation.ndim == len(self.observation_space.shape) + 1
+        explore = not deterministic and np.random.rand() < self.exploration_rate
+        action = self.masked_action(observation if batched else observation[None], explore)
+        return (action if batched else action[0]), state
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
@@ -41,7 +93,10 @@ class PaperDQN(DQN):
             replay = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             discounts = replay.discounts if replay.discounts is not None else self.gamma
             with torch.no_grad():
-                next_q, _ = self.q_net_target(replay.next_observations).max(dim=1)
+                next_q = self.q_net_target(replay.next_observations)
+                if self.mask_target:  # no state is boxed in on all four sides, so a finite max remains
+                    next_q = next_q.masked_fill(~action_masks(replay.next_observations), -torch.inf)
+                next_q, _ = next_q.max(dim=1)
                 target_q = replay.rewards + (1 - replay.dones) * discounts * next_q.reshape(-1, 1)
             current_q = torch.gather(self.q_net(replay.observations), dim=1, index=replay.actions.long())
             loss = loss_fn(current_q, target_q)
@@ -83,13 +138,16 @@ def build_model(config: ExperimentConfig, env: gym.Env, schedule: EpisodeSchedul
     """The Q-network of paper Fig. 3 / Table 1 (Flatten -> 128 ReLU -> 128 ReLU -> 4) inside `PaperDQN`."""
     dqn = config.dqn
     model = PaperDQN(
-        "MlpPolicy", env, loss=dqn.loss, learning_rate=dqn.learning_rate, gamma=dqn.gamma,
+        "MlpPolicy", env, loss=dqn.loss, action_masking=config.aids.action_masking,
+        mask_target=config.aids.mask_target, learning_rate=dqn.learning_rate, gamma=dqn.gamma,
         buffer_size=dqn.buffer_size, batch_size=dqn.batch_size, train_freq=dqn.train_freq,
         gradient_steps=dqn.gradient_steps, learning_starts=dqn.learning_starts,
         target_update_interval=dqn.target_update_interval, tau=dqn.tau, max_grad_norm=dqn.max_grad_norm,
         n_steps=dqn.n_steps,
         policy_kwargs={"net_arch": list(config.policy.net_arch),
-                       "activation_fn": ACTIVATIONS[config.policy.activation]},
+                       "activation_fn": ACTIVATIONS[config.policy.activation],
+                       # one fused kernel instead of ~6 per parameter tensor: 15% of a step for this network
+                       "optimizer_kwargs": {"fused": True}},
         seed=config.seed, device="cpu", verbose=0,
     )
     model.exploration_schedule = schedule
@@ -114,7 +172,10 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
 
     recorder.q_table = q_table
     recorder.epsilon = lambda: schedule.value
-    total = config.budget.timesteps or 10**12
-    model.learn(total_timesteps=total, callback=RecorderCallback(recorder, schedule))
+    # SB3's default logger makes an empty /tmp/SB3-<time> folder per run; the recorder does the logging.
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    # The recorder stops training at the end of an episode, as for Q-learning; SB3's own total_timesteps cap
+    # would cut the last episode short and leave its steps out of episodes.csv and summary.json.
+    model.learn(total_timesteps=10**12, callback=RecorderCallback(recorder, schedule))
     model.save(run_dir / "model.zip")
     return param_count(model)

@@ -1,7 +1,8 @@
 """Tabular Q-learning by the paper's Eq. 1, the paper's "existing method" comparator.
 
 Q_new(s, a) = (1 - alpha) Q_old(s, a) + alpha (r + gamma max_a' Q(s', a')), with no bootstrap from a terminal
-state. The state is the robot's cell, which on a static map is all the observation holds.
+state. The state is the robot's cell (and heading, when the env observes it), which on a static map is all the
+observation holds. With action masking, exploration and the greedy choice only take moves into free cells.
 """
 
 from __future__ import annotations
@@ -19,8 +20,10 @@ from harness.schedules import EpisodeSchedule
 def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_dir: Path) -> int:
     """Train a Q-table until the recorder stops it; save ``qtable.npy``; return the table's size."""
     params = config.qlearning
-    index = recorder.evaluator.index
-    table = np.full((len(index), 4), params.initial_q, dtype=np.float64)
+    evaluator = recorder.evaluator
+    table = np.full((len(evaluator.states), 4), params.initial_q, dtype=np.float64)
+    masked = config.aids.action_masking
+    allowed = ~evaluator.blocked if masked else np.ones_like(evaluator.blocked)
     schedule = EpisodeSchedule(config.exploration)
     rng = np.random.default_rng(config.seed)
     env.action_space.seed(config.seed)
@@ -29,13 +32,18 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
     timesteps, first = 0, True
     while True:
         _, info = env.reset(seed=config.seed if first else None)
-        first, state, reward_sum, done = False, index[info["position"]], 0.0, False
+        first, state, reward_sum, done = False, evaluator.state_of(info["position"]), 0.0, False
         while not done:
-            action = int(rng.integers(4)) if rng.random() < schedule.value else int(table[state].argmax())
+            moves = np.flatnonzero(allowed[state])
+            if rng.random() < schedule.value:
+                action = int(rng.choice(moves))
+            else:
+                action = int(moves[table[state, moves].argmax()])
             _, reward, terminated, truncated, info = env.step(action)
             timesteps += 1
-            nxt = index[info["position"]]
-            target = reward if terminated else reward + params.gamma * table[nxt].max()
+            nxt = evaluator.state_of(info["position"], info["heading"])
+            best = table[nxt, allowed[nxt]].max() if config.aids.mask_target else table[nxt].max()
+            target = reward if terminated else reward + params.gamma * best
             table[state, action] = (1 - params.alpha) * table[state, action] + params.alpha * target
             reward_sum += float(info.get("paper_reward", reward))
             state, done = nxt, terminated or truncated

@@ -45,9 +45,16 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
     """Run (or resume, or join) a sweep and write its trend table; return where it is and how it ended."""
     if workers < 1:
         raise ConfigError("--workers", str(workers), "must be at least 1.")
+    if seeds is not None and seeds < 1:
+        raise ConfigError("--seeds", str(seeds), "must be at least 1.")
     sweep = load_sweep(spec_path, overrides)
+    ranges = [key for key, value in sweep.spec.params.items() if not isinstance(value, list)]
+    if ranges:
+        raise ConfigError(str(spec_path), f"params.{ranges[0]}", "is a range {low, high}, which only a tuning "
+                          "search takes; a sweep needs a list of values.")
     sweep_dir = Path(out) if out is not None else Path("runs") / sweep.spec.name
-    run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage, seeds or sweep.spec.seeds)
+    run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage,
+                   seeds if seeds is not None else sweep.spec.seeds)
     final = execute(run, workers, progress)
     write_tables(run, sweep)
     return run, final

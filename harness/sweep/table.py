@@ -93,8 +93,9 @@ def verdict(row: pd.Series) -> str:
         return "differs: we converge, the paper does not"
     if not ours_converged:
         return f"differs: the paper converges at {_fmt(paper)}, we do not"
-    interval = bootstrap_interval(row["_conv_values"])
-    if interval and interval[0] <= paper <= interval[1]:
+    # One converged seed has no bootstrap interval; its episode alone is the interval then.
+    interval = bootstrap_interval(row["_conv_values"]) or (row["convergence_episode"],) * 2
+    if interval[0] <= paper <= interval[1]:
         return "consistent: the paper's episode lies in our interval"
     faster = "earlier" if row["convergence_episode"] < paper else "later"
     return f"differs: we converge {faster} ({_fmt(row['convergence_episode'])} vs {_fmt(paper)})"
