@@ -13,6 +13,7 @@ sweep is started again (resume).
 from __future__ import annotations
 
 import contextlib
+import datetime
 import os
 import socket
 import threading
@@ -93,18 +94,27 @@ class Progress:
         return self.pending == 0 and self.missing == 0
 
 
-def _is_stale_here(trial: FrozenTrial) -> bool:
-    """A RUNNING trial claimed on this host by a process that no longer exists."""
-    attrs = trial.user_attrs
-    if attrs.get("host") != socket.gethostname() or "pid" not in attrs:
-        return False
+def _process_start(pid: int) -> str | None:
+    """The kernel's start time of process ``pid`` (Linux ``/proc``), which tells a reused pid apart; None if
+    there is no such process or no ``/proc``."""
     try:
-        os.kill(int(attrs["pid"]), 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat.rsplit(")", 1)[1].split()[19]
+
+
+def _is_stale_here(trial: FrozenTrial) -> bool:
+    """A RUNNING trial whose worker is known dead: claimed on this host by a process that no longer exists (or
+    whose pid now belongs to another process), or claimed so long ago without recording its worker that the
+    claimer must have died between the two writes."""
+    attrs = trial.user_attrs
+    if "pid" not in attrs:
+        started = trial.datetime_start
+        return started is not None and (datetime.datetime.now() - started).total_seconds() > GRACE_SECONDS
+    if attrs.get("host") != socket.gethostname():
         return False
-    return False
+    return _process_start(int(attrs["pid"])) != attrs.get("pid_start")
 
 
 def statuses(trials: list[FrozenTrial], targets: list[Pair]) -> dict[Pair, str]:
@@ -175,6 +185,7 @@ def claim(study: optuna.Study) -> FrozenTrial | None:
         except optuna.exceptions.UpdateFinishedTrialError:
             continue
         storage.set_trial_user_attr(trial._trial_id, "host", socket.gethostname())
+        storage.set_trial_user_attr(trial._trial_id, "pid_start", _process_start(os.getpid()))
         storage.set_trial_user_attr(trial._trial_id, "pid", os.getpid())
         duplicate = _duplicate_of(study, trial)
         if duplicate is not None:

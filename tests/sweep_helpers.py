@@ -1,0 +1,56 @@
+"""Helpers for the tests that run real sweeps: a tiny two-cell spec, the CLI as a subprocess, the study's trials."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import optuna
+from optuna.trial import FrozenTrial, TrialState
+
+from harness.sweep.study import open_storage, pair_of
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def write_spec(folder: Path, name: str) -> Path:
+    """A two-cell zip sweep over M1's learning rate; its base is the repository's ``experiments/m1.yaml``."""
+    spec = folder / f"{name}.yaml"
+    spec.write_text(f"""\
+name: {name}
+base: {REPO / 'experiments' / 'm1.yaml'}
+mode: zip
+params:
+  dqn.learning_rate: [0.01, 0.001]
+seeds: 2
+paper:
+  - {{convergence_episode: 640, max_steps: 108, min_steps: 18}}
+  - {{convergence_episode: null, max_steps: 315, min_steps: 16}}
+""", encoding="utf-8")
+    return spec
+
+
+def sweep_command(spec: Path, out: Path, *args: str) -> list[str]:
+    return [sys.executable, "-m", "harness", "sweep", str(spec), "--out", str(out), *args]
+
+
+def run_sweep_cli(spec: Path, out: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(sweep_command(spec, out, *args), cwd=out.parent, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def journal_trials(sweep_dir: Path, name: str) -> list[FrozenTrial]:
+    """Every trial of the sweep's study, read from the journal file in its folder."""
+    study = optuna.load_study(study_name=name, storage=open_storage(None, sweep_dir))
+    return study.get_trials(deepcopy=False)
+
+
+def complete_pairs(trials: list[FrozenTrial]) -> Counter[tuple[int, int]]:
+    """How many COMPLETE trials each (cell, seed) has."""
+    return Counter(pair_of(t) for t in trials if t.state == TrialState.COMPLETE)
+
+
+def all_pairs(cells: int, seeds: int) -> Counter[tuple[int, int]]:
+    return Counter((cell, seed) for cell in range(cells) for seed in range(seeds))

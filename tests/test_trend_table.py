@@ -1,0 +1,203 @@
+"""The trend table on hand-made run summaries: medians, convergence counts, the paper's columns, verdicts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+
+from harness.sweep import load_sweep
+from harness.sweep.table import (
+    NO_CONVERGENCE,
+    TABLE_COLUMNS,
+    bootstrap_interval,
+    comparison_markdown,
+    comparison_table,
+    convergence_text,
+    to_csv_frame,
+    to_markdown,
+    trend_table,
+    verdict,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run(convergence: int | None, max_steps: int | None, min_steps: int | None) -> dict[str, Any]:
+    return {"convergence_episode": convergence, "max_steps": max_steps, "min_steps": min_steps}
+
+
+def summaries_of(cells: list[list[dict[str, Any]]]) -> dict[tuple[int, int], dict[str, Any]]:
+    return {(cell, seed): s for cell, runs in enumerate(cells) for seed, s in enumerate(runs)}
+
+
+@pytest.fixture
+def sweep(tmp_path: Path):
+    """Three zip cells; the paper converges in the first row only (like Table 3's rows 1 and 3)."""
+    spec = tmp_path / "table.yaml"
+    spec.write_text(f"""\
+name: table
+base: {REPO / 'experiments' / 'm1.yaml'}
+params:
+  dqn.learning_rate: [0.4, 0.2, 0.1]
+  dqn.gamma: [0.4, 0.6, 0.7]
+seeds: 5
+paper:
+  - {{convergence_episode: 640, max_steps: 108, min_steps: 18}}
+  - {{convergence_episode: null, max_steps: 315, min_steps: 16}}
+  - null
+""", encoding="utf-8")
+    return load_sweep(spec)
+
+
+# Cell 0: 4 of 5 seeds converge (median of 100, 200, 300, 400 is 250); cell 1: 2 of 5 converge; cell 2: 2 of 4.
+CELL_RUNS = [
+    [run(100, 50, 16), run(200, 60, 18), run(None, 70, None), run(300, 80, 22), run(400, 90, 24)],
+    [run(500, 300, 20), run(None, 310, None), run(None, 320, None), run(None, 330, None), run(700, 340, 30)],
+    [run(None, 11, None), run(610, 13, 17), run(None, 15, None), run(650, 17, 19)],
+]
+
+
+@pytest.fixture
+def table(sweep) -> pd.DataFrame:
+    return trend_table(sweep, summaries_of(CELL_RUNS))
+
+
+def test_medians_and_converged_seeds(table: pd.DataFrame) -> None:
+    assert table["seeds"].tolist() == [5, 5, 4]
+    assert table["converged_seeds"].tolist() == [4, 2, 2]
+    assert table["convergence_episode"].tolist() == [250.0, 600.0, 630.0]
+    assert table["max_steps"].tolist() == [70.0, 320.0, 14.0]
+    # min_steps is the median over the seeds that have one (a run that never reached the goal has none).
+    assert table["min_steps"].tolist() == [20.0, 25.0, 18.0]
+
+
+def test_paper_columns_hold_each_rows_paper_numbers(table: pd.DataFrame) -> None:
+    assert table["paper_convergence_episode"].tolist()[0] == 640
+    assert pd.isna(table["paper_convergence_episode"].tolist()[1])
+    assert table["paper_max_steps"].tolist()[:2] == [108, 315]
+    assert table["paper_min_steps"].tolist()[:2] == [18, 16]
+    assert table.loc[2, ["paper_convergence_episode", "paper_max_steps", "paper_min_steps"]].isna().all()
+
+
+def test_csv_columns_are_the_swept_keys_then_the_table_columns(table: pd.DataFrame) -> None:
+    frame = to_csv_frame(table)
+    assert list(frame.columns) == ["dqn.learning_rate", "dqn.gamma", "seeds", "converged_seeds",
+                                   "convergence_episode", "max_steps", "min_steps", "paper_convergence_episode",
+                                   "paper_max_steps", "paper_min_steps"]
+    assert list(frame.columns)[2:] == list(TABLE_COLUMNS)
+    assert frame["dqn.learning_rate"].tolist() == [0.4, 0.2, 0.1]
+    assert frame["dqn.gamma"].tolist() == [0.4, 0.6, 0.7]
+
+
+def test_a_cell_without_runs_has_zero_seeds(sweep) -> None:
+    table = trend_table(sweep, summaries_of(CELL_RUNS[:1]))
+    assert table["seeds"].tolist() == [5, 0, 0]
+    assert table["converged_seeds"].tolist() == [4, 0, 0]
+    assert table["convergence_episode"].isna().tolist() == [False, True, True]
+    assert convergence_text(table.iloc[1]) == NO_CONVERGENCE
+
+
+def test_bootstrap_interval_contains_the_median_and_is_deterministic() -> None:
+    values = [100.0, 200.0, 300.0, 400.0, 520.0, 610.0]
+    low, high = bootstrap_interval(values)
+    assert 100.0 <= low <= 350.0 <= high <= 610.0
+    assert low < high
+    assert bootstrap_interval(values) == (low, high)
+    other_low, other_high = bootstrap_interval(values, seed=1)
+    assert other_low <= 350.0 <= other_high
+
+
+def test_bootstrap_interval_of_identical_values_is_that_value() -> None:
+    assert bootstrap_interval([640.0, 640.0, 640.0]) == (640.0, 640.0)
+
+
+def test_bootstrap_interval_needs_two_values() -> None:
+    assert bootstrap_interval([640.0]) is None
+    assert bootstrap_interval([]) is None
+
+
+def test_convergence_text_is_no_convergence_when_fewer_than_half_converge(table: pd.DataFrame) -> None:
+    low, high = bootstrap_interval([100, 200, 300, 400])
+    assert convergence_text(table.iloc[0]) == f"250 [{round(low, 1):g}, {round(high, 1):g}]"
+    assert convergence_text(table.iloc[1]) == NO_CONVERGENCE  # 2 of 5
+    assert convergence_text(table.iloc[2]).startswith("630 [")  # 2 of 4 is half: not fewer
+
+
+def test_markdown_rows_give_ours_beside_the_paper(table: pd.DataFrame) -> None:
+    lines = to_markdown(table, ["dqn.learning_rate", "dqn.gamma"]).splitlines()
+    assert lines[0] == ("| dqn.learning_rate | dqn.gamma | seeds | converged | convergence episode (95% CI) | "
+                        "paper | max steps | paper | min steps | paper | verdict |")
+    assert len(lines) == 2 + 3
+    row0, row1, row2 = ([c.strip() for c in line.strip("|").split("|")] for line in lines[2:])
+    assert row0[:4] == ["0.4", "0.4", "5", "4/5"]
+    assert row0[4] == convergence_text(table.iloc[0])
+    assert row0[5:10] == ["640", "70", "108", "20", "18"]
+    assert row0[10] == "differs: we converge earlier (250 vs 640)"
+    assert row1[:10] == ["0.2", "0.6", "5", "2/5", "No convergence", "No convergence", "320", "315", "25", "16"]
+    assert row1[10] == "agrees: neither converges"
+    assert row2[3] == "2/4"
+    assert row2[5:] == ["-", "14", "-", "18", "-", "-"]
+
+
+def verdict_of(sweep, runs: list[dict[str, Any]], paper_episode: int | None) -> str:
+    """The verdict of cell 0 when its runs are ``runs`` and the paper reports ``paper_episode`` for it."""
+    sweep.cells[0] = type(sweep.cells[0])(0, sweep.cells[0].values, sweep.cells[0].config,
+                                          {"convergence_episode": paper_episode, "max_steps": 1, "min_steps": 1})
+    return verdict(trend_table(sweep, summaries_of([runs])).iloc[0])
+
+
+def test_verdict_words(sweep) -> None:
+    converging = [run(600, 9, 9), run(640, 9, 9), run(660, 9, 9), run(700, 9, 9)]
+    failing = [run(None, 9, None), run(None, 9, None), run(500, 9, 9)]
+    assert verdict_of(sweep, converging, 650) == "consistent: the paper's episode lies in our interval"
+    assert verdict_of(sweep, converging, 900) == "differs: we converge earlier (650 vs 900)"
+    assert verdict_of(sweep, converging, 300) == "differs: we converge later (650 vs 300)"
+    assert verdict_of(sweep, converging, None) == "differs: we converge, the paper does not"
+    assert verdict_of(sweep, failing, 640) == "differs: the paper converges at 640, we do not"
+    assert verdict_of(sweep, failing, None) == "agrees: neither converges"
+
+
+def test_verdict_with_one_seed_equal_to_the_paper_is_consistent(sweep) -> None:
+    assert verdict_of(sweep, [run(640, 9, 9)], 640) == "consistent: the paper's episode lies in our interval"
+    assert verdict_of(sweep, [run(500, 9, 9)], 640) == "differs: we converge earlier (500 vs 640)"
+
+
+def test_verdict_without_a_paper_row_is_a_dash(table: pd.DataFrame) -> None:
+    assert verdict(table.iloc[2]) == "-"
+
+
+def compare_run(convergence: int | None, success: bool, path_length: int, turns: int,
+                wall: float) -> dict[str, Any]:
+    return {"convergence_episode": convergence, "wall_seconds": wall, "optimal": {"path_length": 16, "turns": 2},
+            "final_greedy": {"success": success, "path_length": path_length, "turns": turns}}
+
+
+def test_comparison_table_of_the_section_4_4_configs() -> None:
+    sweep = load_sweep(REPO / "sweeps" / "compare-m1.yaml")
+    summaries = summaries_of([
+        [compare_run(640, True, 16, 2, 10), compare_run(700, True, 18, 4, 12), compare_run(None, False, 3, 0, 11)],
+        [compare_run(300, True, 20, 7, 5), compare_run(None, False, 4, 1, 6), compare_run(None, False, 5, 1, 7)],
+        [compare_run(None, False, 2, 0, 1), compare_run(None, False, 2, 0, 1), compare_run(None, False, 2, 0, 2)],
+    ])
+    table = comparison_table(sweep, summaries)
+    assert table["config"].tolist() == ["m1-paper", "m1-dqn-classic", "m1-qlearning", "planner optimum (BFS)"]
+    assert table["algo"].tolist() == ["dqn", "dqn", "qlearning", "planner"]
+    assert table["converged_seeds"].tolist()[:3] == [2, 1, 0]
+    assert table["convergence_episode"].tolist()[:2] == [670.0, 300.0]
+    assert table["success_rate"].tolist()[:3] == pytest.approx([2 / 3, 1 / 3, 0.0])
+    assert table["path_length"].tolist()[:2] == [17.0, 20.0]  # medians over the seeds whose greedy path succeeds
+    assert table["turns"].tolist()[:2] == [3.0, 7.0]
+    assert table["wall_seconds"].tolist()[:3] == [11.0, 6.0, 1.0]
+    assert table.loc[3, ["path_length", "turns"]].tolist() == [16, 2]
+    assert table["paper_convergence_episode"].tolist()[:2] == [640, 300]
+    assert table["paper_turns"].tolist()[:2] == [2, 7]
+
+    lines = comparison_markdown(table).splitlines()
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert rows[0] == ["m1-paper", "dqn", "2/3", "670", "640", "67%", "17", "3", "2", "11"]
+    assert rows[1][:5] == ["m1-dqn-classic", "dqn", "1/3", NO_CONVERGENCE, "300"]
+    assert rows[2][:6] == ["m1-qlearning", "qlearning", "0/3", NO_CONVERGENCE, "-", "0%"]
+    assert rows[3] == ["planner optimum (BFS)", "planner", "-", "-", "-", "-", "16", "2", "-", "-"]
