@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import datetime
+import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +58,13 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
     sweep_dir = Path(out) if out is not None else Path("runs") / sweep.spec.name
     run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage,
                    seeds if seeds is not None else sweep.spec.seeds)
+    started = datetime.datetime.now(datetime.UTC)
+    clock = time.perf_counter()
     final = execute(run, workers, progress)
     write_tables(run, sweep)
+    timing = {"started": started.isoformat(timespec="seconds"),
+              "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+              "wall_seconds": round(time.perf_counter() - clock, 1), "workers": workers,
+              "runs": len(run.targets(sweep)), "complete": final.complete, "failed": final.failed}
+    (sweep_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n", encoding="utf-8")
     return run, final
