@@ -12,6 +12,7 @@ dqn:
   gradient_steps: 1
   learning_starts: 32     # train as soon as the memory holds one batch (not stated in the paper)
   target_update_interval: 200  # "every C steps"; C is not stated in the paper
+  max_grad_norm: null     # the paper clips no gradients (SB3 clips at 10 by default)
   loss: mse               # section 3.7: "mean square error"
 policy: {net_arch: [128, 128], activation: relu}   # Fig. 3 / Table 1
 exploration:

@@ -40,7 +40,7 @@ class DQNConfig(_Strict):
     learning_starts: int = Field(32, ge=0)
     target_update_interval: int = Field(200, ge=1)
     tau: float = Field(1.0, gt=0, le=1)
-    max_grad_norm: float = Field(10.0, gt=0)
+    max_grad_norm: float | None = Field(10.0, gt=0)  # None: no gradient clipping
     n_steps: int = Field(1, ge=1)
     loss: str = "mse"
 

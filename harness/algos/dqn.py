@@ -22,15 +22,15 @@ from harness.schedules import EpisodeSchedule
 
 
 class PaperPolicy(DQNPolicy):
-    """SB3's DQN policy, which only switches train/eval mode when the mode changes.
+    """SB3's DQN policy without the train/eval mode switch.
 
-    SB3 sets the mode on every ``predict`` and every ``train`` call, walking all modules each time: a tenth of a
-    training step for this small network, and a no-op for it (no dropout, no batch norm).
+    SB3 switches the mode twice per step (``predict`` and ``train``), walking every module each time: about a
+    tenth of a training step for this network. Its layers (`harness.config.PolicyConfig`: linear layers and an
+    activation, no dropout, no batch norm) compute the same in both modes, so only the flag is kept.
     """
 
     def set_training_mode(self, mode: bool) -> None:
-        if mode != self.training:
-            super().set_training_mode(mode)
+        self.training = mode
 
 
 class PaperDQN(DQN):
@@ -103,7 +103,8 @@ class PaperDQN(DQN):
             losses.append(loss.item())
             self.policy.optimizer.zero_grad()
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            if self.max_grad_norm is not None:
+                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
