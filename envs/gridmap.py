@@ -11,6 +11,7 @@ Coordinates are ``(row, col)`` with ``(0, 0)`` the top-left cell.
 
 from __future__ import annotations
 
+import re
 from collections import deque
 from dataclasses import dataclass
 from importlib import resources
@@ -170,13 +171,20 @@ def builtin_map_path(name: str) -> Path:
     return Path(str(resources.files("envs") / "maps" / f"{name}.txt"))
 
 
+#: ``random:HxW:DENSITY:SEED``, a procedural map by `envs.generate.random_map`, e.g. ``random:21x21:0.25:3``.
+RANDOM_SPEC = re.compile(r"^random:(\d+)x(\d+):([0-9]*\.?[0-9]+):(\d+)$")
+
+
 def load_map(spec: GridMap | str | Path) -> GridMap:
-    """Load a map from a `GridMap`, a built-in name (``m1``/``m2``), a file path, or map text.
+    """Load a map from a `GridMap`, a built-in name (``m1``/``m2``), a `RANDOM_SPEC` string, a file path, or
+    map text.
 
     A string holding a newline, or made only of map characters, is map text; anything else is a path.
     """
     if isinstance(spec, GridMap):
         return spec
+    if isinstance(spec, str) and spec.startswith("random:"):
+        return _random_from_spec(spec)
     if isinstance(spec, str) and spec in BUILTIN_MAPS:
         spec = builtin_map_path(spec)
     if isinstance(spec, str) and ("\n" in spec or (spec and set(spec) <= _CHARS)):
@@ -189,3 +197,16 @@ def load_map(spec: GridMap | str | Path) -> GridMap:
     except (OSError, UnicodeDecodeError) as exc:
         raise MapError(f"{path}: cannot read the map file ({exc.__class__.__name__}).") from None
     return parse_map(text, str(path))
+
+
+def _random_from_spec(spec: str) -> GridMap:
+    from envs.generate import random_map  # generate builds on this module
+
+    match = RANDOM_SPEC.match(spec)
+    if match is None:
+        raise MapError(f"{spec}: a random map is written random:HEIGHTxWIDTH:DENSITY:SEED, e.g. random:21x21:0.25:3.")
+    height, width, density, seed = int(match[1]), int(match[2]), float(match[3]), int(match[4])
+    try:
+        return random_map(height, width, density, seed)
+    except ValueError as exc:
+        raise MapError(f"{spec}: {exc}.") from None

@@ -248,7 +248,7 @@ def _resolve_map_path(data: dict[str, Any], base_dir: Path) -> None:
     if not isinstance(kwargs, dict) or not isinstance(kwargs.get("map"), str):
         return
     spec = kwargs["map"]
-    if "\n" in spec or spec in ("m1", "m2") or Path(spec).is_absolute():
+    if "\n" in spec or spec in ("m1", "m2") or spec.startswith("random:") or Path(spec).is_absolute():
         return
     candidate = base_dir / spec
     if candidate.exists():

@@ -25,8 +25,12 @@ from harness.sweep.table import (
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run(convergence: int | None, max_steps: int | None, min_steps: int | None) -> dict[str, Any]:
-    return {"convergence_episode": convergence, "max_steps": max_steps, "min_steps": min_steps}
+def run(convergence: int | None, max_steps: int | None, min_steps: int | None, path_length: int = 16,
+        turns: int = 2, wall: float | None = None) -> dict[str, Any]:
+    """A summary as `harness train` writes it; the final greedy path reaches G exactly when the run converged."""
+    return {"convergence_episode": convergence, "max_steps": max_steps, "min_steps": min_steps,
+            "convergence_wall_seconds": wall,
+            "final_greedy": {"success": convergence is not None, "path_length": path_length, "turns": turns}}
 
 
 def summaries_of(cells: list[list[dict[str, Any]]]) -> dict[tuple[int, int], dict[str, Any]]:
@@ -86,7 +90,8 @@ def test_csv_columns_are_the_swept_keys_then_the_table_columns(table: pd.DataFra
     frame = to_csv_frame(table)
     assert list(frame.columns) == ["dqn.learning_rate", "dqn.gamma", "seeds", "converged_seeds",
                                    "convergence_episode", "max_steps", "min_steps", "paper_convergence_episode",
-                                   "paper_max_steps", "paper_min_steps"]
+                                   "paper_max_steps", "paper_min_steps", "greedy_success_rate", "path_length",
+                                   "turns", "convergence_wall_seconds"]
     assert list(frame.columns)[2:] == list(TABLE_COLUMNS)
     assert frame["dqn.learning_rate"].tolist() == [0.4, 0.2, 0.1]
     assert frame["dqn.gamma"].tolist() == [0.4, 0.6, 0.7]
@@ -129,7 +134,8 @@ def test_convergence_text_is_no_convergence_when_fewer_than_half_converge(table:
 def test_markdown_rows_give_ours_beside_the_paper(table: pd.DataFrame) -> None:
     lines = to_markdown(table, ["dqn.learning_rate", "dqn.gamma"]).splitlines()
     assert lines[0] == ("| dqn.learning_rate | dqn.gamma | seeds | converged | convergence episode (95% CI) | "
-                        "paper | max steps | paper | min steps | paper | verdict |")
+                        "paper | max steps | paper | min steps | paper | verdict | final greedy reaches G | "
+                        "path / turns | s to converge |")
     assert len(lines) == 2 + 3
     row0, row1, row2 = ([c.strip() for c in line.strip("|").split("|")] for line in lines[2:])
     assert row0[:4] == ["0.4", "0.4", "5", "4/5"]
@@ -139,7 +145,8 @@ def test_markdown_rows_give_ours_beside_the_paper(table: pd.DataFrame) -> None:
     assert row1[:10] == ["0.2", "0.6", "5", "2/5", "No convergence", "No convergence", "320", "315", "25", "16"]
     assert row1[10] == "agrees: neither converges"
     assert row2[3] == "2/4"
-    assert row2[5:] == ["-", "14", "-", "18", "-", "-"]
+    assert row2[5:11] == ["-", "14", "-", "18", "-", "-"]
+    assert row2[11:] == ["50%", "16 / 2", "-"]
 
 
 def verdict_of(sweep, runs: list[dict[str, Any]], paper_episode: int | None) -> str:
@@ -201,3 +208,15 @@ def test_comparison_table_of_the_section_4_4_configs() -> None:
     assert rows[1][:5] == ["m1-dqn-classic", "dqn", "1/3", NO_CONVERGENCE, "300"]
     assert rows[2][:6] == ["m1-qlearning", "qlearning", "0/3", NO_CONVERGENCE, "-", "0%"]
     assert rows[3] == ["planner optimum (BFS)", "planner", "-", "-", "-", "-", "16", "2", "-", "-"]
+
+
+def test_final_greedy_columns_are_medians_over_the_seeds_that_reach_the_goal() -> None:
+    sweep = load_sweep(REPO / "sweeps" / "m1.yaml")
+    runs = [run(30, 50, 16, path_length=16, turns=2, wall=4.0), run(50, 60, 16, path_length=18, turns=4, wall=8.0),
+            run(None, 90, None, path_length=3, turns=0)]
+    table = trend_table(sweep, summaries_of([runs]))
+    first = table.iloc[0]
+    assert first["greedy_success_rate"] == 2 / 3
+    assert first["path_length"] == 17.0
+    assert first["turns"] == 3.0
+    assert first["convergence_wall_seconds"] == 6.0

@@ -6,6 +6,7 @@ A spec is YAML data validated like an experiment config. ``mode``:
 - ``grid``: the Cartesian product of the lists;
 - ``configs``: one cell per experiment file in ``configs`` (the paper's section 4.4 comparison).
 
+``set`` holds dotted-key overrides applied to every cell's base config, as ``--set`` does (which wins).
 For ``harness tune``, ``params`` values are ranges ``{low, high, log}`` instead of lists.
 """
 
@@ -51,6 +52,7 @@ class SweepSpec(BaseModel):
     params: dict[str, list[Any] | Range] = Field(default_factory=dict)
     configs: list[str] = Field(default_factory=list)
     seeds: int = Field(5, ge=1)
+    set: dict[str, Any] = Field(default_factory=dict)
     paper: list[dict[str, Any] | None] | None = None
 
     @model_validator(mode="after")
@@ -127,7 +129,7 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     except ValidationError as exc:
         key, message = _first_error(exc)
         raise ConfigError(str(path), key, message) from None
-    overrides = overrides or {}
+    overrides = {**spec.set, **(overrides or {})}  # the command line's --set wins over the spec's set
     cells: list[Cell] = []
     if spec.mode == "configs":
         for i, name in enumerate(spec.configs):

@@ -13,7 +13,8 @@ from harness.sweep.spec import Sweep
 
 #: Columns after the swept keys; the ``paper_*`` columns hold the paper's row (empty where it has none).
 TABLE_COLUMNS = ("seeds", "converged_seeds", "convergence_episode", "max_steps", "min_steps",
-                 "paper_convergence_episode", "paper_max_steps", "paper_min_steps")
+                 "paper_convergence_episode", "paper_max_steps", "paper_min_steps",
+                 "greedy_success_rate", "path_length", "turns", "convergence_wall_seconds")
 
 NO_CONVERGENCE = "No convergence"
 
@@ -35,11 +36,25 @@ def bootstrap_interval(values: Sequence[float], level: float = 0.95, resamples: 
     return float(np.percentile(medians, tail)), float(np.percentile(medians, 100 - tail))
 
 
+def _final_greedy(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians over seeds of the final greedy path (over the seeds where it reaches the goal) and of the wall
+    seconds to convergence (over the seeds that converged)."""
+    ok = [s["final_greedy"] for s in runs if s["final_greedy"]["success"]]
+    return {
+        "greedy_success_rate": len(ok) / len(runs) if runs else None,
+        "path_length": _median([g["path_length"] for g in ok]),
+        "turns": _median([g["turns"] for g in ok]),
+        "convergence_wall_seconds": _median([s.get("convergence_wall_seconds") for s in runs]),
+    }
+
+
 def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
     """One row per cell from the runs' summaries keyed by (cell, seed).
 
     ``convergence_episode`` is the median over the seeds that converged (empty if none did), ``max_steps`` and
     ``min_steps`` the medians over seeds; ``converged_seeds`` counts the seeds with a convergence episode.
+    ``greedy_success_rate``, ``path_length``, ``turns`` and ``convergence_wall_seconds`` describe the final greedy
+    path and the time to converge (see `_final_greedy`).
     """
     rows = []
     for cell in sweep.cells:
@@ -56,6 +71,7 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
             "paper_convergence_episode": paper.get("convergence_episode"),
             "paper_max_steps": paper.get("max_steps"),
             "paper_min_steps": paper.get("min_steps"),
+            **_final_greedy(runs),
             "_conv_values": conv,
             "_has_paper": cell.paper is not None,
         })
@@ -116,13 +132,15 @@ def _paper_convergence_text(row: pd.Series) -> str:
 def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
     """The table as Markdown: ours beside the paper's, with a verdict column."""
     header = [*keys, "seeds", "converged", "convergence episode (95% CI)", "paper", "max steps", "paper",
-              "min steps", "paper", "verdict"]
+              "min steps", "paper", "verdict", "final greedy reaches G", "path / turns", "s to converge"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in table.iterrows():
         paper_text = _paper_convergence_text(row)
         cells = [*(_fmt(row[k]) for k in keys), _fmt(row["seeds"]), f"{row['converged_seeds']}/{row['seeds']}",
                  convergence_text(row), paper_text, _fmt(row["max_steps"]), _fmt(row["paper_max_steps"]),
-                 _fmt(row["min_steps"]), _fmt(row["paper_min_steps"]), verdict(row)]
+                 _fmt(row["min_steps"]), _fmt(row["paper_min_steps"]), verdict(row),
+                 f"{row['greedy_success_rate']:.0%}" if row["seeds"] else "-",
+                 f"{_fmt(row['path_length'])} / {_fmt(row['turns'])}", _fmt(row["convergence_wall_seconds"])]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
