@@ -1,4 +1,4 @@
-"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``report``."""
+"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``report``."""
 
 from __future__ import annotations
 
@@ -57,6 +57,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "in the sweep folder)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of every cell's base config")
     p.add_argument("--out", default=None, help="sweep folder (default runs/<name>/)")
+    p = sub.add_parser("tune", help="Optuna TPE search over a sweep spec's params ranges")
+    p.add_argument("spec", help="sweep spec (YAML) whose params are ranges {low, high, log} or lists")
+    p.add_argument("--trials", type=int, required=True, help="finished trials to reach")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per trial (default: the spec's)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--storage", default=None, help="Optuna storage URL (default: a journal file in the folder)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of the base config")
+    p.add_argument("--out", default=None, help="tuning folder (default runs/<name>-tune/)")
     p = sub.add_parser("report", help="write report.md and figures for a sweep or run folder")
     p.add_argument("dir", help="a sweep folder (runs/<name>/) or a run folder (with summary.json)")
     return parser
@@ -73,6 +81,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0 if final.failed == 0 else 1
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from harness.sweep.tune import describe, tune
+
+    tune_dir, study = tune(args.spec, trials=args.trials, seeds=args.seeds, workers=args.workers,
+                           storage=args.storage, overrides=_overrides(args.set), out=args.out)
+    print(f"{tune_dir}: {describe(study)}")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.report import write_report
 
@@ -81,7 +98,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "report": _cmd_report}
+COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "tune": _cmd_tune,
+            "report": _cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -40,12 +40,15 @@ class EpisodeRecorder:
         q_table: current Q-values of every free cell (set by the algorithm before training).
         epsilon: current exploration rate (set by the algorithm).
         mask_blocked: greedy choice ignores moves into sensed obstacles (action masking).
+        on_episode: called with every ``episodes.csv`` row as it is recorded (``harness tune`` prunes from it;
+            an exception it raises ends the run).
     """
 
     config: ExperimentConfig
     evaluator: GreedyEvaluator
     writer: Any = None
     progress: Any = None
+    on_episode: Callable[[dict[str, Any]], None] | None = None
     q_table: QTable | None = None
     epsilon: Callable[[], float] = lambda: float("nan")
     mask_blocked: bool = False
@@ -90,6 +93,8 @@ class EpisodeRecorder:
         }
         self.rows.append(row)
         self._log(row)
+        if self.on_episode is not None:
+            self.on_episode(row)
         return self.should_stop(timesteps)
 
     def should_stop(self, timesteps: int) -> bool:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 import shutil
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -86,7 +87,8 @@ def _progress_bar(config: ExperimentConfig, enabled: bool | None) -> Any:
 
 
 def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out: str | Path | None = None,
-          overrides: dict[str, Any] | None = None, progress: bool | None = None) -> RunResult:
+          overrides: dict[str, Any] | None = None, progress: bool | None = None,
+          on_episode: Callable[[dict[str, Any]], None] | None = None) -> RunResult:
     """Train one run and write its folder (see the README, "What a run writes").
 
     Args:
@@ -95,6 +97,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
         out: the run folder (default ``runs/<name>/seed-<N>/``).
         overrides: dotted-key overrides, as ``--set`` gives them.
         progress: show a progress bar (default: when stderr is a terminal and ``CI`` is unset).
+        on_episode: called with each ``episodes.csv`` row as training goes (see `EpisodeRecorder`).
 
     Raises:
         ConfigError: for a bad config, before anything is written.
@@ -111,6 +114,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     writer = SummaryWriter(log_dir=str(run_dir / "tb"))
     bar = _progress_bar(config, progress)
     recorder = EpisodeRecorder(config, GreedyEvaluator(env.unwrapped), writer=writer, progress=bar,
+                               on_episode=on_episode,
                                mask_blocked=config.aids.action_masking)
     try:
         params = RUNNERS[config.algo](config, env, recorder, run_dir)

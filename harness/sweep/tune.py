@@ -1,0 +1,154 @@
+"""``harness tune``: an Optuna TPE search over a sweep spec's ``params`` ranges.
+
+Each trial samples one value per key (a float from ``{low, high, log}``, or one of a list's values), trains the
+resulting config on seeds 0 .. seeds-1, and scores it by the median over seeds of `objective_value` (the
+convergence episode, or twice the episode budget for a run that never converged): lower is better. The first
+seed's greedy success curve is reported every `REPORT_EVERY` episodes (as 1 - the success rate of the last
+``convergence.window`` greedy rollouts), so that Optuna's median pruner stops trials that learn worse than the
+median trial so far.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+
+from harness.config import ExperimentConfig, load_config
+from harness.errors import ConfigError
+from harness.sweep import study as st
+from harness.sweep.run import objective_value
+from harness.sweep.spec import Range, Sweep, _cell_config, load_sweep
+
+REPORT_EVERY = 10
+
+
+@dataclass(frozen=True)
+class TuneRun:
+    """What every tuning worker needs to rebuild the search."""
+
+    spec_path: str
+    overrides: dict[str, Any]
+    tune_dir: str
+    storage_url: str | None
+    seeds: int
+    trials: int
+
+
+def _base(sweep: Sweep, overrides: dict[str, Any]) -> dict[str, Any]:
+    if sweep.spec.base is None:
+        raise ConfigError(str(sweep.source), "base", "tuning needs 'base', the experiment config to tune.")
+    return load_config(sweep.source.parent / sweep.spec.base, {**sweep.spec.set, **overrides}).model_dump(mode="json")
+
+
+def _suggest(trial: optuna.Trial, key: str, space: list[Any] | Range) -> Any:
+    if isinstance(space, Range):
+        return trial.suggest_float(key, space.low, space.high, log=space.log)
+    return trial.suggest_categorical(key, space)
+
+
+def pruning_hook(trial: optuna.Trial, window: int) -> Callable[[dict[str, Any]], None]:
+    """Report 1 - (greedy success rate of the last ``window`` episodes) every `REPORT_EVERY` episodes; raise
+    `optuna.TrialPruned` when the pruner says so."""
+    recent: deque[bool] = deque(maxlen=window)
+
+    def hook(row: dict[str, Any]) -> None:
+        recent.append(bool(row["greedy_success"]))
+        if row["episode"] % REPORT_EVERY == 0:
+            trial.report(1.0 - sum(recent) / len(recent), step=row["episode"])
+            if trial.should_prune():
+                raise optuna.TrialPruned()
+
+    return hook
+
+
+def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float]:
+    """The objective of one trial: sample, train every seed, return the median score."""
+    from harness.train import train
+
+    base = _base(sweep, run.overrides)
+
+    def objective(trial: optuna.Trial) -> float:
+        values = {key: _suggest(trial, key, space) for key, space in sweep.spec.params.items()}
+        config: ExperimentConfig = _cell_config(base, values, f"{sweep.spec.name}-trial{trial.number}",
+                                                str(sweep.source))
+        scores = []
+        for seed in range(run.seeds):
+            hook = pruning_hook(trial, config.convergence.window) if seed == 0 else None
+            out = Path(run.tune_dir) / f"trial-{trial.number}" / f"seed-{seed}"
+            result = train(config, seed=seed, out=out, progress=False, on_episode=hook)
+            scores.append(objective_value(result.summary, config.budget.episodes))
+        trial.set_user_attr("scores", scores)
+        return float(np.median(scores))
+
+    return objective
+
+
+def _open(run: TuneRun, sweep: Sweep) -> optuna.Study:
+    storage = st.open_storage(run.storage_url, Path(run.tune_dir))
+    return optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
+                               sampler=optuna.samplers.TPESampler(seed=0),
+                               pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=REPORT_EVERY),
+                               load_if_exists=True)
+
+
+def _work(run: TuneRun) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    sweep = load_sweep(run.spec_path, run.overrides)
+    study = _open(run, sweep)
+    finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
+    study.optimize(make_objective(run, sweep), catch=(Exception,),
+                   callbacks=[optuna.study.MaxTrialsCallback(run.trials, states=finished)])
+
+
+def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, workers: int = 1,
+         storage: str | None = None, overrides: dict[str, Any] | None = None,
+         out: str | Path | None = None) -> tuple[Path, optuna.Study]:
+    """Run (or continue) the search until the study holds ``trials`` finished trials; write ``tune.csv`` (every
+    trial) and ``best.yaml`` (the best trial's config) into the tuning folder."""
+    if trials < 1 or workers < 1:
+        raise ConfigError("--trials" if trials < 1 else "--workers", "", "must be at least 1.")
+    sweep = load_sweep(spec_path, overrides)
+    if not sweep.spec.params:
+        raise ConfigError(str(spec_path), "params", "tuning needs at least one key to search.")
+    tune_dir = Path(out) if out is not None else Path("runs") / f"{sweep.spec.name}-tune"
+    tune_dir.mkdir(parents=True, exist_ok=True)
+    run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, seeds or sweep.spec.seeds, trials)
+    _open(run, sweep)  # create the study once, before the workers race to
+    procs = [multiprocessing.get_context("spawn").Process(target=_work, args=(run,)) for _ in range(workers)]
+    for proc in procs:
+        proc.start()
+    for proc in procs:
+        proc.join()
+    study = _open(run, sweep)
+    study.trials_dataframe().to_csv(tune_dir / "tune.csv", index=False)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if complete:
+        best = study.best_trial
+        config = _cell_config(_base(sweep, run.overrides), best.params, f"{sweep.spec.name}-best", str(spec_path))
+        (tune_dir / "best.yaml").write_text(config.to_yaml(), encoding="utf-8")
+        (tune_dir / "best.json").write_text(json.dumps({"trial": best.number, "value": best.value,
+                                                        "params": best.params}, indent=2) + "\n", encoding="utf-8")
+    return tune_dir, study
+
+
+def describe(study: optuna.Study) -> str:
+    """One line per finished trial state, and the best trial."""
+    states: dict[str, int] = {}
+    for trial in study.trials:
+        states[trial.state.name] = states.get(trial.state.name, 0) + 1
+    line = ", ".join(f"{n} {s.lower()}" for s, n in sorted(states.items()))
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if not complete:
+        return f"trials: {line}; none complete"
+    best = study.best_trial
+    return f"trials: {line}; best #{best.number}: {best.value} with {json.dumps(best.params)}"
