@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard bench clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard bench ablation clean
 
 install: $(STAMP)
 
@@ -56,3 +56,9 @@ smoke: install  ## 2 cells x 2 seeds, tiny budget, 2 workers, plus its report (C
 
 tensorboard: install  ## TensorBoard on runs/ (every run writes its event files to runs/.../tb/)
 	$(VENV)/bin/tensorboard --logdir runs --bind_all
+
+ablation: install  ## issue 5: ablation sweeps on M1 and M2 (10 seeds), robustness on random maps -> results/ablation.md
+	$(SWEEP) sweeps/ablation-m2.yaml && $(HARNESS) report runs/ablation-m2
+	$(SWEEP) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
+	$(SWEEP) sweeps/robust.yaml && $(HARNESS) report runs/robust
+	$(PY) results/assemble.py

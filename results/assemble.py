@@ -1,0 +1,131 @@
+"""Assemble ``results/ablation.md`` from the ablation and robustness sweeps (issue 5).
+
+Reads the finished sweeps ``runs/ablation-m1``, ``runs/ablation-m2`` and ``runs/robust`` (run them with
+``make ablation``), copies their figures into ``results/figures/`` and writes one Markdown report: per map, what
+each aid contributes, then the goal of issue 5 row by row, then convergence against map size.
+
+Usage: python results/assemble.py [--runs runs] [--out results/ablation.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.sweep import SweepRun, collect
+from harness.sweep.spec import Sweep, load_sweep
+from harness.sweep.table import to_markdown, trend_table
+
+ROW_NAMES = {
+    "ablation-m1": ["literal (paper)", "masking", "shaping", "tuned learner", "masking + shaping", "masking + tuned",
+                    "shaping + tuned", "masking + shaping + tuned", "all + turn penalty (m1-best)"],
+    "ablation-m2": ["literal (paper)", "masking", "shaping", "tuned learner", "masking + shaping", "masking + tuned",
+                    "shaping + tuned", "masking + shaping + tuned (m2-best)"],
+}
+
+
+def _load(sweep_dir: Path) -> tuple[SweepRun, Sweep, dict[tuple[int, int], dict[str, Any]]]:
+    meta = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
+    run = SweepRun(meta["spec"], meta["overrides"], str(sweep_dir), meta["storage"], meta["seeds"])
+    sweep = load_sweep(run.spec_path, run.overrides)
+    summaries, _ = collect(run, sweep)
+    return run, sweep, summaries
+
+
+def _figures(sweep_dir: Path, figures: Path, name: str) -> list[str]:
+    figures.mkdir(parents=True, exist_ok=True)
+    out = []
+    for png in ("steps_per_episode.png", "greedy_paths.png"):
+        if (sweep_dir / png).exists():
+            shutil.copy(sweep_dir / png, figures / f"{name}-{png}")
+            out.append(f"![{name} {png[:-4]}](figures/{name}-{png})")
+    return out
+
+
+def ablation_section(sweep_dir: Path, figures: Path) -> str:
+    """One map's ablation table, with readable row names, and its figures."""
+    run, sweep, summaries = _load(sweep_dir)
+    table = trend_table(sweep, summaries)
+    names = ROW_NAMES.get(sweep.spec.name, [str(i) for i in range(len(sweep.cells))])
+    table.insert(0, "setting", names[: len(table)])
+    text = to_markdown(table, ["setting"])
+    timing = json.loads((sweep_dir / "timing.json").read_text()) if (sweep_dir / "timing.json").exists() else {}
+    images = "\n\n".join(_figures(sweep_dir, figures, sweep.spec.name))
+    return (f"### {sweep.spec.name} ({len(sweep.cells)} settings x {run.seeds} seeds, "
+            f"sweep wall time {timing.get('wall_seconds', '?')} s with {timing.get('workers', '?')} workers)\n\n"
+            f"{text}\n{images}\n")
+
+
+def goal_rows(sweep_dir: Path, best_row: int, optimal_turns: int, optimal_length: int) -> list[str]:
+    """The issue's goal, checked on the -best row of an ablation sweep."""
+    _, sweep, summaries = _load(sweep_dir)
+    runs = [s for (cell, _), s in summaries.items() if cell == best_row]
+    conv = [s["convergence_episode"] for s in runs if s["convergence_episode"] is not None]
+    greedy = [s["final_greedy"] for s in runs if s["final_greedy"]["success"]]
+    exact = sum(1 for g in greedy if g["path_length"] == optimal_length and g["turns"] == optimal_turns)
+    walls = [s["convergence_wall_seconds"] for s in runs if s["convergence_wall_seconds"] is not None]
+    median = float(np.median(conv)) if conv else None
+    return [
+        f"| {sweep.spec.name} | {len(conv)}/{len(runs)} | {median if median is not None else '-'} "
+        f"| {exact}/{len(runs)} at {optimal_length} steps, {optimal_turns} turns "
+        f"| {float(np.median(walls)) if walls else '-'} |"
+    ]
+
+
+def robust_section(sweep_dir: Path) -> str:
+    """Convergence of the m2-best config against map size."""
+    _, sweep, summaries = _load(sweep_dir)
+    by_size: dict[str, list[dict[str, Any]]] = {}
+    for cell in sweep.cells:
+        size = cell.values["env.kwargs.map"].split(":")[1]
+        by_size.setdefault(size, []).extend(s for (i, _), s in summaries.items() if i == cell.index)
+    lines = ["| map size | maps converged | median convergence episode | median s to converge | "
+             "final greedy shortest |", "|---|---|---|---|---|"]
+    for size, runs in by_size.items():
+        conv = [s["convergence_episode"] for s in runs if s["convergence_episode"] is not None]
+        walls = [s["convergence_wall_seconds"] for s in runs if s["convergence_wall_seconds"] is not None]
+        shortest = sum(1 for s in runs if s["final_greedy"]["success"]
+                       and s["final_greedy"]["path_length"] == s["optimal"]["path_length"])
+        lines.append(f"| {size} | {len(conv)}/{len(runs)} | {np.median(conv) if conv else '-'} | "
+                     f"{round(float(np.median(walls)), 1) if walls else '-'} | {shortest}/{len(runs)} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", default="runs", type=Path)
+    parser.add_argument("--out", default=Path("results") / "ablation.md", type=Path)
+    args = parser.parse_args()
+    figures = args.out.parent / "figures"
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    parts = [
+        "# Ablation: what makes the paper's DQN converge (issue 5)\n",
+        f"Produced by `make ablation` (the sweeps `sweeps/ablation-m1.yaml`, `sweeps/ablation-m2.yaml`, "
+        f"`sweeps/robust.yaml` with `--workers 2`, then `python results/assemble.py`) at commit {commit}, on "
+        f"{platform.node()} ({platform.processor() or platform.machine()}, 2 cores). Convergence: the first episode "
+        "after which the greedy policy reaches the goal 20 times in a row. Wall seconds are measured with both "
+        "cores busy (two workers).\n",
+        "## The goal, on the -best settings\n",
+        "| sweep | seeds converged | median convergence episode | final greedy path optimal | "
+        "median s to converge |", "|---|---|---|---|---|",
+    ]
+    parts += goal_rows(args.runs / "ablation-m1", 8, optimal_turns=2, optimal_length=16)
+    parts += goal_rows(args.runs / "ablation-m2", 7, optimal_turns=6, optimal_length=20)
+    parts.append("\n## What each aid contributes\n")
+    for name in ("ablation-m1", "ablation-m2"):
+        parts.append(ablation_section(args.runs / name, figures))
+    parts.append("## Robustness: experiments/m2-best.yaml on procedural maps (density 0.25, 10 maps per size)\n")
+    parts.append(robust_section(args.runs / "robust"))
+    args.out.write_text("\n".join(parts), encoding="utf-8")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
