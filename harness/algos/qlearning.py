@@ -23,7 +23,8 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
     evaluator = recorder.evaluator
     table = np.full((len(evaluator.states), 4), params.initial_q, dtype=np.float64)
     masked = config.aids.action_masking
-    allowed = ~evaluator.blocked if masked else np.ones_like(evaluator.blocked)
+    free = ~evaluator.blocked
+    allowed = free if masked else np.ones_like(free)
     schedule = EpisodeSchedule(config.exploration)
     rng = np.random.default_rng(config.seed)
     env.action_space.seed(config.seed)
@@ -42,7 +43,7 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
             _, reward, terminated, truncated, info = env.step(action)
             timesteps += 1
             nxt = evaluator.state_of(info["position"], info["heading"])
-            best = table[nxt, allowed[nxt]].max() if config.aids.mask_target else table[nxt].max()
+            best = table[nxt, free[nxt]].max() if config.aids.mask_target else table[nxt].max()
             target = reward if terminated else reward + params.gamma * best
             table[state, action] = (1 - params.alpha) * table[state, action] + params.alpha * target
             reward_sum += float(info.get("paper_reward", reward))
