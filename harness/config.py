@@ -7,14 +7,26 @@ A config is YAML data (``yaml.safe_load`` only). Its keys are a public contract 
 from __future__ import annotations
 
 import copy
+from collections.abc import Collection
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from harness.errors import ConfigError
 from harness.registry import ACTIVATIONS, ALGORITHMS, LOSSES
+
+
+def _registered(names: Collection[str], what: str) -> AfterValidator:
+    """A validator accepting only the names of a registry (`harness.registry`)."""
+
+    def check(value: str) -> str:
+        if value not in names:
+            raise ValueError(f"unknown {what} {value!r}; choose one of {sorted(names)}")
+        return value
+
+    return AfterValidator(check)
 
 
 class _Strict(BaseModel):
@@ -42,14 +54,7 @@ class DQNConfig(_Strict):
     tau: float = Field(1.0, gt=0, le=1)
     max_grad_norm: float | None = Field(10.0, gt=0)  # None: no gradient clipping
     n_steps: int = Field(1, ge=1)
-    loss: str = "mse"
-
-    @field_validator("loss")
-    @classmethod
-    def _known_loss(cls, value: str) -> str:
-        if value not in LOSSES:
-            raise ValueError(f"unknown loss {value!r}; choose one of {sorted(LOSSES)}")
-        return value
+    loss: Annotated[str, _registered(LOSSES, "loss")] = "mse"
 
 
 class QLearningConfig(_Strict):
@@ -64,20 +69,13 @@ class PolicyConfig(_Strict):
     """``policy``: the Q-network's hidden layer sizes and activation (paper Fig. 3: 128, 128, ReLU)."""
 
     net_arch: list[int] = Field(default_factory=lambda: [128, 128])
-    activation: str = "relu"
+    activation: Annotated[str, _registered(ACTIVATIONS, "activation")] = "relu"
 
     @field_validator("net_arch")
     @classmethod
     def _positive_layers(cls, value: list[int]) -> list[int]:
         if any(size < 1 for size in value):
             raise ValueError("every layer size must be >= 1")
-        return value
-
-    @field_validator("activation")
-    @classmethod
-    def _known_activation(cls, value: str) -> str:
-        if value not in ACTIVATIONS:
-            raise ValueError(f"unknown activation {value!r}; choose one of {sorted(ACTIVATIONS)}")
         return value
 
 
@@ -139,7 +137,7 @@ class ExperimentConfig(_Strict):
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     seed: int = Field(0, ge=0, le=2**32 - 1)  # numpy.random.seed takes 0 .. 2**32 - 1
     env: EnvConfig = Field(default_factory=EnvConfig)
-    algo: str = "dqn"
+    algo: Annotated[str, _registered(ALGORITHMS, "algorithm")] = "dqn"
     dqn: DQNConfig = Field(default_factory=DQNConfig)
     qlearning: QLearningConfig = Field(default_factory=QLearningConfig)
     policy: PolicyConfig = Field(default_factory=PolicyConfig)
@@ -155,12 +153,6 @@ class ExperimentConfig(_Strict):
         """The discount factor of the configured algorithm."""
         return self.dqn.gamma if self.algo == "dqn" else self.qlearning.gamma
 
-    @field_validator("algo")
-    @classmethod
-    def _known_algo(cls, value: str) -> str:
-        if value not in ALGORITHMS:
-            raise ValueError(f"unknown algorithm {value!r}; choose one of {list(ALGORITHMS)}")
-        return value
 
     def to_yaml(self) -> str:
         """The config as YAML; loading it back gives an equal config."""
