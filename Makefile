@@ -62,3 +62,6 @@ ablation: install  ## issue 5: ablation sweeps on M1 and M2 (10 seeds), robustne
 	$(SWEEP) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
 	$(SWEEP) sweeps/robust.yaml && $(HARNESS) report runs/robust
 	$(PY) results/assemble.py
+
+bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
+	$(PY) bench/run_all.py

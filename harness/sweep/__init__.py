@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -60,11 +61,20 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
                    seeds if seeds is not None else sweep.spec.seeds)
     started = datetime.datetime.now(datetime.UTC)
     clock = time.perf_counter()
+    created = not sweep_dir.exists()
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        before = len(st.completed(run.open(sweep), run.targets(sweep)))
+    except ConfigError:  # a storage that cannot be used: leave nothing behind
+        if created:
+            shutil.rmtree(sweep_dir, ignore_errors=True)
+        raise
     final = execute(run, workers, progress)
     write_tables(run, sweep)
     timing = {"started": started.isoformat(timespec="seconds"),
               "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
               "wall_seconds": round(time.perf_counter() - clock, 1), "workers": workers,
-              "runs": len(run.targets(sweep)), "complete": final.complete, "failed": final.failed}
+              "runs": len(run.targets(sweep)), "ran": final.complete - before, "complete": final.complete,
+              "failed": final.failed}
     (sweep_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n", encoding="utf-8")
     return run, final

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import multiprocessing.connection
 import os
 import sys
 import time
@@ -19,7 +20,7 @@ from harness.sweep import study as st
 from harness.sweep.spec import Sweep, load_sweep
 
 #: Seconds a worker with nothing to claim waits before looking again (for retries of dead workers' trials).
-POLL_SECONDS = 1.0
+POLL_SECONDS = 0.5
 
 
 @dataclass(frozen=True)
@@ -136,9 +137,11 @@ def execute(run: SweepRun, workers: int, progress_bar: bool | None = None) -> st
     for proc in procs:
         proc.start()
     try:
-        while any(proc.is_alive() for proc in procs):
+        alive = [proc.sentinel for proc in procs]
+        while alive:
             _update(bar, st.progress(study, targets))
-            time.sleep(POLL_SECONDS)
+            ended = multiprocessing.connection.wait(alive, timeout=POLL_SECONDS)
+            alive = [s for s in alive if s not in ended]
     finally:
         for proc in procs:
             proc.join()

@@ -50,7 +50,9 @@ def open_storage(url: str | None, sweep_dir: Path) -> BaseStorage:
         raise ConfigError("--storage", url, "SQLite is not safe for parallel workers; use the default journal "
                           "file or a postgresql+psycopg2:// URL.")
     try:
-        return RDBStorage(url, heartbeat_interval=HEARTBEAT_SECONDS, grace_period=GRACE_SECONDS)
+        with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna; we rely on them knowingly
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return RDBStorage(url, heartbeat_interval=HEARTBEAT_SECONDS, grace_period=GRACE_SECONDS)
     except Exception as exc:  # SQLAlchemy raises many kinds; the user needs one line
         raise ConfigError("--storage", url, f"cannot open the study storage ({exc.__class__.__name__}: "
                           f"{str(exc).splitlines()[0]}).") from None
