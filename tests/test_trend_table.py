@@ -220,3 +220,15 @@ def test_final_greedy_columns_are_medians_over_the_seeds_that_reach_the_goal() -
     assert first["path_length"] == 17.0
     assert first["turns"] == 3.0
     assert first["convergence_wall_seconds"] == 6.0
+
+
+def test_markdown_of_a_sweep_without_paper_rows_has_no_paper_columns() -> None:
+    sweep = load_sweep(REPO / "sweeps" / "smoke.yaml")
+    table = trend_table(sweep, summaries_of([[run(12, 40, 20, wall=3.04)], [run(None, 200, None)]]))
+    lines = to_markdown(table, ["dqn.learning_rate"]).splitlines()
+    assert lines[0] == ("| dqn.learning_rate | seeds | converged | convergence episode (95% CI) | max steps | "
+                        "min steps | final greedy reaches G | path / turns | s to converge |")
+    assert [c.strip() for c in lines[2].strip("|").split("|")] == ["0.01", "1", "1/1", "12", "40", "20", "100%",
+                                                                   "16 / 2", "3"]
+    assert [c.strip() for c in lines[3].strip("|").split("|")] == ["0.001", "1", "0/1", "No convergence", "200", "-",
+                                                                   "0%", "- / -", "-"]

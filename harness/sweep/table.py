@@ -130,17 +130,26 @@ def _paper_convergence_text(row: pd.Series) -> str:
 
 
 def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
-    """The table as Markdown: ours beside the paper's, with a verdict column."""
-    header = [*keys, "seeds", "converged", "convergence episode (95% CI)", "paper", "max steps", "paper",
-              "min steps", "paper", "verdict", "final greedy reaches G", "path / turns", "s to converge"]
+    """The table as Markdown: ours beside the paper's, with a verdict column (the paper's columns only when the
+    sweep has paper rows)."""
+    with_paper = bool(table["_has_paper"].any()) if len(table) else False
+    header = [*keys, "seeds", "converged", "convergence episode (95% CI)"]
+    header += ["paper", "max steps", "paper", "min steps", "paper", "verdict"] if with_paper else \
+        ["max steps", "min steps"]
+    header += ["final greedy reaches G", "path / turns", "s to converge"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in table.iterrows():
-        paper_text = _paper_convergence_text(row)
         cells = [*(_fmt(row[k]) for k in keys), _fmt(row["seeds"]), f"{row['converged_seeds']}/{row['seeds']}",
-                 convergence_text(row), paper_text, _fmt(row["max_steps"]), _fmt(row["paper_max_steps"]),
-                 _fmt(row["min_steps"]), _fmt(row["paper_min_steps"]), verdict(row),
-                 f"{row['greedy_success_rate']:.0%}" if row["seeds"] else "-",
-                 f"{_fmt(row['path_length'])} / {_fmt(row['turns'])}", _fmt(row["convergence_wall_seconds"])]
+                 convergence_text(row)]
+        if with_paper:
+            cells += [_paper_convergence_text(row), _fmt(row["max_steps"]), _fmt(row["paper_max_steps"]),
+                      _fmt(row["min_steps"]), _fmt(row["paper_min_steps"]), verdict(row)]
+        else:
+            cells += [_fmt(row["max_steps"]), _fmt(row["min_steps"])]
+        wall = row["convergence_wall_seconds"]
+        cells += [f"{row['greedy_success_rate']:.0%}" if row["seeds"] else "-",
+                  f"{_fmt(row['path_length'])} / {_fmt(row['turns'])}",
+                  _fmt(None if wall is None or math.isnan(wall) else round(wall, 1))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
