@@ -11,6 +11,7 @@ Figures (PNG, matplotlib's Agg backend):
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +60,7 @@ def plot_steps(ax: Any, curves: list[list[float]], title: str) -> None:
     episodes = np.arange(1, data.shape[1] + 1)
     ax.fill_between(episodes, np.nanmin(data, axis=0), np.nanmax(data, axis=0), alpha=0.25, label="seed range")
     ax.plot(episodes, np.nanmedian(data, axis=0), lw=1.2, label=f"median of {len(curves)} seeds")
-    ax.set_title(title, fontsize=9)
+    ax.set_title(title, fontsize=8)
     ax.set_xlabel("episode")
     ax.set_ylabel(f"steps (mean of {SMOOTH_EPISODES})")
     ax.legend(fontsize=7)
@@ -79,7 +80,7 @@ def plot_paths(ax: Any, grid: GridMap, paths: list[list[list[int]] | None], titl
                 label="greedy (per seed)" if i == 0 else None)
     ax.plot(*grid.start[::-1], "o", color="tab:orange")
     ax.plot(*grid.goal[::-1], "*", color="tab:red", ms=12)
-    ax.set_title(title, fontsize=9)
+    ax.set_title(title, fontsize=8)
     ax.set_xticks([])
     ax.set_yticks([])
     ax.legend(fontsize=7, loc="lower left")
@@ -152,7 +153,7 @@ def sweep_report(sweep_dir: Path) -> Path:
     sweep = load_sweep(run.spec_path, run.overrides)
     table_path = write_tables(run, sweep)
     summaries, curves = collect(run, sweep)
-    labels = [", ".join(f"{k}={v}" for k, v in cell.values.items()) or cell.config.name for cell in sweep.cells]
+    labels = [textwrap.fill(cell.title, 48) for cell in sweep.cells]
     fig, axes = _figure(len(sweep.cells))
     for cell, ax, label in zip(sweep.cells, axes, labels, strict=True):
         cell_curves = [c["steps"] for (i, _), c in sorted(curves.items()) if i == cell.index and c.get("steps")]

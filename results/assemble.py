@@ -23,13 +23,6 @@ from harness.sweep import SweepRun, collect
 from harness.sweep.spec import Sweep, load_sweep
 from harness.sweep.table import to_markdown, trend_table
 
-ROW_NAMES = {
-    "ablation-m1": ["literal (paper)", "masking", "shaping", "tuned learner", "masking + shaping", "masking + tuned",
-                    "shaping + tuned", "masking + shaping + tuned", "all + turn penalty (m1-best)"],
-    "ablation-m2": ["literal (paper)", "masking", "shaping", "tuned learner", "masking + shaping", "masking + tuned",
-                    "shaping + tuned", "masking + shaping + tuned (m2-best)"],
-}
-
 
 def _load(sweep_dir: Path) -> tuple[SweepRun, Sweep, dict[tuple[int, int], dict[str, Any]]]:
     meta = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
@@ -52,10 +45,7 @@ def _figures(sweep_dir: Path, figures: Path, name: str) -> list[str]:
 def ablation_section(sweep_dir: Path, figures: Path) -> str:
     """One map's ablation table, with readable row names, and its figures."""
     run, sweep, summaries = _load(sweep_dir)
-    table = trend_table(sweep, summaries)
-    names = ROW_NAMES.get(sweep.spec.name, [str(i) for i in range(len(sweep.cells))])
-    table.insert(0, "setting", names[: len(table)])
-    text = to_markdown(table, ["setting"])
+    text = to_markdown(trend_table(sweep, summaries), ["setting"])
     timing = json.loads((sweep_dir / "timing.json").read_text()) if (sweep_dir / "timing.json").exists() else {}
     images = "\n\n".join(_figures(sweep_dir, figures, sweep.spec.name))
     return (f"### {sweep.spec.name} ({len(sweep.cells)} settings x {run.seeds} seeds, "

@@ -9,6 +9,7 @@ set:
   budget.timesteps: 20000
   early_stop: true
   env.kwargs.max_episode_steps: 200
+labels: ["literal (paper)", "masking", "shaping", "tuned learner", "masking + shaping", "masking + tuned", "shaping + tuned", "masking + shaping + tuned (m2-best)"]
 params:
   #                           literal  mask   shape  tuned  m+s    m+t    s+t    m+s+t
   aids.action_masking:        [false,  true,  false, false, true,  true,  false, true]

@@ -6,7 +6,7 @@ A spec is YAML data validated like an experiment config. ``mode``:
 - ``grid``: the Cartesian product of the lists;
 - ``configs``: one cell per experiment file in ``configs`` (the paper's section 4.4 comparison).
 
-``set`` holds dotted-key overrides applied to every cell's base config, as ``--set`` does (which wins).
+``labels`` optionally names the cells (one per cell) in tables and figures. ``set`` holds dotted-key overrides applied to every cell's base config, as ``--set`` does (which wins).
 For ``harness tune``, ``params`` values are ranges ``{low, high, log}`` instead of lists.
 """
 
@@ -53,6 +53,7 @@ class SweepSpec(BaseModel):
     configs: list[str] = Field(default_factory=list)
     seeds: int = Field(5, ge=1)
     set: dict[str, Any] = Field(default_factory=dict)
+    labels: list[str] | None = None
     paper: list[dict[str, Any] | None] | None = None
 
     @model_validator(mode="after")
@@ -82,6 +83,12 @@ class Cell:
     values: dict[str, Any]
     config: ExperimentConfig
     paper: dict[str, Any] | None
+    label: str | None = None
+
+    @property
+    def title(self) -> str:
+        """The cell's label, or its swept values as ``key=value`` pairs."""
+        return self.label or ", ".join(f"{k}={v}" for k, v in self.values.items()) or self.config.name
 
 
 @dataclass(frozen=True)
@@ -94,7 +101,9 @@ class Sweep:
 
     @property
     def swept_keys(self) -> list[str]:
-        return list(self.spec.params) if self.spec.mode != "configs" else ["config"]
+        """The table's leading columns: ``setting`` (with labels), then each swept key."""
+        keys = list(self.spec.params) if self.spec.mode != "configs" else ["config"]
+        return ["setting", *keys] if self.spec.labels else keys
 
     def fingerprint(self) -> str:
         """A hash of every cell's effective config: a study holds one sweep, never two mixed."""
@@ -142,8 +151,9 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
         base = load_config(base_path, overrides).model_dump(mode="json")
         for i, values in enumerate(_rows(spec)):
             cells.append(Cell(i, values, _cell_config(base, values, f"{spec.name}-cell{i}", str(path)), None))
-    if spec.paper is not None:
-        if len(spec.paper) != len(cells):
-            raise ConfigError(str(path), "paper", f"has {len(spec.paper)} rows but the sweep has {len(cells)} cells.")
-        cells = [Cell(c.index, c.values, c.config, spec.paper[c.index]) for c in cells]
+    for key, rows in (("paper", spec.paper), ("labels", spec.labels)):
+        if rows is not None and len(rows) != len(cells):
+            raise ConfigError(str(path), key, f"has {len(rows)} rows but the sweep has {len(cells)} cells.")
+    cells = [Cell(c.index, c.values, c.config, spec.paper[c.index] if spec.paper else None,
+                  spec.labels[c.index] if spec.labels else None) for c in cells]
     return Sweep(spec, path, cells)

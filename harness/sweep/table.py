@@ -62,6 +62,7 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
         conv = [s["convergence_episode"] for s in runs if s["convergence_episode"] is not None]
         paper = cell.paper or {}
         rows.append({
+            **({"setting": cell.label} if cell.label else {}),
             **cell.values,
             "seeds": len(runs),
             "converged_seeds": len(conv),
