@@ -6,7 +6,8 @@ A spec is YAML data validated like an experiment config. ``mode``:
 - ``grid``: the Cartesian product of the lists;
 - ``configs``: one cell per experiment file in ``configs`` (the paper's section 4.4 comparison).
 
-``labels`` optionally names the cells (one per cell) in tables and figures. ``set`` holds dotted-key overrides applied to every cell's base config, as ``--set`` does (which wins).
+``labels`` optionally names the cells (one per cell) in tables and figures. ``set`` holds dotted-key overrides
+applied to every cell's base config, as ``--set`` does (which wins).
 For ``harness tune``, ``params`` values are ranges ``{low, high, log}`` instead of lists.
 """
 
