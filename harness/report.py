@@ -21,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+import yaml
 
 from envs.gridmap import GridMap
 from envs.planning import fewest_turn_shortest_path
@@ -108,8 +109,7 @@ def _save(fig: Any, path: Path) -> None:
 def run_report(run_dir: Path) -> Path:
     """Figures and ``report.md`` for one run folder."""
     summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
-    config = ExperimentConfig.model_validate(
-        __import__("yaml").safe_load((run_dir / "config.yaml").read_text(encoding="utf-8")))
+    config = ExperimentConfig.model_validate(yaml.safe_load((run_dir / "config.yaml").read_text(encoding="utf-8")))
     episodes = pd.read_csv(run_dir / "episodes.csv")
     fig, (ax,) = _figure(1)
     plot_steps(ax, [episodes["steps"].tolist()], f"{config.name} seed {config.seed}")
@@ -146,11 +146,9 @@ def run_report(run_dir: Path) -> Path:
 def sweep_report(sweep_dir: Path) -> Path:
     """Trend table, figures and ``report.md`` for a sweep folder (read from its study)."""
     from harness.sweep import SweepRun, collect, write_tables
-    from harness.sweep.spec import load_sweep
 
-    meta = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
-    run = SweepRun(meta["spec"], meta["overrides"], str(sweep_dir), meta["storage"], meta["seeds"])
-    sweep = load_sweep(run.spec_path, run.overrides)
+    run = SweepRun.from_folder(sweep_dir)
+    sweep = run.load()
     table_path = write_tables(run, sweep)
     summaries, curves = collect(run, sweep)
     labels = [textwrap.fill(cell.title, 48) for cell in sweep.cells]
@@ -168,8 +166,8 @@ def sweep_report(sweep_dir: Path) -> Path:
     total = len(run.targets(sweep))
     text = f"""# Sweep report: {sweep.spec.name}
 
-Spec `{meta['spec']}`, {len(sweep.cells)} cells x {run.seeds} seeds ({done}/{total} runs complete),
-overrides {meta['overrides'] or 'none'}. Ours are medians over seeds; the paper's numbers come from one run each.
+Spec `{run.spec_path}`, {len(sweep.cells)} cells x {run.seeds} seeds ({done}/{total} runs complete),
+overrides {run.overrides or 'none'}. Ours are medians over seeds; the paper's numbers come from one run each.
 "Convergence" is the first episode after which the greedy policy reaches the goal {_window(sweep)} times in a row.
 
 {table_path.read_text(encoding='utf-8').split(chr(10), 2)[2]}

@@ -20,14 +20,13 @@ from typing import Any
 import numpy as np
 
 from harness.sweep import SweepRun, collect
-from harness.sweep.spec import Sweep, load_sweep
+from harness.sweep.spec import Sweep
 from harness.sweep.table import to_markdown, trend_table
 
 
 def _load(sweep_dir: Path) -> tuple[SweepRun, Sweep, dict[tuple[int, int], dict[str, Any]]]:
-    meta = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
-    run = SweepRun(meta["spec"], meta["overrides"], str(sweep_dir), meta["storage"], meta["seeds"])
-    sweep = load_sweep(run.spec_path, run.overrides)
+    run = SweepRun.from_folder(sweep_dir)
+    sweep = run.load()
     summaries, _ = collect(run, sweep)
     return run, sweep, summaries
 

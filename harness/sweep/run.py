@@ -33,6 +33,12 @@ class SweepRun:
     storage_url: str | None
     seeds: int
 
+    @classmethod
+    def from_folder(cls, sweep_dir: str | Path) -> SweepRun:
+        """The sweep that ``sweep_dir`` holds, from the ``sweep.json`` its last invocation wrote."""
+        meta = json.loads((Path(sweep_dir) / "sweep.json").read_text(encoding="utf-8"))
+        return cls(meta["spec"], meta["overrides"], str(sweep_dir), meta["storage"], meta["seeds"])
+
     def load(self) -> Sweep:
         return load_sweep(self.spec_path, self.overrides)
 
