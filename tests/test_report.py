@@ -1,0 +1,72 @@
+"""`harness report`: report.md and real PNG figures for a run folder and for a sweep folder."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib.image
+import pytest
+
+from harness.cli import main
+from harness.errors import ConfigError
+from harness.report import write_report
+from harness.sweep import run_sweep
+from harness.train import train
+from sweep_helpers import REPO, write_spec
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def assert_png(path: Path, min_width: int = 300) -> None:
+    assert path.read_bytes()[:8] == PNG_MAGIC
+    image = matplotlib.image.imread(path)
+    assert image.shape[1] >= min_width and image.shape[2] in (3, 4)
+    assert image.std() > 0.05  # not a blank canvas
+
+
+def test_run_report_writes_its_table_and_figures(tmp_path: Path) -> None:
+    result = train(REPO / "experiments" / "m2-best.yaml", out=tmp_path / "run",
+                   overrides={"budget.episodes": 30}, progress=False)
+    path = write_report(result.run_dir)
+    text = path.read_text()
+    s = result.summary
+    assert f"| final greedy path length | {s['final_greedy']['path_length']} | 20 |" in text
+    assert f"| final greedy turns | {s['final_greedy']['turns']} | 6 |" in text
+    assert f"| maximum steps | {s['max_steps']} | - |" in text
+    for name in ("steps_per_episode.png", "greedy_paths.png"):
+        assert f"]({name})" in text
+        assert_png(result.run_dir / name)
+
+
+def test_sweep_report_holds_the_trend_table_beside_the_paper_and_figures(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path, "report-sweep")
+    run, final = run_sweep(spec, seeds=1, workers=1, overrides={"budget.episodes": 3}, out=tmp_path / "sweep",
+                           progress=False)
+    assert final.complete == 2
+    path = write_report(run.sweep_dir)
+    text = path.read_text()
+    assert "2 cells x 1 seeds (2/2 runs complete)" in text
+    assert "| dqn.learning_rate | seeds | converged |" in text
+    assert "| 0.01 | 1 | 0/1 | No convergence | 640 |" in text
+    assert "differs: the paper converges at 640, we do not" in text
+    for name in ("steps_per_episode.png", "greedy_paths.png"):
+        assert_png(Path(run.sweep_dir) / name, min_width=600)
+
+
+def test_report_of_a_folder_that_is_neither_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(ConfigError):
+        write_report(tmp_path)
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {tmp_path}: neither a sweep folder")
+
+
+def test_report_command_runs_as_a_module(tmp_path: Path) -> None:
+    result = train(REPO / "experiments" / "m1-qlearning.yaml", out=tmp_path / "q",
+                   overrides={"budget.episodes": 20}, progress=False)
+    done = subprocess.run([sys.executable, "-m", "harness", "report", str(result.run_dir)], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert (result.run_dir / "report.md").exists()
