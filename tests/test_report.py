@@ -8,13 +8,13 @@ from pathlib import Path
 
 import matplotlib.image
 import pytest
+from sweep_helpers import REPO, write_spec
 
 from harness.cli import main
 from harness.errors import ConfigError
 from harness.report import write_report
 from harness.sweep import run_sweep
 from harness.train import train
-from sweep_helpers import REPO, write_spec
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
