@@ -204,10 +204,11 @@ def test_comparison_table_of_the_section_4_4_configs() -> None:
 
     lines = comparison_markdown(table).splitlines()
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
-    assert rows[0] == ["m1-paper", "dqn", "2/3", "670", "640", "67%", "17", "3", "2", "11"]
+    assert table["optimal_paths"].tolist()[:3] == [1, 0, 0]  # only (16 steps, 2 turns) matches the optimum
+    assert rows[0] == ["m1-paper", "dqn", "2/3", "670", "640", "67%", "17", "3", "2", "1/3", "-", "11"]
     assert rows[1][:5] == ["m1-dqn-classic", "dqn", "1/3", NO_CONVERGENCE, "300"]
     assert rows[2][:6] == ["m1-qlearning", "qlearning", "0/3", NO_CONVERGENCE, "-", "0%"]
-    assert rows[3] == ["planner optimum (BFS)", "planner", "-", "-", "-", "-", "16", "2", "-", "-"]
+    assert rows[3] == ["planner optimum (BFS)", "planner", "-", "-", "-", "-", "16", "2", "-", "-", "-", "-"]
 
 
 def test_final_greedy_columns_are_medians_over_the_seeds_that_reach_the_goal() -> None:

@@ -159,7 +159,9 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
     """The section 4.4 comparison: one row per experiment config, plus the planner's optimum.
 
     ``success_rate`` is the fraction of seeds whose final greedy path reaches the goal; ``path_length`` and
-    ``turns`` are medians over those seeds; ``wall_seconds`` the median run time.
+    ``turns`` are medians over those seeds; ``optimal_paths`` counts the seeds whose final greedy path has the
+    planner's length and turns; ``wall_seconds`` and ``convergence_wall_seconds`` are median seconds per run and to
+    convergence.
     """
     rows = []
     optimal = None
@@ -176,6 +178,9 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
             "path_length": _median([s["final_greedy"]["path_length"] for s in ok]),
             "turns": _median([s["final_greedy"]["turns"] for s in ok]),
             "wall_seconds": _median([s["wall_seconds"] for s in runs]),
+            "convergence_wall_seconds": _median([s.get("convergence_wall_seconds") for s in runs]),
+            "optimal_paths": sum(1 for s in ok if s["final_greedy"]["path_length"] == s["optimal"]["path_length"]
+                                 and s["final_greedy"]["turns"] == s["optimal"]["turns"]),
             "paper_convergence_episode": paper.get("convergence_episode"), "paper_turns": paper.get("turns"),
         })
     if optimal:
@@ -184,10 +189,14 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
     return pd.DataFrame(rows)
 
 
+def _round(value: Any, digits: int = 1) -> Any:
+    return None if value is None or (isinstance(value, float) and math.isnan(value)) else round(value, digits)
+
+
 def comparison_markdown(table: pd.DataFrame) -> str:
     """The comparison as Markdown, ours beside the paper's claims."""
     header = ["config", "algo", "converged", "convergence episode", "paper", "greedy success", "path length",
-              "turns", "paper turns", "wall s"]
+              "turns", "paper turns", "optimal paths", "s to converge", "wall s"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in table.iterrows():
         planner = row["algo"] == "planner"
@@ -197,6 +206,7 @@ def comparison_markdown(table: pd.DataFrame) -> str:
         converged = "-" if planner else f"{int(row['converged_seeds'])}/{int(row['seeds'])}"
         cells = [row["config"], row["algo"], converged, conv, _fmt(row.get("paper_convergence_episode")), success,
                  _fmt(row["path_length"]), _fmt(row["turns"]), _fmt(row.get("paper_turns")),
-                 _fmt(row.get("wall_seconds"))]
+                 "-" if planner else f"{int(row['optimal_paths'])}/{int(row['seeds'])}",
+                 _fmt(_round(row.get("convergence_wall_seconds"))), _fmt(_round(row.get("wall_seconds")))]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     return "\n".join(lines) + "\n"
