@@ -164,12 +164,13 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
     convergence.
     """
     rows = []
-    optimal = None
+    optima: dict[str, dict[str, int]] = {}  # env id -> the planner's optimum
     for cell in sweep.cells:
         runs = [s for (index, _), s in sorted(summaries.items()) if index == cell.index]
         ok = [s for s in runs if s["final_greedy"]["success"]]
         conv = [s["convergence_episode"] for s in runs if s["convergence_episode"] is not None]
-        optimal = optimal or (runs[0]["optimal"] if runs else None)
+        if runs:
+            optima.setdefault(cell.config.env.id, runs[0]["optimal"])
         paper = cell.paper or {}
         rows.append({
             "config": cell.config.name, "algo": cell.config.algo, "seeds": len(runs),
@@ -183,8 +184,9 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
                                  and s["final_greedy"]["turns"] == s["optimal"]["turns"]),
             "paper_convergence_episode": paper.get("convergence_episode"), "paper_turns": paper.get("turns"),
         })
-    if optimal:
-        rows.append({"config": "planner optimum (BFS)", "algo": "planner", "path_length": optimal["path_length"],
+    for env_id, optimal in optima.items():
+        name = "planner optimum (BFS)" if len(optima) == 1 else f"planner optimum (BFS), {env_id}"
+        rows.append({"config": name, "algo": "planner", "path_length": optimal["path_length"],
                      "turns": optimal["turns"]})
     return pd.DataFrame(rows)
 
