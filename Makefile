@@ -57,7 +57,8 @@ smoke: install  ## 2 cells x 2 seeds, tiny budget, 2 workers, plus its report (C
 tensorboard: install  ## TensorBoard on runs/ (every run writes its event files to runs/.../tb/)
 	$(VENV)/bin/tensorboard --logdir runs --bind_all
 
-ablation: install  ## issue 5: ablation sweeps on M1 and M2 (10 seeds), robustness on random maps -> results/ablation.md
+ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 seeds), random maps -> results/ablation.md
+	$(SWEEP) sweeps/best.yaml && $(HARNESS) report runs/best
 	$(SWEEP) sweeps/ablation-m2.yaml && $(HARNESS) report runs/ablation-m2
 	$(SWEEP) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
 	$(SWEEP) sweeps/robust.yaml && $(HARNESS) report runs/robust

@@ -1,8 +1,8 @@
 """Assemble ``results/ablation.md`` from the ablation and robustness sweeps (issue 5).
 
-Reads the finished sweeps ``runs/ablation-m1``, ``runs/ablation-m2`` and ``runs/robust`` (run them with
-``make ablation``), copies their figures into ``results/figures/`` and writes one Markdown report: per map, what
-each aid contributes, then the goal of issue 5 row by row, then convergence against map size.
+Reads the finished sweeps ``runs/best``, ``runs/ablation-m1``, ``runs/ablation-m2`` and ``runs/robust`` (run
+them with ``make ablation``), copies their figures into ``results/figures/`` and writes one Markdown report: the
+goal of issue 5 on the -best configs, what each aid contributes per map, then convergence against map size.
 
 Usage: python results/assemble.py [--runs runs] [--out results/ablation.md]
 """
@@ -21,7 +21,7 @@ import numpy as np
 
 from harness.sweep import SweepRun, collect
 from harness.sweep.spec import Sweep
-from harness.sweep.table import to_markdown, trend_table
+from harness.sweep.table import comparison_markdown, comparison_table, to_markdown, trend_table
 
 
 def _load(sweep_dir: Path) -> tuple[SweepRun, Sweep, dict[tuple[int, int], dict[str, Any]]]:
@@ -52,20 +52,11 @@ def ablation_section(sweep_dir: Path, figures: Path) -> str:
             f"{text}\n{images}\n")
 
 
-def goal_rows(sweep_dir: Path, best_row: int, optimal_turns: int, optimal_length: int) -> list[str]:
-    """The issue's goal, checked on the -best row of an ablation sweep."""
-    _, sweep, summaries = _load(sweep_dir)
-    runs = [s for (cell, _), s in summaries.items() if cell == best_row]
-    conv = [s["convergence_episode"] for s in runs if s["convergence_episode"] is not None]
-    greedy = [s["final_greedy"] for s in runs if s["final_greedy"]["success"]]
-    exact = sum(1 for g in greedy if g["path_length"] == optimal_length and g["turns"] == optimal_turns)
-    walls = [s["convergence_wall_seconds"] for s in runs if s["convergence_wall_seconds"] is not None]
-    median = float(np.median(conv)) if conv else None
-    return [
-        f"| {sweep.spec.name} | {len(conv)}/{len(runs)} | {median if median is not None else '-'} "
-        f"| {exact}/{len(runs)} at {optimal_length} steps, {optimal_turns} turns "
-        f"| {float(np.median(walls)) if walls else '-'} |"
-    ]
+def goal_section(sweep_dir: Path) -> str:
+    """The issue's goal on the shipped -best configs at their own settings (the ``best`` sweep's comparison)."""
+    run, sweep, summaries = _load(sweep_dir)
+    table = comparison_markdown(comparison_table(sweep, summaries))
+    return f"`sweeps/best.yaml`: {len(sweep.cells)} configs x {run.seeds} seeds.\n\n{table}"
 
 
 def robust_section(sweep_dir: Path) -> str:
@@ -96,18 +87,20 @@ def main() -> None:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     parts = [
         "# Ablation: what makes the paper's DQN converge (issue 5)\n",
-        f"Produced by `make ablation` (the sweeps `sweeps/ablation-m1.yaml`, `sweeps/ablation-m2.yaml`, "
-        f"`sweeps/robust.yaml` with `--workers 2`, then `python results/assemble.py`) at commit {commit}, on "
+        f"Produced by `make ablation` (the sweeps `sweeps/best.yaml`, `sweeps/ablation-m1.yaml`, "
+        f"`sweeps/ablation-m2.yaml`, `sweeps/robust.yaml` with `--workers 2`, then `python results/assemble.py`) "
+        f"at commit {commit}, on "
         f"{platform.node()} ({platform.processor() or platform.machine()}, 2 cores). Convergence: the first episode "
         "after which the greedy policy reaches the goal 20 times in a row. Wall seconds are measured with both "
         "cores busy (two workers).\n",
         "## The goal, on the -best settings\n",
-        "| sweep | seeds converged | median convergence episode | final greedy path optimal | "
-        "median s to converge |", "|---|---|---|---|---|",
+        "Goal: 10/10 seeds converge, median convergence episode at most 64, the final greedy path a shortest path "
+        "with the fewest turns among shortest paths (16 steps and 2 turns on M1, 20 and 6 on M2).\n",
+        goal_section(args.runs / "best"),
+        "## What each aid contributes\n",
+        "Every row runs with early stop at convergence, so its final greedy path is the one at convergence, not "
+        "after the full budget.\n",
     ]
-    parts += goal_rows(args.runs / "ablation-m1", 8, optimal_turns=2, optimal_length=16)
-    parts += goal_rows(args.runs / "ablation-m2", 7, optimal_turns=6, optimal_length=20)
-    parts.append("\n## What each aid contributes\n")
     for name in ("ablation-m1", "ablation-m2"):
         parts.append(ablation_section(args.runs / name, figures))
     parts.append("## Robustness: experiments/m2-best.yaml on procedural maps (density 0.25, 10 maps per size)\n")
