@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tensorboard.compat.proto.summary_pb2 import Summary
 
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator, GreedyPath
@@ -25,6 +26,11 @@ EPISODE_COLUMNS = (
     "episode", "timesteps", "steps", "reward", "success", "collision", "turns", "epsilon",
     "greedy_success", "greedy_steps", "greedy_turns", "greedy_outcome", "wall_seconds",
 )
+
+#: TensorBoard tag of each per-episode scalar, and its ``episodes.csv`` column.
+TB_SCALARS = (("episode/length", "steps"), ("episode/reward", "reward"), ("episode/success", "success"),
+              ("episode/turns", "turns"), ("episode/epsilon", "epsilon"), ("greedy/success", "greedy_success"),
+              ("greedy/length", "greedy_steps"), ("greedy/turns", "greedy_turns"))
 
 #: (cells, 4) Q-values of every free cell in `GreedyEvaluator.cells` order.
 QTable = Callable[[], np.ndarray]
@@ -108,12 +114,10 @@ class EpisodeRecorder:
 
     def _log(self, row: dict[str, Any]) -> None:
         if self.writer is not None:
-            step = row["episode"]
-            for tag, key in (("episode/length", "steps"), ("episode/reward", "reward"),
-                             ("episode/success", "success"), ("episode/turns", "turns"),
-                             ("episode/epsilon", "epsilon"), ("greedy/success", "greedy_success"),
-                             ("greedy/length", "greedy_steps"), ("greedy/turns", "greedy_turns")):
-                self.writer.add_scalar(tag, float(row[key]), step)
+            # One event holding all the episode's scalars: eight add_scalar calls cost 0.5 ms an episode, a
+            # few percent of training on episodes of ten steps.
+            values = [Summary.Value(tag=tag, simple_value=float(row[key])) for tag, key in TB_SCALARS]
+            self.writer.file_writer.add_summary(Summary(value=values), row["episode"])
         if self.progress is not None:
             self.progress.update(1)
             self.progress.set_postfix(eps=f"{row['epsilon']:.3f}", greedy="ok" if row["greedy_success"] else "-")
