@@ -214,7 +214,8 @@ def apply_overrides(data: dict[str, Any], overrides: dict[str, Any], source: str
     return data
 
 
-def _first_error(exc: ValidationError) -> tuple[str, str]:
+def first_error(exc: ValidationError) -> tuple[str, str]:
+    """The dotted key and a one-sentence message of a validation error's first problem."""
     error = exc.errors()[0]
     key = ".".join(str(part) for part in error["loc"])
     message = error["msg"].removeprefix("Value error, ")
@@ -230,7 +231,7 @@ def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
     try:
         return ExperimentConfig.model_validate(data)
     except ValidationError as exc:
-        key, message = _first_error(exc)
+        key, message = first_error(exc)
         raise ConfigError(source, key, message) from None
 
 

@@ -22,7 +22,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from harness.config import ExperimentConfig, _first_error, apply_overrides, load_config, read_yaml, validate
+from harness.config import ExperimentConfig, apply_overrides, first_error, load_config, read_yaml, validate
 from harness.errors import ConfigError
 
 
@@ -121,7 +121,8 @@ def _rows(spec: SweepSpec) -> list[dict[str, Any]]:
     return [dict(zip(lists, values, strict=True)) for values in itertools.product(*lists.values())]
 
 
-def _cell_config(data: dict[str, Any], values: dict[str, Any], name: str, source: str) -> ExperimentConfig:
+def cell_config(data: dict[str, Any], values: dict[str, Any], name: str, source: str) -> ExperimentConfig:
+    """The validated config of one cell: the base ``data`` with the cell's dotted ``values`` and ``name``."""
     merged = apply_overrides(data, {**values, "name": name}, source)
     try:
         return validate(merged, source)
@@ -137,7 +138,7 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     try:
         spec = SweepSpec.model_validate(raw)
     except ValidationError as exc:
-        key, message = _first_error(exc)
+        key, message = first_error(exc)
         raise ConfigError(str(path), key, message) from None
     overrides = {**spec.set, **(overrides or {})}  # the command line's --set wins over the spec's set
     cells: list[Cell] = []
@@ -151,7 +152,7 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
             raise ConfigError(str(path), "base", f"experiment config {base_path} not found.")
         base = load_config(base_path, overrides).model_dump(mode="json")
         for i, values in enumerate(_rows(spec)):
-            cells.append(Cell(i, values, _cell_config(base, values, f"{spec.name}-cell{i}", str(path)), None))
+            cells.append(Cell(i, values, cell_config(base, values, f"{spec.name}-cell{i}", str(path)), None))
     for key, rows in (("paper", spec.paper), ("labels", spec.labels)):
         if rows is not None and len(rows) != len(cells):
             raise ConfigError(str(path), key, f"has {len(rows)} rows but the sweep has {len(cells)} cells.")

@@ -25,7 +25,7 @@ from harness.config import ExperimentConfig, load_config
 from harness.errors import ConfigError
 from harness.sweep import study as st
 from harness.sweep.run import objective_value
-from harness.sweep.spec import Range, Sweep, _cell_config, load_sweep
+from harness.sweep.spec import Range, Sweep, cell_config, load_sweep
 
 REPORT_EVERY = 10
 
@@ -77,7 +77,7 @@ def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float
 
     def objective(trial: optuna.Trial) -> float:
         values = {key: _suggest(trial, key, space) for key, space in sweep.spec.params.items()}
-        config: ExperimentConfig = _cell_config(base, values, f"{sweep.spec.name}-trial{trial.number}",
+        config: ExperimentConfig = cell_config(base, values, f"{sweep.spec.name}-trial{trial.number}",
                                                 str(sweep.source))
         scores = []
         for seed in range(run.seeds):
@@ -134,7 +134,7 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if complete:
         best = study.best_trial
-        config = _cell_config(_base(sweep, run.overrides), best.params, f"{sweep.spec.name}-best", str(spec_path))
+        config = cell_config(_base(sweep, run.overrides), best.params, f"{sweep.spec.name}-best", str(spec_path))
         (tune_dir / "best.yaml").write_text(config.to_yaml(), encoding="utf-8")
         (tune_dir / "best.json").write_text(json.dumps({"trial": best.number, "value": best.value,
                                                         "params": best.params}, indent=2) + "\n", encoding="utf-8")
