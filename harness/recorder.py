@@ -32,6 +32,9 @@ TB_SCALARS = (("episode/length", "steps"), ("episode/reward", "reward"), ("episo
               ("episode/turns", "turns"), ("episode/epsilon", "epsilon"), ("greedy/success", "greedy_success"),
               ("greedy/length", "greedy_steps"), ("greedy/turns", "greedy_turns"))
 
+#: Episodes whose TensorBoard events are buffered before they are written (TensorBoard shows them in batches).
+TB_BATCH_EPISODES = 50
+
 #: (cells, 4) Q-values of every free cell in `GreedyEvaluator.cells` order.
 QTable = Callable[[], np.ndarray]
 
@@ -62,6 +65,7 @@ class EpisodeRecorder:
     diverged: bool = False
     last_greedy: GreedyPath | None = None
     _started: float = field(default_factory=time.perf_counter)
+    _tb_pending: list[tuple[Summary, int]] = field(default_factory=list)
     _run: int = 0
 
     @property
@@ -114,13 +118,21 @@ class EpisodeRecorder:
 
     def _log(self, row: dict[str, Any]) -> None:
         if self.writer is not None:
-            # One event holding all the episode's scalars: eight add_scalar calls cost 0.5 ms an episode, a
-            # few percent of training on episodes of ten steps.
+            # One event per episode, handed to the writer in batches: its background thread, woken for every
+            # event, cost 8% of training on M2's ten-step episodes.
             values = [Summary.Value(tag=tag, simple_value=float(row[key])) for tag, key in TB_SCALARS]
-            self.writer.file_writer.add_summary(Summary(value=values), row["episode"])
+            self._tb_pending.append((Summary(value=values), row["episode"]))
+            if len(self._tb_pending) >= TB_BATCH_EPISODES:
+                self.flush_tensorboard()
         if self.progress is not None:
             self.progress.update(1)
             self.progress.set_postfix(eps=f"{row['epsilon']:.3f}", greedy="ok" if row["greedy_success"] else "-")
+
+    def flush_tensorboard(self) -> None:
+        """Hand the buffered per-episode events to the TensorBoard writer."""
+        for summary, step in self._tb_pending:
+            self.writer.file_writer.add_summary(summary, step)
+        self._tb_pending.clear()
 
     # --- results -----------------------------------------------------------------------------------------
 

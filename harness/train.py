@@ -125,6 +125,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     timesteps = int(recorder.rows[-1]["timesteps"]) if recorder.rows else 0
     summary = recorder.summary(optimum(env.unwrapped.grid), params, timesteps)
     recorder.write(run_dir, summary)
+    recorder.flush_tensorboard()
     _write_hparams(writer, config, summary)
     writer.close()
     return RunResult(run_dir, summary, pd.read_csv(run_dir / "episodes.csv"))
