@@ -35,7 +35,7 @@ TB_SCALARS = (("episode/length", "steps"), ("episode/reward", "reward"), ("episo
 #: Episodes whose TensorBoard events are buffered before they are written (TensorBoard shows them in batches).
 TB_BATCH_EPISODES = 50
 
-#: (cells, 4) Q-values of every free cell in `GreedyEvaluator.cells` order.
+#: (states, 4) Q-values of every state in `GreedyEvaluator.states` order.
 QTable = Callable[[], np.ndarray]
 
 

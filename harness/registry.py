@@ -24,6 +24,3 @@ LOSSES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
 
 #: ``algo`` values. The training functions live in `harness.algos`; this is the name list the config checks.
 ALGORITHMS: tuple[str, ...] = ("dqn", "qlearning")
-
-#: ``exploration.schedule`` values (see `harness.schedules`).
-SCHEDULES: tuple[str, ...] = ("exponential", "linear")

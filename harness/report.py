@@ -143,25 +143,30 @@ def run_report(run_dir: Path) -> Path:
 # --- a sweep -------------------------------------------------------------------------------------------------
 
 
+def _cell_figure(sweep: Any, path: Path, draw: Any) -> None:
+    """One panel per cell, titled by the cell, drawn by ``draw(cell, ax, title)``, saved to ``path``."""
+    fig, axes = _figure(len(sweep.cells))
+    for cell, ax in zip(sweep.cells, axes, strict=True):
+        draw(cell, ax, textwrap.fill(cell.title, 48))
+    _save(fig, path)
+
+
 def sweep_report(sweep_dir: Path) -> Path:
     """Trend table, figures and ``report.md`` for a sweep folder (read from its study)."""
     from harness.sweep import SweepRun, collect, write_tables
 
     run = SweepRun.from_folder(sweep_dir)
     sweep = run.load()
-    table_path = write_tables(run, sweep)
     summaries, curves = collect(run, sweep)
-    labels = [textwrap.fill(cell.title, 48) for cell in sweep.cells]
-    fig, axes = _figure(len(sweep.cells))
-    for cell, ax, label in zip(sweep.cells, axes, labels, strict=True):
-        cell_curves = [c["steps"] for (i, _), c in sorted(curves.items()) if i == cell.index and c.get("steps")]
-        plot_steps(ax, cell_curves, label)
-    _save(fig, sweep_dir / "steps_per_episode.png")
-    fig, axes = _figure(len(sweep.cells))
-    for cell, ax, label in zip(sweep.cells, axes, labels, strict=True):
-        paths = [s["final_greedy"]["path"] for (i, _), s in sorted(summaries.items()) if i == cell.index]
-        plot_paths(ax, _map_of(cell.config), paths, label)
-    _save(fig, sweep_dir / "greedy_paths.png")
+    table_path = write_tables(run, sweep, summaries)
+
+    def of_cell(data: dict[tuple[int, int], Any], cell: Any) -> list[Any]:
+        return [value for (index, _), value in sorted(data.items()) if index == cell.index]
+
+    _cell_figure(sweep, sweep_dir / "steps_per_episode.png", lambda cell, ax, title: plot_steps(
+        ax, [c["steps"] for c in of_cell(curves, cell) if c.get("steps")], title))
+    _cell_figure(sweep, sweep_dir / "greedy_paths.png", lambda cell, ax, title: plot_paths(
+        ax, _map_of(cell.config), [s["final_greedy"]["path"] for s in of_cell(summaries, cell)], title))
     done = len(summaries)
     total = len(run.targets(sweep))
     text = f"""# Sweep report: {sweep.spec.name}

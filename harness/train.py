@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import random
 import shutil
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from harness.algos import RUNNERS
 from harness.config import ExperimentConfig, apply_overrides, load_config, validate
 from harness.environment import check_env_config, make_env
 from harness.greedy import GreedyEvaluator
+from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder
 
 #: Files a run folder holds; an earlier run's copies are removed before a new run writes them.
@@ -74,18 +74,6 @@ def _prepare_run_dir(run_dir: Path) -> None:
             target.unlink()
 
 
-def _progress_bar(config: ExperimentConfig, enabled: bool | None) -> Any:
-    import os
-
-    if enabled is None:
-        enabled = sys.stderr.isatty() and not os.environ.get("CI")
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=config.budget.episodes, desc=f"{config.name} seed {config.seed}", unit="ep", leave=False)
-
-
 def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out: str | Path | None = None,
           overrides: dict[str, Any] | None = None, progress: bool | None = None,
           on_episode: Callable[[dict[str, Any]], None] | None = None) -> RunResult:
@@ -112,7 +100,8 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(log_dir=str(run_dir / "tb"))
-    bar = _progress_bar(config, progress)
+    bar = progress_bar(progress, total=config.budget.episodes, desc=f"{config.name} seed {config.seed}", unit="ep",
+                       leave=False)
     recorder = EpisodeRecorder(config, GreedyEvaluator(env.unwrapped), writer=writer, progress=bar,
                                on_episode=on_episode,
                                mask_blocked=config.aids.action_masking)

@@ -33,10 +33,11 @@ from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.metrics import convergence_episode
+from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder
 from harness.registry import LOSSES
 from harness.schedules import EpisodeSchedule, epsilon_after
-from harness.train import RunResult, _progress_bar, train
+from harness.train import RunResult, train
 
 REQUIRED_COLUMNS = ["episode", "timesteps", "steps", "reward", "success", "collision", "turns", "epsilon",
                     "greedy_success", "greedy_steps"]
@@ -324,12 +325,12 @@ def test_progress_bar_only_on_a_terminal_outside_ci(monkeypatch):
 
     monkeypatch.setattr(sys, "stderr", Terminal())
     monkeypatch.delenv("CI", raising=False)
-    bar = _progress_bar(tiny(), None)
+    bar = progress_bar(None, total=tiny().budget.episodes)
     assert bar is not None and bar.total == 8
     bar.close()
     monkeypatch.setenv("CI", "true")
-    assert _progress_bar(tiny(), None) is None
-    assert _progress_bar(tiny(), False) is None
+    assert progress_bar(None, total=8) is None
+    assert progress_bar(False, total=8) is None
 
 
 def test_dqn_run_leaves_no_sb3_log_folder(tmp_path, monkeypatch):

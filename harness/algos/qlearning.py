@@ -27,7 +27,6 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
     allowed = free if masked else np.ones_like(free)
     schedule = EpisodeSchedule(config.exploration)
     rng = np.random.default_rng(config.seed)
-    env.action_space.seed(config.seed)
     recorder.q_table = lambda: table
     recorder.epsilon = lambda: schedule.value
     timesteps, first = 0, True

@@ -26,9 +26,11 @@ def collect(run: SweepRun, sweep: Sweep) -> tuple[dict[st.Pair, dict[str, Any]],
             {pair: t.user_attrs.get("curves", {}) for pair, t in done.items()})
 
 
-def write_tables(run: SweepRun, sweep: Sweep) -> Path:
-    """Write ``trend_table.csv`` and ``trend_table.md`` into the sweep folder; return the Markdown path."""
-    summaries, _ = collect(run, sweep)
+def write_tables(run: SweepRun, sweep: Sweep, summaries: dict[st.Pair, dict[str, Any]] | None = None) -> Path:
+    """Write ``trend_table.csv`` and ``trend_table.md`` into the sweep folder (from ``summaries``, read from the
+    study when not given); return the Markdown path."""
+    if summaries is None:
+        summaries, _ = collect(run, sweep)
     sweep_dir = Path(run.sweep_dir)
     if sweep.spec.mode == "configs":
         table = comparison_table(sweep, summaries)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import multiprocessing
 import multiprocessing.connection
-import os
 import sys
 import time
 import traceback
@@ -16,6 +15,7 @@ from typing import Any
 import optuna
 import yaml
 
+from harness.progress import progress_bar
 from harness.sweep import study as st
 from harness.sweep.spec import Sweep, load_sweep
 
@@ -122,22 +122,12 @@ def prepare(run: SweepRun, sweep: Sweep) -> optuna.Study:
     return study
 
 
-def _progress_bar(total: int, enabled: bool | None) -> Any:
-    if enabled is None:
-        enabled = sys.stderr.isatty() and not os.environ.get("CI")
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc="sweep", unit="run")
-
-
-def execute(run: SweepRun, workers: int, progress_bar: bool | None = None) -> st.Progress:
+def execute(run: SweepRun, workers: int, show_progress: bool | None = None) -> st.Progress:
     """Run the sweep with ``workers`` local worker processes until every (cell, seed) is complete or failed."""
     sweep = run.load()
     study = prepare(run, sweep)
     targets = run.targets(sweep)
-    bar = _progress_bar(len(targets), progress_bar)
+    bar = progress_bar(show_progress, total=len(targets), desc="sweep", unit="run")
     context = multiprocessing.get_context("spawn")
     procs = [context.Process(target=_worker_main, args=(run,), daemon=False) for _ in range(workers)]
     for proc in procs:

@@ -94,11 +94,13 @@ class Cell:
 
 @dataclass(frozen=True)
 class Sweep:
-    """A loaded sweep: the spec, the file it came from, and its expanded cells."""
+    """A loaded sweep: the spec, the file it came from, its expanded cells, and the effective base config every
+    cell starts from (with the spec's ``set`` and the command line's overrides; None in ``configs`` mode)."""
 
     spec: SweepSpec
     source: Path
     cells: list[Cell]
+    base: dict[str, Any] | None = None
 
     @property
     def swept_keys(self) -> list[str]:
@@ -141,21 +143,22 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
         key, message = first_error(exc)
         raise ConfigError(str(path), key, message) from None
     overrides = {**spec.set, **(overrides or {})}  # the command line's --set wins over the spec's set
-    cells: list[Cell] = []
+    base: dict[str, Any] | None = None
+    rows: list[tuple[dict[str, Any], ExperimentConfig]] = []
     if spec.mode == "configs":
-        for i, name in enumerate(spec.configs):
+        for name in spec.configs:
             config = load_config(path.parent / name, overrides)
-            cells.append(Cell(i, {"config": config.name}, config, None))
+            rows.append(({"config": config.name}, config))
     else:
         base_path = path.parent / str(spec.base)
         if not base_path.exists():
             raise ConfigError(str(path), "base", f"experiment config {base_path} not found.")
         base = load_config(base_path, overrides).model_dump(mode="json")
-        for i, values in enumerate(_rows(spec)):
-            cells.append(Cell(i, values, cell_config(base, values, f"{spec.name}-cell{i}", str(path)), None))
-    for key, rows in (("paper", spec.paper), ("labels", spec.labels)):
-        if rows is not None and len(rows) != len(cells):
-            raise ConfigError(str(path), key, f"has {len(rows)} rows but the sweep has {len(cells)} cells.")
-    cells = [Cell(c.index, c.values, c.config, spec.paper[c.index] if spec.paper else None,
-                  spec.labels[c.index] if spec.labels else None) for c in cells]
-    return Sweep(spec, path, cells)
+        rows = [(values, cell_config(base, values, f"{spec.name}-cell{i}", str(path)))
+                for i, values in enumerate(_rows(spec))]
+    for key, given in (("paper", spec.paper), ("labels", spec.labels)):
+        if given is not None and len(given) != len(rows):
+            raise ConfigError(str(path), key, f"has {len(given)} rows but the sweep has {len(rows)} cells.")
+    cells = [Cell(i, values, config, spec.paper[i] if spec.paper else None, spec.labels[i] if spec.labels else None)
+             for i, (values, config) in enumerate(rows)]
+    return Sweep(spec, path, cells, base)

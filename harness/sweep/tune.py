@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import optuna
 
-from harness.config import ExperimentConfig, load_config
+from harness.config import ExperimentConfig
 from harness.errors import ConfigError
 from harness.sweep import study as st
 from harness.sweep.run import objective_value
@@ -42,10 +42,10 @@ class TuneRun:
     trials: int
 
 
-def _base(sweep: Sweep, overrides: dict[str, Any]) -> dict[str, Any]:
-    if sweep.spec.base is None:
+def _base(sweep: Sweep) -> dict[str, Any]:
+    if sweep.base is None:
         raise ConfigError(str(sweep.source), "base", "tuning needs 'base', the experiment config to tune.")
-    return load_config(sweep.source.parent / sweep.spec.base, {**sweep.spec.set, **overrides}).model_dump(mode="json")
+    return sweep.base
 
 
 def _suggest(trial: optuna.Trial, key: str, space: list[Any] | Range) -> Any:
@@ -73,7 +73,7 @@ def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float
     """The objective of one trial: sample, train every seed, return the median score."""
     from harness.train import train
 
-    base = _base(sweep, run.overrides)
+    base = _base(sweep)
 
     def objective(trial: optuna.Trial) -> float:
         values = {key: _suggest(trial, key, space) for key, space in sweep.spec.params.items()}
@@ -134,7 +134,7 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if complete:
         best = study.best_trial
-        config = cell_config(_base(sweep, run.overrides), best.params, f"{sweep.spec.name}-best", str(spec_path))
+        config = cell_config(_base(sweep), best.params, f"{sweep.spec.name}-best", str(spec_path))
         (tune_dir / "best.yaml").write_text(config.to_yaml(), encoding="utf-8")
         (tune_dir / "best.json").write_text(json.dumps({"trial": best.number, "value": best.value,
                                                         "params": best.params}, indent=2) + "\n", encoding="utf-8")
