@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from envs.gridmap import MOVES, Cell, GridMap, load_map
 
-#: Cell codes of the observation grid.
+#: Cell codes of the observation grid (the default ``encoding="codes"``).
 FREE = 0.0
 OBSTACLE = -1.0
 GOAL = 0.5
@@ -19,6 +19,16 @@ AGENT = 1.0
 
 ACTION_NAMES = ("up", "down", "left", "right")
 COLLISION_MODES = ("terminate", "stay")
+
+#: Observation encodings (``encoding=``), see the class docstring.
+#: ``codes``: one plane, free 0, obstacle -1, goal 0.5, agent 1 (ours since the first round).
+#: ``binary``: one plane, free 1, obstacle 0, agent 0.5, goal unmarked (1, as free): the Keras "qmaze" tutorials'.
+#: ``onehot``: three 0/1 planes, obstacle, goal, agent.
+ENCODINGS = ("codes", "binary", "onehot")
+#: (free, obstacle, goal, agent) cell values of the one-plane encodings.
+PLANE_VALUES = {"codes": (FREE, OBSTACLE, GOAL, AGENT), "binary": (1.0, 0.0, 1.0, 0.5)}
+#: Plane index of the obstacle, goal and agent planes of ``onehot``.
+ONEHOT_OBSTACLE, ONEHOT_GOAL, ONEHOT_AGENT = 0, 1, 2
 
 _COLOURS = {  # RGB for rgb_array rendering
     "free": (255, 255, 255),
@@ -45,6 +55,10 @@ class GridNavEnv(gym.Env):
     With ``observe_heading=True``: ``Box(-1, 1, (2, height, width), float32)``, channel 0 that grid and channel 1
     zero but at the agent's cell, which holds its heading, the direction of its last move: 0.0 none yet,
     0.25 up, 0.5 down, 0.75 left, 1.0 right. A turn penalty needs it: without it the state is not Markov.
+    The paper does not say how it encodes the grid; ``encoding`` picks one of `ENCODINGS`: ``"codes"`` (the
+    above, default), ``"binary"`` (``Box(0, 1)``: free 1.0, obstacle 0.0, agent 0.5, the goal unmarked, as in
+    the Keras "qmaze" tutorials) or ``"onehot"`` (``Box(0, 1, (3, height, width))``: 0/1 planes of obstacles,
+    the goal and the agent). The heading channel, when observed, is appended as one more plane.
 
     ## Rewards
     +1 on reaching the goal, -1 on moving into an obstacle or off the grid, 0 otherwise (paper Eq. 4).
@@ -72,6 +86,7 @@ class GridNavEnv(gym.Env):
         step_penalty: reward subtracted on every non-goal step (>= 0).
         turn_penalty: reward subtracted on every change of direction (>= 0).
         observe_heading: add the heading channel to the observation.
+        encoding: the observation encoding, one of `ENCODINGS`.
         render_mode: ``"ansi"``, ``"rgb_array"``, ``"human"`` or None.
         cell_pixels: side of one cell in ``rgb_array`` images, in pixels.
     """
@@ -85,6 +100,7 @@ class GridNavEnv(gym.Env):
         step_penalty: float = 0.0,
         turn_penalty: float = 0.0,
         observe_heading: bool = False,
+        encoding: Literal["codes", "binary", "onehot"] = "codes",
         render_mode: str | None = None,
         cell_pixels: int = 16,
     ) -> None:
@@ -92,6 +108,8 @@ class GridNavEnv(gym.Env):
             raise ValueError(f"on_collision must be one of {COLLISION_MODES}, got {on_collision!r}")
         if step_penalty < 0 or turn_penalty < 0:
             raise ValueError("step_penalty and turn_penalty must be >= 0")
+        if encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.grid = load_map(map)
@@ -99,12 +117,15 @@ class GridNavEnv(gym.Env):
         self.step_penalty = float(step_penalty)
         self.turn_penalty = float(turn_penalty)
         self.observe_heading = bool(observe_heading)
+        self.encoding = encoding
         self.render_mode = render_mode
         self.cell_pixels = int(cell_pixels)
         self.action_space = spaces.Discrete(4)
-        shape = (2, *self.grid.shape) if self.observe_heading else self.grid.shape
-        self.observation_space = spaces.Box(-1.0, 1.0, shape=shape, dtype=np.float32)
-        self._base = self._background(self.grid)
+        self._base = self._background(self.grid, encoding)
+        planes = (self._base.shape[0] if self._base.ndim == 3 else 1) + self.observe_heading
+        shape = (planes, *self.grid.shape) if planes > 1 else self.grid.shape
+        low = -1.0 if encoding == "codes" else 0.0
+        self.observation_space = spaces.Box(low, 1.0, shape=shape, dtype=np.float32)
         self._free = ~self.grid.obstacles
         self.position: Cell = self.grid.start
         self.heading: int | None = None
@@ -113,22 +134,34 @@ class GridNavEnv(gym.Env):
         self._window: Any = None
 
     @staticmethod
-    def _background(grid: GridMap) -> np.ndarray:
-        base = np.where(grid.obstacles, OBSTACLE, FREE).astype(np.float32)
-        base[grid.goal] = GOAL
+    def _background(grid: GridMap, encoding: str = "codes") -> np.ndarray:
+        """The observation without the agent: (H, W) for the one-plane encodings, (3, H, W) for ``onehot``."""
+        if encoding == "onehot":
+            base = np.zeros((3, *grid.shape), dtype=np.float32)
+            base[ONEHOT_OBSTACLE][grid.obstacles] = 1.0
+            base[ONEHOT_GOAL][grid.goal] = 1.0
+            return base
+        free, obstacle, goal, _ = PLANE_VALUES[encoding]
+        base = np.where(grid.obstacles, obstacle, free).astype(np.float32)
+        base[grid.goal] = goal
         return base
 
     def observation_at(self, cell: Cell, heading: int | None = None) -> np.ndarray:
         """The observation with the agent at ``cell`` heading ``heading`` (a fresh array)."""
-        if not self.observe_heading:
+        if not self.observe_heading and self._base.ndim == 2:  # the common case, kept to one copy per step
             obs = self._base.copy()
-            obs[cell] = AGENT
+            obs[cell] = PLANE_VALUES[self.encoding][3]
             return obs
-        obs = np.zeros((2, *self.grid.shape), dtype=np.float32)
-        obs[0] = self._base
-        obs[0][cell] = AGENT
-        obs[1][cell] = 0.0 if heading is None else (heading + 1) / 4.0
-        return obs
+        planes = self._base if self._base.ndim == 3 else self._base[None]
+        obs = np.zeros((len(planes) + self.observe_heading, *self.grid.shape), dtype=np.float32)
+        obs[: len(planes)] = planes
+        if self.encoding == "onehot":
+            obs[ONEHOT_AGENT][cell] = 1.0
+        else:
+            obs[0][cell] = PLANE_VALUES[self.encoding][3]
+        if self.observe_heading:
+            obs[-1][cell] = 0.0 if heading is None else (heading + 1) / 4.0
+        return obs if len(obs) > 1 else obs[0]
 
     def _info(self, success: bool = False, collision: bool = False) -> dict[str, Any]:
         return {"position": self.position, "heading": self.heading, "steps": self.steps, "turns": self.turns,

@@ -34,10 +34,12 @@ class _Strict(BaseModel):
 
 
 class EnvConfig(_Strict):
-    """``env``: a registered Gymnasium id and the keyword arguments passed to ``gymnasium.make``."""
+    """``env``: a registered Gymnasium id, the keyword arguments of its environment class, and the episode time
+    limit in steps (``max_episode_steps``; None keeps the registered limit, 1000 for the GridNav ids)."""
 
     id: str = "GridNav-M1-v0"
     kwargs: dict[str, Any] = Field(default_factory=dict)
+    max_episode_steps: int | None = Field(None, ge=1)
 
 
 class DQNConfig(_Strict):
@@ -55,6 +57,11 @@ class DQNConfig(_Strict):
     max_grad_norm: float | None = Field(10.0, gt=0)  # None: no gradient clipping
     n_steps: int = Field(1, ge=1)
     loss: Annotated[str, _registered(LOSSES, "loss")] = "mse"
+    #: ``train_freq`` counts environment steps (``step``, one update per step, Algorithm 1) or finished episodes
+    #: (``episode``: one replay per episode, as Keras-era scripts often do); SB3's ``(train_freq, unit)``.
+    train_freq_unit: Literal["step", "episode"] = "step"
+    #: Adam's epsilon: PyTorch's default 1e-8 (Keras' is 1e-7).
+    adam_eps: float = Field(1e-8, gt=0, lt=1)
 
 
 class QLearningConfig(_Strict):
@@ -70,6 +77,9 @@ class PolicyConfig(_Strict):
 
     net_arch: list[int] = Field(default_factory=lambda: [128, 128])
     activation: Annotated[str, _registered(ACTIVATIONS, "activation")] = "relu"
+    #: Initial weights: ``torch`` (PyTorch's default, Kaiming-uniform) or ``glorot_uniform`` with zero biases,
+    #: Keras' default for Dense layers (the paper's Table 1 is Keras ``model.summary()`` output).
+    init: Literal["torch", "glorot_uniform"] = "torch"
 
     @field_validator("net_arch")
     @classmethod
@@ -80,18 +90,21 @@ class PolicyConfig(_Strict):
 
 
 class ExplorationConfig(_Strict):
-    """``exploration``: epsilon of epsilon-greedy, updated once per episode.
+    """``exploration``: epsilon of epsilon-greedy, updated once per episode or once per step (``decay_per``).
 
-    ``exponential``: epsilon_e = max(final, initial * decay**e) after e finished episodes (Algorithm 1).
-    ``linear``: epsilon goes from ``initial`` to ``final`` over ``decay_episodes`` episodes, then stays.
-    The paper's "exploration factor" is ``initial``.
+    ``exponential``: epsilon_n = max(final, initial * decay**n) after n finished episodes (or steps).
+    ``linear``: epsilon goes from ``initial`` to ``final`` over ``decay_episodes`` episodes (or ``decay_steps``
+    steps), then stays. The paper's "exploration factor" is ``initial``; Algorithm 1 says "bring it down to minimum
+    by decaying" without saying how often.
     """
 
     schedule: Literal["exponential", "linear"] = "exponential"
+    decay_per: Literal["episode", "step"] = "episode"
     initial: float = Field(0.9, ge=0, le=1)
     final: float = Field(0.01, ge=0, le=1)
     decay: float = Field(0.99, gt=0, le=1)
     decay_episodes: int = Field(500, ge=1)
+    decay_steps: int = Field(10_000, ge=1)
 
 
 class AidsConfig(_Strict):

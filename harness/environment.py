@@ -16,8 +16,9 @@ from harness.errors import ConfigError
 def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:
     """``gymnasium.make(config.env.id, **config.env.kwargs)``, shaped if ``aids.shaping``; bad ids, options and
     maps become `ConfigError`."""
+    limit = {} if config.env.max_episode_steps is None else {"max_episode_steps": config.env.max_episode_steps}
     try:
-        env = gym.make(config.env.id, **config.env.kwargs)
+        env = gym.make(config.env.id, **limit, **config.env.kwargs)
     except gym.error.Error as exc:
         raise ConfigError(source, "env.id", f"unknown environment id {config.env.id!r} ({exc}).") from None
     except MapError as exc:

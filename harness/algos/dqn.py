@@ -45,22 +45,24 @@ class PaperDQN(DQN):
         action_masking: exploration and the greedy choice take only moves into free cells
             (`harness.algos.masking`).
         mask_target: the TD target's max ignores blocked moves.
+        encoding: the environment's observation encoding (`envs.gridnav.ENCODINGS`), to read masks off it.
         **kwargs: every `stable_baselines3.DQN` argument.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": PaperPolicy}
 
     def __init__(self, *args: Any, loss: str = "mse", action_masking: bool = False, mask_target: bool = False,
-                 **kwargs: Any) -> None:
+                 encoding: str = "codes", **kwargs: Any) -> None:
         self.loss = loss
         self.action_masking = action_masking
         self.mask_target = mask_target
+        self.encoding = encoding
         super().__init__(*args, **kwargs)
 
     def masked_action(self, observations: np.ndarray, explore: bool) -> np.ndarray:
         """A random free move per observation when ``explore``, else the greedy move among the free ones."""
         obs = torch.as_tensor(observations)
-        masks = action_masks(obs)
+        masks = action_masks(obs, self.encoding)
         if explore:
             return np.array([np.random.choice(np.flatnonzero(m)) for m in masks.numpy()])
         with torch.no_grad():
@@ -95,7 +97,7 @@ class PaperDQN(DQN):
             with torch.no_grad():
                 next_q = self.q_net_target(replay.next_observations)
                 if self.mask_target:  # no state is boxed in on all four sides, so a finite max remains
-                    next_q = next_q.masked_fill(~action_masks(replay.next_observations), -torch.inf)
+                    next_q = next_q.masked_fill(~action_masks(replay.next_observations, self.encoding), -torch.inf)
                 next_q, _ = next_q.max(dim=1)
                 target_q = replay.rewards + (1 - replay.dones) * discounts * next_q.reshape(-1, 1)
             current_q = torch.gather(self.q_net(replay.observations), dim=1, index=replay.actions.long())
@@ -124,6 +126,7 @@ class RecorderCallback(BaseCallback):
     def _on_step(self) -> bool:
         info = self.locals["infos"][0]
         self._reward += float(info.get("paper_reward", self.locals["rewards"][0]))
+        self.model.exploration_rate = self.schedule.step()
         if not self.locals["dones"][0]:
             return True
         stop = self.recorder.end_episode(
@@ -140,20 +143,32 @@ def build_model(config: ExperimentConfig, env: gym.Env, schedule: EpisodeSchedul
     dqn = config.dqn
     model = PaperDQN(
         "MlpPolicy", env, loss=dqn.loss, action_masking=config.aids.action_masking,
-        mask_target=config.aids.mask_target, learning_rate=dqn.learning_rate, gamma=dqn.gamma,
-        buffer_size=dqn.buffer_size, batch_size=dqn.batch_size, train_freq=dqn.train_freq,
+        mask_target=config.aids.mask_target, encoding=env.unwrapped.encoding, learning_rate=dqn.learning_rate,
+        gamma=dqn.gamma, buffer_size=dqn.buffer_size, batch_size=dqn.batch_size,
+        train_freq=(dqn.train_freq, dqn.train_freq_unit),
         gradient_steps=dqn.gradient_steps, learning_starts=dqn.learning_starts,
         target_update_interval=dqn.target_update_interval, tau=dqn.tau, max_grad_norm=dqn.max_grad_norm,
         n_steps=dqn.n_steps,
         policy_kwargs={"net_arch": list(config.policy.net_arch),
                        "activation_fn": ACTIVATIONS[config.policy.activation],
                        # one fused kernel instead of ~6 per parameter tensor: 15% of a step for this network
-                       "optimizer_kwargs": {"fused": True}},
+                       "optimizer_kwargs": {"fused": True, "eps": dqn.adam_eps}},
         seed=config.seed, device="cpu", verbose=0,
     )
+    if config.policy.init == "glorot_uniform":
+        glorot_init(model)
     model.exploration_schedule = schedule
     model.exploration_rate = schedule.value
     return model
+
+
+def glorot_init(model: PaperDQN) -> None:
+    """Keras' Dense default: Glorot-uniform weights, zero biases, in the online network; the target is a copy."""
+    for layer in model.q_net.modules():
+        if isinstance(layer, torch.nn.Linear):
+            torch.nn.init.xavier_uniform_(layer.weight)
+            torch.nn.init.zeros_(layer.bias)
+    model.q_net_target.load_state_dict(model.q_net.state_dict())
 
 
 def param_count(model: PaperDQN) -> int:

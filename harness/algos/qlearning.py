@@ -41,6 +41,7 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
                 action = int(moves[table[state, moves].argmax()])
             _, reward, terminated, truncated, info = env.step(action)
             timesteps += 1
+            schedule.step()
             nxt = evaluator.state_of(info["position"], info["heading"])
             best = table[nxt, free[nxt]].max() if config.aids.mask_target else table[nxt].max()
             target = reward if terminated else reward + params.gamma * best
