@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard bench ablation clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard bench ablation audit clean
 
 install: $(STAMP)
 
@@ -63,6 +63,11 @@ ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 see
 	$(SWEEP) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
 	$(SWEEP) sweeps/robust.yaml && $(HARNESS) report runs/robust
 	$(PY) results/assemble.py
+
+audit: install  ## issue 9: every unstated choice one at a time on M1 and M2, 10 seeds x 1000 episodes -> results/audit.md
+	-$(SWEEP) sweeps/audit-m1.yaml
+	-$(SWEEP) sweeps/audit-m2.yaml
+	$(PY) results/audit.py runs/audit-m1 runs/audit-m2
 
 bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
 	$(PY) bench/run_all.py

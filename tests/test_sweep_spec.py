@@ -93,6 +93,43 @@ def test_cells_keep_the_base_configs_other_keys(tmp_path: Path) -> None:
     assert cell.config.policy.net_arch == [128, 128]
 
 
+def test_cells_mode_has_one_cell_per_mapping_of_overrides(tmp_path: Path) -> None:
+    sweep = load_sweep(write_spec(tmp_path / "cells.yaml", f"""\
+name: oat
+base: {M1_BASE}
+mode: cells
+cells:
+  - {{}}
+  - {{dqn.target_update_interval: 50}}
+  - {{exploration.decay_per: step, exploration.decay: 0.995}}
+"""))
+    assert sweep.swept_keys == ["setting"]
+    assert [c.title for c in sweep.cells] == ["base", "dqn.target_update_interval=50",
+                                              "exploration.decay_per=step, exploration.decay=0.995"]
+    base, interval, per_step = (c.config for c in sweep.cells)
+    assert (base.dqn.target_update_interval, base.exploration.decay_per) == (200, "episode")
+    assert interval.dqn.target_update_interval == 50 and interval.exploration.decay_per == "episode"
+    assert (per_step.exploration.decay_per, per_step.exploration.decay) == ("step", 0.995)
+    assert per_step.dqn.target_update_interval == 200
+
+
+def test_audit_specs_vary_one_choice_at_a_time_from_the_literal_setting() -> None:
+    for map_name in ("m1", "m2"):
+        sweep = load_sweep(REPO / "sweeps" / f"audit-{map_name}.yaml")
+        literal = load_sweep(REPO / "sweeps" / f"audit-{map_name}.yaml").cells[0].config
+        assert sweep.cells[0].values == {} and sweep.spec.seeds >= 10
+        assert literal.budget.episodes == 1000 and literal.dqn.learning_rate == 0.01
+        for cell in sweep.cells[1:]:
+            assert 1 <= len(cell.values) <= 2
+            assert cell.config.model_dump() != literal.model_dump()
+
+
+def test_cells_mode_takes_no_params(tmp_path: Path) -> None:
+    spec = write_spec(tmp_path / "bad.yaml", f"name: bad\nbase: {M1_BASE}\nmode: cells\nparams: {{seed: [1]}}\n")
+    with pytest.raises(ConfigError, match="mode 'cells' needs"):
+        load_sweep(spec)
+
+
 def test_configs_mode_has_one_cell_per_experiment_file() -> None:
     sweep = load_sweep(REPO / "sweeps" / "compare-m1.yaml")
     assert sweep.spec.mode == "configs"
@@ -144,7 +181,7 @@ BAD_SPECS = {
         "paper:\n  - {convergence_episode: 1}\n  - null\n  - null\n", "paper",
         "has 3 rows but the sweep has 2 cells"),
     "bad_mode": (f"name: bad\nbase: {M1_BASE}\nmode: random\nparams: {{dqn.gamma: [0.5]}}\n", "mode",
-                 "'zip', 'grid' or 'configs'"),
+                 "'zip', 'grid', 'configs' or 'cells'"),
     "bad_name": (f"name: a/b\nbase: {M1_BASE}\nparams: {{dqn.gamma: [0.5]}}\n", "name", "should match pattern"),
     "zero_seeds": (f"name: bad\nbase: {M1_BASE}\nparams: {{dqn.gamma: [0.5]}}\nseeds: 0\n", "seeds",
                    "greater than or equal to 1"),

@@ -4,7 +4,9 @@ A spec is YAML data validated like an experiment config. ``mode``:
 
 - ``zip``: row i takes the i-th value of every list in ``params`` (the paper's trend tables);
 - ``grid``: the Cartesian product of the lists;
-- ``configs``: one cell per experiment file in ``configs`` (the paper's section 4.4 comparison).
+- ``configs``: one cell per experiment file in ``configs`` (the paper's section 4.4 comparison);
+- ``cells``: one cell per mapping of dotted overrides in ``cells`` (``{}`` is the base itself): one factor at a
+  time, where a factor may be a few keys that only make sense together (the audit, ``sweeps/audit-m1.yaml``).
 
 ``labels`` optionally names the cells (one per cell) in tables and figures. ``set`` holds dotted-key overrides
 applied to every cell's base config, as ``--set`` does (which wins).
@@ -49,9 +51,10 @@ class SweepSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     base: str | None = None
-    mode: Literal["zip", "grid", "configs"] = "zip"
+    mode: Literal["zip", "grid", "configs", "cells"] = "zip"
     params: dict[str, list[Any] | Range] = Field(default_factory=dict)
     configs: list[str] = Field(default_factory=list)
+    cells: list[dict[str, Any]] = Field(default_factory=list)
     seeds: int = Field(5, ge=1)
     set: dict[str, Any] = Field(default_factory=dict)
     labels: list[str] | None = None
@@ -59,11 +62,16 @@ class SweepSpec(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> SweepSpec:
+        if self.mode != "cells" and self.cells:
+            raise ValueError(f"mode {self.mode!r} takes no 'cells' (mode 'cells' does)")
         if self.mode == "configs":
             if not self.configs:
                 raise ValueError("mode 'configs' needs a non-empty 'configs' list of experiment files")
             if self.params:
                 raise ValueError("mode 'configs' takes no 'params'")
+        elif self.mode == "cells":
+            if not self.cells or self.params or self.base is None:
+                raise ValueError("mode 'cells' needs 'base' and a non-empty 'cells' list of overrides, no 'params'")
         else:
             if self.base is None:
                 raise ValueError(f"mode {self.mode!r} needs 'base', the experiment config every cell starts from")
@@ -105,6 +113,8 @@ class Sweep:
     @property
     def swept_keys(self) -> list[str]:
         """The table's leading columns: ``setting`` (with labels), then each swept key."""
+        if self.spec.mode == "cells":
+            return ["setting"]
         keys = list(self.spec.params) if self.spec.mode != "configs" else ["config"]
         return ["setting", *keys] if self.spec.labels else keys
 
@@ -115,6 +125,8 @@ class Sweep:
 
 
 def _rows(spec: SweepSpec) -> list[dict[str, Any]]:
+    if spec.mode == "cells":
+        return [dict(cell) for cell in spec.cells]
     lists = {k: v for k, v in spec.params.items() if isinstance(v, list)}
     if not lists:
         return [{}]
@@ -131,6 +143,11 @@ def cell_config(data: dict[str, Any], values: dict[str, Any], name: str, source:
     except ConfigError as exc:
         key = f"params.{exc.key}" if exc.key in values else exc.key
         raise ConfigError(source, key, exc.problem) from None
+
+
+def _cell_label(values: dict[str, Any]) -> str:
+    """A ``cells`` row's default label: its overrides as ``key=value`` pairs, or ``base`` for ``{}``."""
+    return ", ".join(f"{k}={v}" for k, v in values.items()) or "base"
 
 
 def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Sweep:
@@ -159,6 +176,7 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     for key, given in (("paper", spec.paper), ("labels", spec.labels)):
         if given is not None and len(given) != len(rows):
             raise ConfigError(str(path), key, f"has {len(given)} rows but the sweep has {len(rows)} cells.")
-    cells = [Cell(i, values, config, spec.paper[i] if spec.paper else None, spec.labels[i] if spec.labels else None)
+    labels = spec.labels or ([_cell_label(values) for values, _ in rows] if spec.mode == "cells" else None)
+    cells = [Cell(i, values, config, spec.paper[i] if spec.paper else None, labels[i] if labels else None)
              for i, (values, config) in enumerate(rows)]
     return Sweep(spec, path, cells, base)
