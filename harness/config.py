@@ -12,9 +12,19 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from harness.errors import ConfigError
+from harness.metrics import CONVERGENCE_DEFINITIONS, DECIDED_AT_END
 from harness.registry import ACTIVATIONS, ALGORITHMS, LOSSES
 
 
@@ -125,10 +135,18 @@ class BudgetConfig(_Strict):
 
 
 class ConvergenceConfig(_Strict):
-    """``convergence``: the run has converged at episode e when the greedy rollouts after episodes
-    e .. e + window - 1 all reach the goal."""
+    """``convergence``: which definition gives the run's ``convergence_episode`` (and early stop), and the
+    parameters of all of them (`harness.metrics`; every definition is computed for every run).
 
+    ``definition``: one of `harness.metrics.CONVERGENCE_DEFINITIONS`; ``greedy_window`` (the default): the first
+    episode e such that the greedy rollouts after episodes e .. e + window - 1 all reach the goal.
+    ``window`` (W, episodes), ``fraction`` (p, of a window's episodes), ``tolerance`` (t, relative to min_steps).
+    """
+
+    definition: Annotated[str, _registered(CONVERGENCE_DEFINITIONS, "convergence definition")] = "greedy_window"
     window: int = Field(20, ge=1)
+    fraction: float = Field(0.9, gt=0, le=1)
+    tolerance: float = Field(0.1, ge=0)
 
 
 class ExperimentConfig(_Strict):
@@ -147,6 +165,15 @@ class ExperimentConfig(_Strict):
     convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
     early_stop: bool = False
     torch_threads: int = Field(1, ge=1)
+
+    @field_validator("early_stop")
+    @classmethod
+    def _decidable(cls, value: bool, info: ValidationInfo) -> bool:
+        convergence = info.data.get("convergence")  # absent when it failed its own validation
+        if value and convergence is not None and convergence.definition in DECIDED_AT_END:
+            raise ValueError(f"cannot stop early on convergence.definition {convergence.definition!r}, which only "
+                             f"the whole run decides; choose another definition or set early_stop: false")
+        return value
 
     @property
     def gamma(self) -> float:

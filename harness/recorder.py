@@ -19,7 +19,7 @@ from tensorboard.compat.proto.summary_pb2 import Summary
 
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator, GreedyPath
-from harness.metrics import convergence_episode, max_steps, min_steps
+from harness.metrics import ConvergenceWatch, convergence_summary, max_steps, min_steps
 
 #: Columns of ``episodes.csv``; ``wall_seconds`` is the only time column (excluded from determinism checks).
 EPISODE_COLUMNS = (
@@ -66,7 +66,7 @@ class EpisodeRecorder:
     last_greedy: GreedyPath | None = None
     _started: float = field(default_factory=time.perf_counter)
     _tb_pending: list[tuple[Summary, int]] = field(default_factory=list)
-    _run: int = 0
+    _watch: ConvergenceWatch | None = None  # early stop's convergence test, made on the first episode
 
     @property
     def episodes(self) -> int:
@@ -74,7 +74,7 @@ class EpisodeRecorder:
 
     @property
     def converged(self) -> bool:
-        return self._run >= self.config.convergence.window
+        return self._watch is not None and self._watch.converged
 
     def greedy(self) -> GreedyPath | None:
         """The greedy rollout of the current Q-values; None (and `diverged` set) if they are not finite."""
@@ -93,7 +93,6 @@ class EpisodeRecorder:
         greedy = self.greedy()
         self.last_greedy = greedy or self.last_greedy
         ok = bool(greedy and greedy.success)
-        self._run = self._run + 1 if ok else 0
         row = {
             "episode": self.episodes + 1, "timesteps": timesteps, "steps": steps, "reward": reward,
             "success": bool(success), "collision": bool(collision), "turns": turns, "epsilon": self.epsilon(),
@@ -102,6 +101,9 @@ class EpisodeRecorder:
             "wall_seconds": round(time.perf_counter() - self._started, 4),
         }
         self.rows.append(row)
+        if self.config.early_stop:  # the config refuses early stop on a definition decided at the end
+            self._watch = self._watch or ConvergenceWatch(self.config.convergence)
+            self._watch.update(row)
         self._log(row)
         if self.on_episode is not None:
             self.on_episode(row)
@@ -141,14 +143,17 @@ class EpisodeRecorder:
         steps = [r["steps"] for r in self.rows]
         wall = time.perf_counter() - self._started
         greedy = self.last_greedy
-        conv = convergence_episode([r["greedy_success"] for r in self.rows], self.config.convergence.window)
+        convergence = convergence_summary(self.rows, self.config.convergence)
+        conv = convergence["episodes"][convergence["definition"]]
         return {
             "name": self.config.name,
             "seed": self.config.seed,
             "algo": self.config.algo,
             "env_id": self.config.env.id,
+            "convergence_definition": convergence["definition"],
             "convergence_episode": conv,
             "convergence_wall_seconds": self.rows[conv - 1]["wall_seconds"] if conv else None,
+            "convergence": convergence,
             "max_steps": max_steps(steps),
             "min_steps": min_steps(steps, [r["success"] for r in self.rows]),
             "episodes": self.episodes,

@@ -28,6 +28,7 @@ from envs.planning import fewest_turn_shortest_path
 from harness.config import ExperimentConfig
 from harness.environment import make_env
 from harness.errors import ConfigError
+from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 
 SMOOTH_EPISODES = 10
 
@@ -118,12 +119,19 @@ def run_report(run_dir: Path) -> Path:
     plot_paths(ax, _map_of(config), [summary["final_greedy"]["path"]], f"{config.name}: final greedy path")
     _save(fig, run_dir / "greedy_paths.png")
     greedy, optimal = summary["final_greedy"], summary["optimal"]
+    # A summary written before the convergence block: every definition recomputed from the run's episodes.csv.
+    by_definition = summary["convergence"]["episodes"] if "convergence" in summary else \
+        convergence_episodes({c: episodes[c].tolist() for c in episodes.columns}, config.convergence)
+    definitions = "".join(f"| convergence episode: `{name}` | {by_definition.get(name) or 'No convergence'} | - |\n"
+                          for name in CONVERGENCE_DEFINITIONS)
+    c = config.convergence
+    params = f"W {c.window}, p {c.fraction}, t {c.tolerance}"
     text = f"""# Run report: {config.name}, seed {config.seed}
 
 | measure | ours | planner optimum |
 |---|---|---|
-| convergence episode (window {config.convergence.window}) | {summary['convergence_episode'] or 'No convergence'} | - |
-| maximum steps | {summary['max_steps']} | - |
+| convergence episode (`{c.definition}`, {params}) | {summary['convergence_episode'] or 'No convergence'} | - |
+{definitions}| maximum steps | {summary['max_steps']} | - |
 | minimum steps | {summary['min_steps'] if summary['min_steps'] is not None else '-'} | - |
 | final greedy path reaches the goal | {greedy['success']} | True |
 | final greedy path length | {greedy['path_length']} | {optimal['path_length']} |
@@ -154,6 +162,7 @@ def _cell_figure(sweep: Any, path: Path, draw: Any) -> None:
 def sweep_report(sweep_dir: Path) -> Path:
     """Trend table, figures and ``report.md`` for a sweep folder (read from its study)."""
     from harness.sweep import SweepRun, collect, write_tables
+    from harness.sweep.table import definitions_markdown, definitions_table
 
     run = SweepRun.from_folder(sweep_dir)
     sweep = run.load()
@@ -173,9 +182,14 @@ def sweep_report(sweep_dir: Path) -> Path:
 
 Spec `{run.spec_path}`, {len(sweep.cells)} cells x {run.seeds} seeds ({done}/{total} runs complete),
 overrides {run.overrides or 'none'}. Ours are medians over seeds; the paper's numbers come from one run each.
-"Convergence" is the first episode after which the greedy policy reaches the goal {_window(sweep)} times in a row.
 
 {table_path.read_text(encoding='utf-8').split(chr(10), 2)[2]}
+## Every convergence definition
+
+Per definition (README, "The measures, defined once"): converged seeds / seeds, and the median episode over the
+converged seeds.
+
+{definitions_markdown(definitions_table(sweep, summaries, curves), sweep.swept_keys)}
 ## Steps per episode (paper Figs. 7 and 9)
 
 ![steps per episode](steps_per_episode.png)
@@ -187,10 +201,6 @@ overrides {run.overrides or 'none'}. Ours are medians over seeds; the paper's nu
     path = sweep_dir / "report.md"
     path.write_text(text, encoding="utf-8")
     return path
-
-
-def _window(sweep: Any) -> int:
-    return sweep.cells[0].config.convergence.window if sweep.cells else 0
 
 
 def write_report(directory: str | Path) -> Path:

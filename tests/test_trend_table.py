@@ -89,9 +89,9 @@ def test_paper_columns_hold_each_rows_paper_numbers(table: pd.DataFrame) -> None
 def test_csv_columns_are_the_swept_keys_then_the_table_columns(table: pd.DataFrame) -> None:
     frame = to_csv_frame(table)
     assert list(frame.columns) == ["dqn.learning_rate", "dqn.gamma", "seeds", "converged_seeds",
-                                   "convergence_episode", "max_steps", "min_steps", "paper_convergence_episode",
-                                   "paper_max_steps", "paper_min_steps", "greedy_success_rate", "path_length",
-                                   "turns", "convergence_wall_seconds"]
+                                   "convergence_definition", "convergence_episode", "max_steps", "min_steps",
+                                   "paper_convergence_episode", "paper_max_steps", "paper_min_steps",
+                                   "greedy_success_rate", "path_length", "turns", "convergence_wall_seconds"]
     assert list(frame.columns)[2:] == list(TABLE_COLUMNS)
     assert frame["dqn.learning_rate"].tolist() == [0.4, 0.2, 0.1]
     assert frame["dqn.gamma"].tolist() == [0.4, 0.6, 0.7]
@@ -132,7 +132,7 @@ def test_convergence_text_is_no_convergence_when_fewer_than_half_converge(table:
 
 
 def test_markdown_rows_give_ours_beside_the_paper(table: pd.DataFrame) -> None:
-    lines = to_markdown(table, ["dqn.learning_rate", "dqn.gamma"]).splitlines()
+    lines = to_markdown(table, ["dqn.learning_rate", "dqn.gamma"]).splitlines()[2:]  # after the definition line
     assert lines[0] == ("| dqn.learning_rate | dqn.gamma | seeds | converged | convergence episode (95% CI) | "
                         "paper | max steps | paper | min steps | paper | verdict | final greedy reaches G | "
                         "path / turns | s to converge |")
@@ -202,7 +202,7 @@ def test_comparison_table_of_the_section_4_4_configs() -> None:
     assert table["paper_convergence_episode"].tolist()[:2] == [640, 300]
     assert table["paper_turns"].tolist()[:2] == [2, 7]
 
-    lines = comparison_markdown(table).splitlines()
+    lines = comparison_markdown(table).splitlines()[2:]
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
     assert table["optimal_paths"].tolist()[:3] == [1, 0, 0]  # only (16 steps, 2 turns) matches the optimum
     assert rows[0] == ["m1-paper", "dqn", "2/3", "670", "640", "67%", "17", "3", "2", "1/3", "-", "11"]
@@ -226,7 +226,7 @@ def test_final_greedy_columns_are_medians_over_the_seeds_that_reach_the_goal() -
 def test_markdown_of_a_sweep_without_paper_rows_has_no_paper_columns() -> None:
     sweep = load_sweep(REPO / "sweeps" / "smoke.yaml")
     table = trend_table(sweep, summaries_of([[run(12, 40, 20, wall=3.04)], [run(None, 200, None)]]))
-    lines = to_markdown(table, ["dqn.learning_rate"]).splitlines()
+    lines = to_markdown(table, ["dqn.learning_rate"]).splitlines()[2:]
     assert lines[0] == ("| dqn.learning_rate | seeds | converged | convergence episode (95% CI) | max steps | "
                         "min steps | final greedy reaches G | path / turns | s to converge |")
     assert [c.strip() for c in lines[2].strip("|").split("|")] == ["0.01", "1", "1/1", "12", "40", "20", "100%",

@@ -34,7 +34,7 @@ def write_tables(run: SweepRun, sweep: Sweep, summaries: dict[st.Pair, dict[str,
     sweep_dir = Path(run.sweep_dir)
     if sweep.spec.mode == "configs":
         table = comparison_table(sweep, summaries)
-        table.to_csv(sweep_dir / "trend_table.csv", index=False)
+        to_csv_frame(table).to_csv(sweep_dir / "trend_table.csv", index=False)
         markdown = comparison_markdown(table)
     else:
         table = trend_table(sweep, summaries)

@@ -75,6 +75,7 @@ def run_trial(run: SweepRun, sweep: Sweep, study: optuna.Study, trial: optuna.tr
     summary = dict(result.summary)
     summary.pop("versions", None)
     curves = {"steps": result.episodes["steps"].astype(int).tolist(),
+              "success": result.episodes["success"].astype(int).tolist(),
               "greedy_success": result.episodes["greedy_success"].astype(int).tolist()}
     value = objective_value(summary, cell.config.budget.episodes)
     st.finish(storage, trial._trial_id, value, {"summary": summary, "curves": curves, "run_dir": str(out),

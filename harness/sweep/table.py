@@ -8,11 +8,13 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import scipy.stats
 
-from harness.sweep.spec import Sweep
+from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes, describe
+from harness.sweep.spec import Cell, Sweep
 
 #: Columns after the swept keys; the ``paper_*`` columns hold the paper's row (empty where it has none).
-TABLE_COLUMNS = ("seeds", "converged_seeds", "convergence_episode", "max_steps", "min_steps",
+TABLE_COLUMNS = ("seeds", "converged_seeds", "convergence_definition", "convergence_episode", "max_steps", "min_steps",
                  "paper_convergence_episode", "paper_max_steps", "paper_min_steps",
                  "greedy_success_rate", "path_length", "turns", "convergence_wall_seconds")
 
@@ -26,14 +28,16 @@ def _median(values: Sequence[float | None]) -> float | None:
 
 def bootstrap_interval(values: Sequence[float], level: float = 0.95, resamples: int = 2000,
                        seed: int = 0) -> tuple[float, float] | None:
-    """Percentile bootstrap interval of the median of ``values`` (None for fewer than 2 values)."""
+    """Percentile bootstrap interval of the median of ``values`` at confidence ``level`` (None for fewer than 2
+    values), from ``resamples`` resamples drawn with a generator seeded by ``seed``, so it is reproducible."""
     if len(values) < 2:
         return None
-    rng = np.random.default_rng(seed)
     data = np.asarray(values, dtype=float)
-    medians = np.median(rng.choice(data, size=(resamples, len(data)), replace=True), axis=1)
-    tail = (1 - level) / 2 * 100
-    return float(np.percentile(medians, tail)), float(np.percentile(medians, 100 - tail))
+    if np.all(data == data[0]):  # every resample's median is that value; scipy warns on such degenerate data
+        return float(data[0]), float(data[0])
+    result = scipy.stats.bootstrap((data,), np.median, n_resamples=resamples, confidence_level=level,
+                                   method="percentile", vectorized=True, rng=np.random.default_rng(seed))
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def _final_greedy(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -51,7 +55,8 @@ def _final_greedy(runs: list[dict[str, Any]]) -> dict[str, Any]:
 def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
     """One row per cell from the runs' summaries keyed by (cell, seed).
 
-    ``convergence_episode`` is the median over the seeds that converged (empty if none did), ``max_steps`` and
+    ``convergence_episode`` (by the cell's ``convergence.definition``, named in ``convergence_definition``) is the
+    median over the seeds that converged (empty if none did), ``max_steps`` and
     ``min_steps`` the medians over seeds; ``converged_seeds`` counts the seeds with a convergence episode.
     ``greedy_success_rate``, ``path_length``, ``turns`` and ``convergence_wall_seconds`` describe the final greedy
     path and the time to converge (see `_final_greedy`).
@@ -66,6 +71,7 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
             **cell.values,
             "seeds": len(runs),
             "converged_seeds": len(conv),
+            "convergence_definition": cell.config.convergence.definition,
             "convergence_episode": _median(conv),
             "max_steps": _median([s["max_steps"] for s in runs]),
             "min_steps": _median([s["min_steps"] for s in runs]),
@@ -75,6 +81,7 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
             **_final_greedy(runs),
             "_conv_values": conv,
             "_has_paper": cell.paper is not None,
+            "_definition_text": describe(cell.config.convergence),
         })
     return pd.DataFrame(rows)
 
@@ -120,7 +127,17 @@ def verdict(row: pd.Series) -> str:
 
 def to_csv_frame(table: pd.DataFrame) -> pd.DataFrame:
     """The table as ``trend_table.csv`` holds it (no helper columns)."""
-    return table.drop(columns=["_conv_values", "_has_paper"])
+    return table.drop(columns=[c for c in table.columns if c.startswith("_")])
+
+
+def definition_line(table: pd.DataFrame) -> str:
+    """The line above a Markdown table naming the convergence definition its convergence column uses."""
+    rows = table.dropna(subset=["convergence_definition"]) if len(table) else table  # not the planner's row
+    if not len(rows):
+        return ""
+    named = dict.fromkeys(zip(rows["convergence_definition"], rows["_definition_text"], strict=True))
+    text = "; ".join(f"`{name}`, {words}" for name, words in named)
+    return f"Convergence episode by `convergence.definition`: {text}.\n\n"
 
 
 def _paper_convergence_text(row: pd.Series) -> str:
@@ -152,7 +169,7 @@ def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
                   f"{_fmt(row['path_length'])} / {_fmt(row['turns'])}",
                   _fmt(None if wall is None or math.isnan(wall) else round(wall, 1))]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return definition_line(table) + "\n".join(lines) + "\n"
 
 
 def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
@@ -174,7 +191,8 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
         paper = cell.paper or {}
         rows.append({
             "config": cell.config.name, "algo": cell.config.algo, "seeds": len(runs),
-            "converged_seeds": len(conv), "convergence_episode": _median(conv),
+            "converged_seeds": len(conv), "convergence_definition": cell.config.convergence.definition,
+            "convergence_episode": _median(conv),
             "success_rate": len(ok) / len(runs) if runs else None,
             "path_length": _median([s["final_greedy"]["path_length"] for s in ok]),
             "turns": _median([s["final_greedy"]["turns"] for s in ok]),
@@ -183,6 +201,7 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
             "optimal_paths": sum(1 for s in ok if s["final_greedy"]["path_length"] == s["optimal"]["path_length"]
                                  and s["final_greedy"]["turns"] == s["optimal"]["turns"]),
             "paper_convergence_episode": paper.get("convergence_episode"), "paper_turns": paper.get("turns"),
+            "_definition_text": describe(cell.config.convergence),
         })
     for env_id, optimal in optima.items():
         name = "planner optimum (BFS)" if len(optima) == 1 else f"planner optimum (BFS), {env_id}"
@@ -211,4 +230,60 @@ def comparison_markdown(table: pd.DataFrame) -> str:
                  "-" if planner else f"{int(row['optimal_paths'])}/{int(row['seeds'])}",
                  _fmt(_round(row.get("convergence_wall_seconds"))), _fmt(_round(row.get("wall_seconds")))]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    return definition_line(table) + "\n".join(lines) + "\n"
+
+
+# --- every convergence definition ------------------------------------------------------------------------------
+
+
+def run_episodes(summary: dict[str, Any], curves: dict[str, Any], cell: Cell) -> dict[str, int | None]:
+    """One run's episode by every convergence definition: its summary's ``convergence`` block, or, for a summary
+    written before there was one, recomputed from the run's stored curves (a definition the curves cannot give,
+    such as ``first_success`` without a ``success`` curve, is left out: unknown, not "never")."""
+    if "convergence" in summary:
+        return summary["convergence"]["episodes"]
+    return convergence_episodes(curves or {}, cell.config.convergence)
+
+
+def _row_keys(sweep: Sweep, cell: Cell) -> dict[str, Any]:
+    if sweep.spec.mode == "configs":
+        return {"config": cell.config.name}
+    return {**({"setting": cell.label} if cell.label else {}), **cell.values}
+
+
+def definitions_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]],
+                      curves: dict[tuple[int, int], dict[str, Any]] | None = None) -> pd.DataFrame:
+    """One row per cell: for every convergence definition (`harness.metrics.CONVERGENCE_DEFINITIONS`) the seeds it
+    is known for (``<name>_seeds``), those that converged by it (``<name>_converged``) and their median episode
+    (``<name>_episode``), beside the paper's convergence episode."""
+    rows = []
+    for cell in sweep.cells:
+        pairs = [pair for pair in sorted(summaries) if pair[0] == cell.index]
+        episodes = [run_episodes(summaries[pair], (curves or {}).get(pair, {}), cell) for pair in pairs]
+        row: dict[str, Any] = {**_row_keys(sweep, cell), "seeds": len(pairs)}
+        for name in CONVERGENCE_DEFINITIONS:
+            known = [runs[name] for runs in episodes if name in runs]
+            converged = [episode for episode in known if episode is not None]
+            row |= {f"{name}_seeds": len(known), f"{name}_converged": len(converged),
+                    f"{name}_episode": _median(converged)}
+        row |= {"paper_convergence_episode": (cell.paper or {}).get("convergence_episode"),
+                "_has_paper": cell.paper is not None}
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def definitions_markdown(table: pd.DataFrame, keys: list[str]) -> str:
+    """The definitions table as Markdown: per definition "converged/known: median" ("-" where no seed's episode
+    is known), and the paper's column when the sweep has paper rows."""
+    with_paper = bool(table["_has_paper"].any()) if len(table) else False
+    header = [*keys, "seeds", *CONVERGENCE_DEFINITIONS, *(["paper"] if with_paper else [])]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for _, row in table.iterrows():
+        cells = [*(_fmt(row[k]) for k in keys), _fmt(row["seeds"])]
+        for name in CONVERGENCE_DEFINITIONS:
+            known = int(row[f"{name}_seeds"])
+            cells.append(f"{int(row[f'{name}_converged'])}/{known}: {_fmt(row[f'{name}_episode'])}" if known else "-")
+        if with_paper:
+            cells.append(_paper_convergence_text(row))
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
