@@ -64,6 +64,10 @@ BAD_FILES = {
     "env_option_bad_value": (_with(env={"kwargs": {"on_collision": "bounce"}}), "env.kwargs.on_collision",
                              "on_collision must be one of"),
     "env_option_wrong_type": (_with(env={"kwargs": {"step_penalty": "high"}}), "env.kwargs", "wrong type"),
+    "unknown_convergence_definition": (_with(convergence={"definition": "paper"}), "convergence.definition",
+                                       "unknown convergence definition 'paper'"),
+    "early_stop_on_stable_steps": (_with(early_stop=True, convergence={"definition": "stable_steps"}), "early_stop",
+                                   "cannot stop early on convergence.definition 'stable_steps'"),
 }
 
 
@@ -105,6 +109,8 @@ BAD_ARGS = {
     "set_unknown_key": (["--set", "dqn.lr=0.1"], "error: {config}: dqn.lr: ", "unknown key."),
     "set_out_of_range": (["--set", "dqn.gamma=2"], "error: {config}: dqn.gamma: ", "less than or equal to 1"),
     "set_wrong_type": (["--set", "early_stop=maybe"], "error: {config}: early_stop: ", "valid boolean"),
+    "set_early_stop_on_stable_steps": (["--set", "early_stop=true", "--set", "convergence.definition=stable_steps"],
+                                       "error: {config}: early_stop: ", "which only the whole run decides"),
     "negative_seed": (["--seed", "-1"], "error: --seed: seed: ", "greater than or equal to 0"),
     "seed_too_large": (["--seed", str(2**32)], "error: --seed: seed: ", "less than or equal to 4294967295"),
 }

@@ -88,6 +88,24 @@ def test_defaults_are_the_paper_setting():
     assert config.torch_threads == 1
 
 
+def test_convergence_defaults_are_todays_greedy_window():
+    convergence = ExperimentConfig(name="x").convergence
+    assert (convergence.definition, convergence.window, convergence.fraction, convergence.tolerance) == (
+        "greedy_window", 20, 0.9, 0.1)
+
+
+@pytest.mark.parametrize("definition", ["first_success", "first_greedy_success", "greedy_window",
+                                        "training_window"])
+def test_early_stop_takes_every_definition_decided_during_the_run(definition):
+    config = validate({"name": "x", "early_stop": True, "convergence": {"definition": definition}}, "exp.yaml")
+    assert config.early_stop and config.convergence.definition == definition
+
+
+def test_stable_steps_without_early_stop_is_accepted():
+    config = validate({"name": "x", "convergence": {"definition": "stable_steps"}}, "exp.yaml")
+    assert config.convergence.definition == "stable_steps"
+
+
 # --- round trip -----------------------------------------------------------------------------------------
 
 
@@ -124,6 +142,16 @@ def test_to_yaml_loads_back_to_an_equal_config(tmp_path):
         ({"name": "x", "dqn": {"loss": "l1"}}, "dqn.loss", "unknown loss 'l1'"),
         ({"name": "x", "exploration": {"schedule": "cosine"}}, "exploration.schedule", "'exponential' or 'linear'"),
         ({"name": "bad name/"}, "name", "should match pattern"),
+        ({"name": "x", "convergence": {"definition": "paper"}}, "convergence.definition",
+         "unknown convergence definition 'paper'; choose one of ['first_greedy_success', 'first_success', "
+         "'greedy_window', 'stable_steps', 'training_window']"),
+        ({"name": "x", "convergence": {"fraction": 0}}, "convergence.fraction", "greater than 0"),
+        ({"name": "x", "convergence": {"fraction": 1.5}}, "convergence.fraction", "less than or equal to 1"),
+        ({"name": "x", "convergence": {"tolerance": -0.1}}, "convergence.tolerance", "greater than or equal to 0"),
+        ({"name": "x", "convergence": {"window": 0}}, "convergence.window", "greater than or equal to 1"),
+        ({"name": "x", "convergence": {"tolerence": 0.1}}, "convergence.tolerence", "unknown key."),
+        ({"name": "x", "early_stop": True, "convergence": {"definition": "stable_steps"}}, "early_stop",
+         "cannot stop early on convergence.definition 'stable_steps', which only the whole run decides"),
     ],
 )
 def test_validate_names_the_key_and_the_problem(data, key, problem):

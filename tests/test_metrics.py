@@ -2,20 +2,61 @@
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import pytest
 
 from envs.gridnav import GridNavEnv
 from envs.planning import fewest_turn_shortest_path, path_actions
-from harness.config import ExplorationConfig
+from harness.config import ConvergenceConfig, ExplorationConfig
 from harness.greedy import GreedyEvaluator
-from harness.metrics import convergence_episode, count_turns, max_steps, min_steps
+from harness.metrics import (
+    CONVERGENCE_DEFINITIONS,
+    DECIDED_AT_END,
+    ConvergenceWatch,
+    convergence_episode,
+    convergence_episodes,
+    convergence_summary,
+    count_turns,
+    describe,
+    first_greedy_success,
+    first_success,
+    greedy_window,
+    max_steps,
+    min_steps,
+    stable_steps,
+    training_window,
+)
 from harness.schedules import EpisodeSchedule, epsilon_after
 
 T, F = True, False
 UP, DOWN, LEFT, RIGHT = 0, 1, 2, 3
 
-# --- convergence_episode --------------------------------------------------------------------------------
+# --- convergence definitions (each pinned on hand-made episode sequences) ------------------------------
+
+
+@pytest.mark.parametrize(
+    ("success", "expected"),
+    [
+        ([F, F, T, F], 3),
+        ([T, F, F], 1),  # at the first episode
+        ([F, F, F, T], 4),  # at the last episode
+        ([F, F, F], None),  # never
+        ([], None),
+    ],
+)
+def test_first_success_is_first_training_episode_that_reaches_the_goal(success, expected):
+    assert first_success(success) == expected
+
+
+@pytest.mark.parametrize(
+    ("greedy_success", "expected"),
+    [([F, T, F], 2), ([T], 1), ([F, F, F, F, T], 5), ([F, F], None), ([], None)],
+)
+def test_first_greedy_success_is_first_episode_after_which_the_greedy_policy_reaches_the_goal(greedy_success,
+                                                                                              expected):
+    assert first_greedy_success(greedy_success) == expected
 
 
 @pytest.mark.parametrize(
@@ -35,18 +76,140 @@ UP, DOWN, LEFT, RIGHT = 0, 1, 2, 3
         ([T], 1, 1),
     ],
 )
-def test_convergence_episode_is_first_episode_of_window_successes(greedy_success, window, expected):
-    assert convergence_episode(greedy_success, window) == expected
+def test_greedy_window_is_first_episode_of_window_greedy_successes(greedy_success, window, expected):
+    assert greedy_window(greedy_success, window) == expected
 
 
-def test_convergence_episode_counts_episodes_from_one():
+def test_greedy_window_counts_episodes_from_one():
     # The paper counts episodes from 1 ("converged at the 640th episode").
-    assert convergence_episode([F] * 639 + [T] * 20, 20) == 640
+    assert greedy_window([F] * 639 + [T] * 20, 20) == 640
 
 
-def test_convergence_episode_rejects_window_below_one():
+def test_convergence_episode_is_the_old_name_of_greedy_window():
+    assert convergence_episode is greedy_window
+
+
+@pytest.mark.parametrize("function", [greedy_window, training_window])
+def test_windowed_definitions_reject_window_below_one(function):
     with pytest.raises(ValueError, match="window"):
-        convergence_episode([T, T], 0)
+        function([T, T], 0, *([1.0] if function is training_window else []))
+
+
+@pytest.mark.parametrize(
+    ("success", "window", "fraction", "expected"),
+    [
+        ([F, T, T, F, T, F], 4, 0.75, 2),  # 2/4 in episodes 1..4, 3/4 in 2..5
+        ([T, T, T, F], 4, 0.75, 1),  # at the first episode
+        ([T, F, T, F, T, F, T, F], 4, 0.75, None),  # every window holds 2 of 4: never
+        ([F, F, F, T, T, T, T], 4, 1.0, 4),  # the last possible window (7 - 4 + 1)
+        ([T, T, T], 4, 0.5, None),  # no complete window
+        ([T, T, F, T, T], 5, 1.0, None),  # p = 1 asks for a run of successes
+        ([F] * 3 + [T] * 7, 10, 0.7, 1),  # exactly 7 of 10 is at least 70% (7 >= 0.7 * 10 fails in floats)
+        ([F] * 4 + [T] * 6, 10, 0.7, None),  # 6 of 10 is not
+        ([F] * 24 + [T] + [F] * 5, 20, 0.05, 6),  # one success in 20 is enough: the first window holding ep 25
+    ],
+)
+def test_training_window_is_first_window_with_a_fraction_of_training_successes(success, window, fraction,
+                                                                                expected):
+    assert training_window(success, window, fraction) == expected
+
+
+@pytest.mark.parametrize("fraction", [0.0, -0.5, 1.01])
+def test_training_window_rejects_a_fraction_outside_zero_one(fraction):
+    with pytest.raises(ValueError, match="fraction"):
+        training_window([T, T], 1, fraction)
+
+
+# steps 16 is the minimum below; with tolerance 0.1 an episode is near it at up to 17.6 steps.
+SPIKY = [50, 40, 16, 16, 30, 16, 16, 16, 16, 16]  # near the minimum: F F T T F T T T T T
+
+
+@pytest.mark.parametrize(
+    ("steps", "success", "tolerance", "window", "fraction", "expected"),
+    [
+        ([40, 30, 17, 16, 16], [T] * 5, 0.1, 1, 1.0, 3),  # strict reading: every episode from e on
+        ([16, 17, 16, 16], [T] * 4, 0.1, 1, 1.0, 1),  # at the first episode
+        ([40, 30, 17, 16, 20], [T] * 5, 0.1, 1, 1.0, None),  # the last episode is too long
+        ([40, 16, 16, 16], [T, T, T, F], 0.1, 1, 1.0, None),  # the last episode fails
+        ([40, 16, 2, 16], [T, T, F, T], 0.1, 1, 1.0, 4),  # a short collision is not near the minimum
+        ([5, 8, 3], [F, F, F], 0.1, 1, 1.0, None),  # no success: no minimum
+        ([16, 16], [T, T], 0.1, 3, 1.0, None),  # shorter than a window
+        (SPIKY, [T] * 10, 0.1, 4, 0.75, 3),  # windows from episode 3 on hold 3 or 4 of 4: the spike at 5 passes
+        (SPIKY, [T] * 10, 0.1, 4, 1.0, 6),  # with p = 1 the spike counts
+        (SPIKY, [T] * 10, 0.1, 1, 1.0, 6),
+        (SPIKY, [T] * 10, 0.1, 7, 1.0, None),  # the last window, episodes 4..10, holds the spike
+        ([16, 17, 16, 16], [T] * 4, 0.0, 1, 1.0, 3),  # tolerance 0: only the minimum itself
+        ([16, 17, 16, 16], [T] * 4, 1 / 16, 1, 1.0, 1),  # 17 = (1 + 1/16) x 16 is within
+        ([20, 23, 20], [T] * 3, 0.15, 1, 1.0, 1),  # (1 + 0.15) x 20 = 22.999999999999996 in floats admits 23
+        ([20, 24, 20], [T] * 3, 0.15, 1, 1.0, 3),
+    ],
+)
+def test_stable_steps_is_first_episode_from_which_lengths_stay_near_the_minimum(steps, success, tolerance, window,
+                                                                                 fraction, expected):
+    assert stable_steps(steps, success, tolerance, window, fraction) == expected
+
+
+def test_stable_steps_rejects_negative_tolerance():
+    with pytest.raises(ValueError, match="tolerance"):
+        stable_steps([16], [T], -0.1, 1, 1.0)
+
+
+def test_registry_names_the_five_definitions_and_each_takes_columns_and_convergence_keys():
+    assert list(CONVERGENCE_DEFINITIONS) == ["first_success", "first_greedy_success", "greedy_window",
+                                             "training_window", "stable_steps"]
+    allowed = {"steps", "success", "greedy_success"} | set(ConvergenceConfig.model_fields) - {"definition"}
+    for function in CONVERGENCE_DEFINITIONS.values():
+        assert set(inspect.signature(function).parameters) <= allowed
+    assert set(DECIDED_AT_END) == {"stable_steps"}
+
+
+ROWS = [{"steps": n, "success": ok, "greedy_success": g} for n, ok, g in [
+    (100, F, F), (40, T, F), (90, F, T), (20, T, T), (18, T, T), (30, T, F), (18, T, T), (18, T, T), (19, T, T),
+]]
+
+
+def test_convergence_summary_gives_every_definition_and_its_parameters():
+    params = ConvergenceConfig(definition="training_window", window=3, fraction=0.6, tolerance=0.1)
+    assert convergence_summary(ROWS, params) == {
+        "definition": "training_window", "window": 3, "fraction": 0.6, "tolerance": 0.1,
+        "episodes": {"first_success": 2, "first_greedy_success": 3, "greedy_window": 3, "training_window": 2,
+                     # near 18 (at most 19.8 steps): episodes 5, 7, 8, 9; windows of 3 from 5 on hold >= 2 of 3
+                     "stable_steps": 5},
+    }
+
+
+def test_convergence_episodes_leaves_out_definitions_whose_columns_are_missing():
+    # An old sweep stored only the steps and greedy success curves.
+    columns = {"steps": [r["steps"] for r in ROWS], "greedy_success": [r["greedy_success"] for r in ROWS]}
+    assert convergence_episodes(columns, ConvergenceConfig(window=3)) == {"first_greedy_success": 3,
+                                                                          "greedy_window": 3}
+
+
+@pytest.mark.parametrize("definition", sorted(set(CONVERGENCE_DEFINITIONS) - DECIDED_AT_END))
+def test_convergence_watch_agrees_with_the_definition_after_every_episode(definition):
+    params = ConvergenceConfig(definition=definition, window=4, fraction=0.75)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        flags = rng.random((int(rng.integers(0, 12)), 2)) < rng.random()
+        rows = [{"steps": 16, "success": bool(a), "greedy_success": bool(b)} for a, b in flags]
+        watch = ConvergenceWatch(params)
+        for n, row in enumerate(rows, start=1):
+            episode = convergence_summary(rows[:n], params)["episodes"][definition]
+            assert watch.update(row) == (episode is not None)
+
+
+def test_convergence_watch_refuses_a_definition_decided_at_the_end():
+    with pytest.raises(ValueError, match="stable_steps"):
+        ConvergenceWatch(ConvergenceConfig(definition="stable_steps"))
+
+
+def test_describe_fills_in_the_parameters():
+    params = ConvergenceConfig(definition="greedy_window", window=20)
+    assert describe(params) == ("the first episode e such that the greedy policy reaches G after each of episodes "
+                                "e .. e+19")
+    params = ConvergenceConfig(definition="stable_steps", window=10, fraction=0.9, tolerance=0.1)
+    assert describe(params) == ("the first episode e from which every window of 10 training episodes has at least "
+                                "90% reaching G in at most 1.1 x min_steps steps")
 
 
 # --- max_steps, min_steps, turns ------------------------------------------------------------------------

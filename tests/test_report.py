@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -51,8 +52,32 @@ def test_sweep_report_holds_the_trend_table_beside_the_paper_and_figures(tmp_pat
     assert "| dqn.learning_rate | seeds | converged |" in text
     assert "| 0.01 | 1 | 0/1 | No convergence | 640 |" in text
     assert "differs: the paper converges at 640, we do not" in text
+    assert ("Convergence episode by `convergence.definition`: `greedy_window`, the first episode e such that the "
+            "greedy policy reaches G after each of episodes e .. e+19.") in text
+    definitions = text.split("## Every convergence definition", 1)[1]
+    assert ("| dqn.learning_rate | seeds | first_success | first_greedy_success | greedy_window | training_window | "
+            "stable_steps | paper |") in definitions
+    # Three episodes of M1 reach G by no definition.
+    assert "| 0.01 | 1 | 0/1: - | 0/1: - | 0/1: - | 0/1: - | 0/1: - | 640 |" in definitions
+    assert "| 0.001 | 1 | 0/1: - | 0/1: - | 0/1: - | 0/1: - | 0/1: - | No convergence |" in definitions
     for name in ("steps_per_episode.png", "greedy_paths.png"):
         assert_png(Path(run.sweep_dir) / name, min_width=600)
+
+
+def test_run_report_lists_every_definition_and_recomputes_an_old_summary(tmp_path: Path) -> None:
+    result = train(REPO / "experiments" / "m1-qlearning.yaml", out=tmp_path / "q",
+                   overrides={"budget.episodes": 40, "env.id": "GridNav-v0", "env.kwargs.map": "S..G",
+                              "convergence.window": 3}, progress=False)
+    episodes = result.summary["convergence"]["episodes"]
+    assert episodes["first_success"] is not None  # the one-row map is solved within 40 episodes
+    expected = [f"| convergence episode: `{name}` | {episodes[name] or 'No convergence'} | - |" for name in episodes]
+    assert all(line in write_report(result.run_dir).read_text() for line in expected)
+    # A summary.json from before the convergence block: the report recomputes it from episodes.csv.
+    path = result.run_dir / "summary.json"
+    old = json.loads(path.read_text())
+    del old["convergence"], old["convergence_definition"]
+    path.write_text(json.dumps(old))
+    assert all(line in write_report(result.run_dir).read_text() for line in expected)
 
 
 def test_report_of_a_folder_that_is_neither_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

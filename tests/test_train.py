@@ -32,7 +32,7 @@ from harness.config import ExperimentConfig, apply_overrides, validate
 from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
-from harness.metrics import convergence_episode
+from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episode, convergence_episodes
 from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder
 from harness.registry import LOSSES
@@ -255,6 +255,38 @@ def test_summary_holds_the_paper_measures_and_the_run_facts(dqn_run):
     assert versions["python"].count(".") == 2
 
 
+def _recomputed(result: RunResult) -> dict[str, int | None]:
+    """Every definition's episode recomputed from the run's episodes.csv on disk."""
+    frame = pd.read_csv(result.run_dir / "episodes.csv")
+    config = ExperimentConfig.model_validate(yaml.safe_load((result.run_dir / "config.yaml").read_text()))
+    return convergence_episodes({c: frame[c].tolist() for c in frame.columns}, config.convergence)
+
+
+@pytest.mark.parametrize("fixture", ["dqn_run", "qlearning_run"])
+def test_summary_holds_every_convergence_definition_with_its_parameters(fixture, request):
+    result = request.getfixturevalue(fixture)
+    summary = json.loads((result.run_dir / "summary.json").read_text())
+    assert summary["convergence"] == {"definition": "greedy_window", "window": 20, "fraction": 0.9,
+                                      "tolerance": 0.1, "episodes": _recomputed(result)}
+    assert list(summary["convergence"]["episodes"]) == list(CONVERGENCE_DEFINITIONS)
+    assert summary["convergence_definition"] == "greedy_window"
+    assert summary["convergence_episode"] == summary["convergence"]["episodes"]["greedy_window"]
+
+
+@pytest.mark.parametrize("definition", list(CONVERGENCE_DEFINITIONS))
+def test_convergence_episode_and_its_seconds_follow_the_chosen_definition(definition, tmp_path):
+    # Q-learning on a one-row map: within 200 episodes (a tenth of a second) every definition is reached.
+    config = line_qlearning({"budget.episodes": 200, "convergence.definition": definition,
+                             "convergence.fraction": 0.6, "convergence.tolerance": 0.5})
+    result = train(config, out=tmp_path / "run")
+    episodes = result.summary["convergence"]["episodes"]
+    assert episodes == _recomputed(result)
+    assert None not in episodes.values()
+    assert result.summary["convergence_definition"] == definition
+    assert result.summary["convergence_episode"] == episodes[definition]
+    assert result.summary["convergence_wall_seconds"] == result.episodes["wall_seconds"][episodes[definition] - 1]
+
+
 def test_min_steps_and_convergence_are_null_when_nothing_succeeds(tmp_path):
     # One episode of 8 with epsilon 0.9 on M1 never reaches the goal 16 steps away.
     result = train(tiny({"budget.episodes": 1}), out=tmp_path / "run")
@@ -414,6 +446,20 @@ def test_early_stop_ends_the_run_once_converged(tmp_path):
     assert stopped.summary["final_greedy"] == {"success": True, "path_length": 3, "turns": 0,
                                                "path": [[0, 0], [0, 1], [0, 2], [0, 3]]}
     assert stopped.summary["optimal"] == {"path_length": 3, "turns": 0}
+
+
+@pytest.mark.parametrize(("definition", "last"), [("first_success", lambda e: e), ("first_greedy_success",
+                                                  lambda e: e), ("training_window", lambda e: e + 3 - 1)])
+def test_early_stop_uses_the_chosen_definition(definition, last, tmp_path):
+    overrides = {"budget.episodes": 200, "convergence.definition": definition, "convergence.fraction": 0.6}
+    full = train(line_qlearning(overrides), out=tmp_path / "full")
+    stopped = train(line_qlearning({**overrides, "early_stop": True}), out=tmp_path / "early")
+    conv = full.summary["convergence_episode"]
+    assert conv is not None
+    assert stopped.summary["convergence_episode"] == conv
+    assert stopped.summary["episodes"] == last(conv) < 200  # window 3 for training_window
+    assert without_time(stopped.run_dir / "episodes.csv") == \
+        without_time(full.run_dir / "episodes.csv")[: last(conv) + 1]
 
 
 # --- divergence -----------------------------------------------------------------------------------------

@@ -16,6 +16,8 @@ from harness.sweep.table import (
     comparison_markdown,
     comparison_table,
     convergence_text,
+    definitions_markdown,
+    definitions_table,
     to_csv_frame,
     to_markdown,
     trend_table,
@@ -233,3 +235,92 @@ def test_markdown_of_a_sweep_without_paper_rows_has_no_paper_columns() -> None:
                                                                    "16 / 2", "3"]
     assert [c.strip() for c in lines[3].strip("|").split("|")] == ["0.001", "1", "0/1", "No convergence", "200", "-",
                                                                    "0%", "- / -", "-"]
+
+
+# --- the convergence definition -------------------------------------------------------------------------------
+
+
+def test_table_names_the_definition_above_the_markdown_and_in_a_csv_column(table: pd.DataFrame) -> None:
+    assert to_csv_frame(table)["convergence_definition"].tolist() == ["greedy_window"] * 3
+    lines = to_markdown(table, ["dqn.learning_rate", "dqn.gamma"]).splitlines()
+    assert lines[0] == ("Convergence episode by `convergence.definition`: `greedy_window`, the first episode e such "
+                        "that the greedy policy reaches G after each of episodes e .. e+19.")
+    assert lines[1] == ""
+
+
+def test_table_follows_a_definition_set_for_every_cell(tmp_path: Path) -> None:
+    spec = tmp_path / "chosen.yaml"
+    spec.write_text(f"""\
+name: chosen
+base: {REPO / 'experiments' / 'm1.yaml'}
+params:
+  dqn.learning_rate: [0.4]
+set: {{convergence.definition: training_window, convergence.window: 10, convergence.fraction: 0.8}}
+""", encoding="utf-8")
+    table = trend_table(load_sweep(spec), summaries_of([[run(336, 50, 16), run(517, 60, 18)]]))
+    assert to_csv_frame(table)["convergence_definition"].tolist() == ["training_window"]
+    assert table["convergence_episode"].tolist() == [426.5]
+    assert to_markdown(table, ["dqn.learning_rate"]).splitlines()[0] == (
+        "Convergence episode by `convergence.definition`: `training_window`, the first episode e such that at "
+        "least 80% of training episodes e .. e+9 reach G.")
+
+
+def test_comparison_table_names_the_definition() -> None:
+    sweep = load_sweep(REPO / "sweeps" / "compare-m1.yaml")
+    table = comparison_table(sweep, summaries_of([[compare_run(640, True, 16, 2, 10)]] * 3))
+    assert table["convergence_definition"].tolist()[:3] == ["greedy_window"] * 3
+    assert comparison_markdown(table).splitlines()[0].startswith(
+        "Convergence episode by `convergence.definition`: `greedy_window`, the first episode e such that")
+    assert "_definition_text" not in to_csv_frame(table).columns
+
+
+def with_block(episodes: dict[str, int | None]) -> dict[str, Any]:
+    """A summary with the ``convergence`` block `harness train` writes since every definition is computed."""
+    return {**run(episodes["greedy_window"], 50, 16), "convergence": {"definition": "greedy_window", "window": 20,
+                                                                      "fraction": 0.9, "tolerance": 0.1,
+                                                                      "episodes": episodes}}
+
+
+def block(first: int | None, greedy: int | None, window: int | None, training: int | None,
+          stable: int | None) -> dict[str, int | None]:
+    return {"first_success": first, "first_greedy_success": greedy, "greedy_window": window,
+            "training_window": training, "stable_steps": stable}
+
+
+def test_definitions_table_counts_converged_seeds_and_medians_per_definition(sweep) -> None:
+    summaries = summaries_of([
+        [with_block(block(300, 320, 640, None, None)), with_block(block(336, 350, 700, 800, None)),
+         with_block(block(517, None, None, None, None))],
+        [with_block(block(None, None, None, None, None))],
+    ])
+    table = definitions_table(sweep, summaries)
+    assert table["seeds"].tolist() == [3, 1, 0]
+    assert table["first_success_converged"].tolist() == [3, 0, 0]
+    assert table["first_success_episode"].tolist()[0] == 336.0
+    assert table["first_greedy_success_episode"].tolist()[0] == 335.0
+    assert table["greedy_window_converged"].tolist()[:2] == [2, 0]
+    assert table["stable_steps_seeds"].tolist() == [3, 1, 0]
+    lines = definitions_markdown(table, ["dqn.learning_rate", "dqn.gamma"]).splitlines()
+    assert lines[0] == ("| dqn.learning_rate | dqn.gamma | seeds | first_success | first_greedy_success | "
+                        "greedy_window | training_window | stable_steps | paper |")
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert cells[0] == ["0.4", "0.4", "3", "3/3: 336", "2/3: 335", "2/3: 670", "1/3: 800", "0/3: -", "640"]
+    assert cells[1] == ["0.2", "0.6", "1", "0/1: -", "0/1: -", "0/1: -", "0/1: -", "0/1: -", NO_CONVERGENCE]
+    assert cells[2] == ["0.1", "0.7", "0", "-", "-", "-", "-", "-", "-"]
+
+
+def test_definitions_table_recomputes_old_summaries_from_their_curves(sweep) -> None:
+    # Summaries from before the convergence block; the first stored success curves, the second did not.
+    steps = [100, 40, 30] + [16] * 21  # near the minimum (16 x 1.1) from episode 4 on
+    curves = {(0, 0): {"steps": steps, "success": [0, 1] + [1] * 22, "greedy_success": [0, 0, 1] + [1] * 21},
+              (0, 1): {"steps": steps, "greedy_success": [0] * 24}, (0, 2): {}}
+    summaries = {(0, 0): run(3, 100, 16), (0, 1): run(None, 100, 16), (0, 2): run(None, 100, 16)}
+    table = definitions_table(sweep, summaries, curves)
+    row = table.iloc[0]
+    assert (row["first_success_seeds"], row["first_success_converged"], row["first_success_episode"]) == (1, 1, 2.0)
+    assert (row["greedy_window_seeds"], row["greedy_window_converged"], row["greedy_window_episode"]) == (2, 1, 3.0)
+    # From episode 2 every window of 20 holds at least 18 near-minimum episodes; from episode 1 only 17.
+    assert (row["stable_steps_seeds"], row["stable_steps_episode"]) == (1, 2.0)
+    cells = [c.strip() for c in definitions_markdown(table, ["dqn.learning_rate", "dqn.gamma"]).splitlines()[2]
+             .strip("|").split("|")]
+    assert cells[3:8] == ["1/1: 2", "1/2: 3", "1/2: 3", "1/1: 1", "1/1: 2"]
