@@ -144,7 +144,7 @@ def test_check_prints_the_resolved_config_as_yaml_that_validates_back(tmp_path, 
     assert validate(printed, "stdout") == load_config(config)
     # Resolved: every key is there, defaults included.
     assert printed["dqn"]["loss"] == "mse"
-    assert printed["convergence"] == {"window": 20}
+    assert printed["convergence"] == {"definition": "greedy_window", "window": 20, "fraction": 0.9, "tolerance": 0.1}
 
 
 def test_check_applies_dotted_set_overrides_as_yaml_scalars_and_the_seed(tmp_path, capsys):
