@@ -1,0 +1,244 @@
+"""Issue 9's audit report: every convergence definition for every cell of the audit sweeps -> results/audit.md.
+
+Usage (``make audit`` runs the first form after the two sweeps)::
+
+    python results/audit.py runs/audit-m1 runs/audit-m2 [--grid DIR ...] [--tables DIR ...] [--out results/audit.md]
+
+Each DIR is a sweep folder. The convergence episodes are recomputed here from every run's ``episodes.csv`` by
+`harness.metrics.convergence_episodes`, so each run is judged by all five definitions at once, with the parameters
+of `harness.config.ConvergenceConfig` (window, fraction, tolerance) as defaults. ``--grid`` folders are the second
+stage (combinations of the factors that moved convergence most); ``--tables`` folders are Tables 3 and 4 re-run
+under the closest choices, judged row by row against the paper's trend.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from harness.config import ConvergenceConfig
+from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
+from harness.sweep.table import bootstrap_interval
+
+DEFINITIONS = tuple(CONVERGENCE_DEFINITIONS)
+#: The paper's claims for its final setting (Table 2): convergence episode (abstract, sections 4.3-4.4, 5) and the
+#: turns of the final path (section 4.4).
+PAPER = {"GridNav-M1-v0": {"map": "M1", "convergence_episode": 640, "turns": 2},
+         "GridNav-M2-v0": {"map": "M2", "convergence_episode": 690, "turns": 6}}
+
+
+@dataclass
+class CellResult:
+    """One cell of a sweep: its label, env id, and per seed every definition's episode and the final greedy path."""
+
+    label: str
+    values: dict[str, Any]
+    env_id: str
+    paper: dict[str, Any] | None
+    episodes: dict[str, list[int | None]] = field(default_factory=lambda: {d: [] for d in DEFINITIONS})
+    greedy_success: list[bool] = field(default_factory=list)
+    turns: list[int | None] = field(default_factory=list)
+
+    @property
+    def seeds(self) -> int:
+        return len(self.greedy_success)
+
+    def converged(self, definition: str) -> list[int]:
+        return [e for e in self.episodes[definition] if e is not None]
+
+    def majority(self, definition: str) -> bool:
+        """The tables' rule: a cell converges when at least half of its seeds do."""
+        return self.seeds > 0 and 2 * len(self.converged(definition)) >= self.seeds
+
+    def median(self, definition: str) -> float | None:
+        found = self.converged(definition)
+        return float(np.median(found)) if found else None
+
+    def interval(self, definition: str) -> tuple[float, float] | None:
+        found = self.converged(definition)
+        if len(found) == 1:
+            return float(found[0]), float(found[0])
+        return bootstrap_interval(found)
+
+
+def label_of(values: dict[str, Any]) -> str:
+    return ", ".join(f"{k}={v}" for k, v in values.items()) or "literal (Table 2)"
+
+
+def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellResult], dict[str, Any]]:
+    """Every cell of a sweep folder with every definition recomputed from its runs' episodes.csv."""
+    cells_meta = yaml.safe_load((sweep_dir / "cells.yaml").read_text(encoding="utf-8"))
+    meta = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
+    timing_path = sweep_dir / "timing.json"
+    timing = json.loads(timing_path.read_text(encoding="utf-8")) if timing_path.exists() else {}
+    results = []
+    for cell in cells_meta:
+        result = CellResult(label_of(cell["values"]), cell["values"], cell["config"]["env"]["id"], cell.get("paper"))
+        for seed in range(meta["seeds"]):
+            run = sweep_dir / f"cell-{cell['cell']}" / f"seed-{seed}"
+            if not (run / "summary.json").exists():
+                continue
+            rows = pd.read_csv(run / "episodes.csv")
+            columns = {key: rows[key].astype(int if key == "steps" else bool).tolist()
+                       for key in ("steps", "success", "greedy_success")}
+            for definition, episode in convergence_episodes(columns, params).items():
+                result.episodes[definition].append(episode)
+            final = json.loads((run / "summary.json").read_text(encoding="utf-8"))["final_greedy"]
+            result.greedy_success.append(bool(final["success"]))
+            result.turns.append(final["turns"] if final["success"] else None)
+        results.append(result)
+    return results, {**meta, **timing}
+
+
+def _num(value: float | None) -> str:
+    if value is None:
+        return "-"
+    return str(int(value)) if float(value).is_integer() else f"{value:.1f}"
+
+
+def cell_text(cell: CellResult, definition: str) -> str:
+    """``k/n: median [lo, hi]`` over the seeds that converged by ``definition``."""
+    found = cell.converged(definition)
+    if not found:
+        return f"0/{cell.seeds}"
+    interval = cell.interval(definition)
+    ci = f" [{_num(interval[0])}, {_num(interval[1])}]" if interval else ""
+    return f"{len(found)}/{cell.seeds}: {_num(cell.median(definition))}{ci}"
+
+
+def definitions_table(cells: list[CellResult]) -> str:
+    header = ["choice", *DEFINITIONS, "final greedy reaches G", "turns (median)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for cell in cells:
+        if not cell.seeds:
+            lines.append("| " + " | ".join([cell.label, *["not run"] * (len(header) - 1)]) + " |")
+            continue
+        ok_turns = [t for t in cell.turns if t is not None]
+        lines.append("| " + " | ".join([
+            cell.label, *(cell_text(cell, d) for d in DEFINITIONS),
+            f"{sum(cell.greedy_success)}/{cell.seeds}", _num(float(np.median(ok_turns)) if ok_turns else None),
+        ]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def effects(cells: list[CellResult]) -> list[tuple[str, int]]:
+    """How far each choice moved convergence from the literal cell (the first): the change in converged seeds,
+    summed over the definitions, largest first."""
+    base = cells[0]
+    moved = [(cell.label, sum(abs(len(cell.converged(d)) - len(base.converged(d))) for d in DEFINITIONS))
+             for cell in cells[1:] if cell.seeds]
+    return sorted(moved, key=lambda item: -item[1])
+
+
+def claim_verdict(cells: list[CellResult], claim: dict[str, Any]) -> list[str]:
+    """One line per paper claim: reproduced under which (choice, definition), or the closest combination."""
+    target = claim["convergence_episode"]
+    cells = [cell for cell in cells if cell.seeds]
+    combos = [(cell, d) for cell in cells for d in DEFINITIONS]
+    hits = [(c, d) for c, d in combos if c.majority(d) and (iv := c.interval(d)) and iv[0] <= target <= iv[1]]
+    lines = []
+    if hits:
+        where = "; ".join(f"{c.label} and {d} ({cell_text(c, d)})" for c, d in hits)
+        lines.append(f"- {claim['map']} converges at episode {target}: **reproduced** under {where}.")
+    else:
+        ranked = sorted((c for c in combos if c[0].converged(c[1])),
+                        key=lambda c: (not c[0].majority(c[1]), abs(c[0].median(c[1]) - target)))
+        closest = (f"closest: {ranked[0][0].label} and {ranked[0][1]} ({cell_text(*ranked[0])} seeds converged)"
+                   if ranked else "no run converged by any definition")
+        lines.append(f"- {claim['map']} converges at episode {target}: **not reproduced** under any of "
+                     f"{len(combos)} combinations tried ({len(cells)} choices x {len(DEFINITIONS)} definitions); "
+                     f"{closest}.")
+    turns = claim["turns"]
+    with_turns = [c for c in cells if c.seeds and 2 * sum(t == turns for t in c.turns) >= c.seeds]
+    if with_turns:
+        lines.append(f"- {claim['map']}'s final path has {turns} turns: **reproduced** (most seeds' final greedy "
+                     f"path) under {'; '.join(c.label for c in with_turns)}.")
+    else:
+        best = max(cells, key=lambda c: sum(t == turns for t in c.turns))
+        lines.append(f"- {claim['map']}'s final path has {turns} turns: **not reproduced** under any of {len(cells)} "
+                     f"choices; closest: {best.label} ({sum(t == turns for t in best.turns)}/{best.seeds} seeds).")
+    return lines
+
+
+def trend_rows(cells: list[CellResult], definition: str) -> list[str]:
+    """Tables 3 / 4 row by row: which rows converge, and the ordering of their episodes, ours against the paper's."""
+    lines = ["| row | paper | ours | agrees |", "|---|---|---|---|"]
+    ours_order, paper_order = [], []
+    for i, cell in enumerate(cells):
+        paper = (cell.paper or {}).get("convergence_episode")
+        ours = cell.median(definition) if cell.majority(definition) else None
+        agrees = (paper is None) == (ours is None)
+        lines.append(f"| {cell.label} | {paper if paper is not None else 'No convergence'} | "
+                     f"{cell_text(cell, definition) if ours is not None else 'No convergence'} "
+                     f"({len(cell.converged(definition))}/{cell.seeds}) | {'yes' if agrees else 'no'} |")
+        if paper is not None and ours is not None:
+            paper_order.append((paper, i))
+            ours_order.append((ours, i))
+    same = [i for _, i in sorted(paper_order)] == [i for _, i in sorted(ours_order)]
+    lines.append("")
+    lines.append(f"Rows that converge in both: {len(paper_order)}; their order by episode "
+                 f"{'is' if same else 'is not'} the paper's." if paper_order else
+                 "No row converges in both, so the ordering of episodes cannot be compared.")
+    return lines
+
+
+def section(sweep_dir: Path, cells: list[CellResult], meta: dict[str, Any]) -> list[str]:
+    runs = sum(c.seeds for c in cells)
+    wall = meta.get("wall_seconds")
+    command = f"harness sweep {Path(meta['spec']).name} --workers {meta.get('workers', '?')}"
+    return [f"### {sweep_dir.name}", "",
+            f"Command: `{command}` (spec `sweeps/{Path(meta['spec']).name}`), {runs} runs, "
+            f"wall time {_num(wall)} s ({_num(wall / 60 if wall else None)} min) on this machine's 2 cores "
+            f"(from `{sweep_dir}/timing.json`, finished {meta.get('finished', '?')}).", "",
+            definitions_table(cells)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("audits", nargs="+", type=Path, help="stage-1 audit sweep folders (one per map)")
+    parser.add_argument("--grid", nargs="*", type=Path, default=[], help="stage-2 grid sweep folders")
+    parser.add_argument("--tables", nargs="*", type=Path, default=[], help="Tables 3/4 re-run, closest choices")
+    parser.add_argument("--definition", default=None, help="definition for --tables (default: the closest one)")
+    parser.add_argument("--out", type=Path, default=Path("results/audit.md"))
+    args = parser.parse_args()
+    params = ConvergenceConfig()
+    out = ["# Reproduction audit (issue 9)", "",
+           "Why do our convergence episodes differ from the paper's? Every choice the paper leaves open (README, "
+           "\"The paper's unstated choices\") is varied one at a time from the literal setting (Table 2), and every "
+           "run is judged by every convergence definition the paper's text allows (README, \"The measures, defined "
+           "once\"): `first_success`, `first_greedy_success`, `greedy_window` (W = "
+           f"{params.window}), `training_window` (W = {params.window}, p = {params.fraction}), `stable_steps` "
+           f"(W = {params.window}, p = {params.fraction}, tolerance {params.tolerance}).", "",
+           "Each cell reads `k/n: median [95% bootstrap interval]`: k of n seeds converged by that definition; the "
+           "median and interval are over those k seeds. A claim counts as reproduced where at least half of the "
+           "seeds converge and the paper's episode lies in the interval.", ""]
+    verdicts: list[str] = []
+    for sweep_dir in [*args.audits, *args.grid]:
+        cells, meta = read_sweep(sweep_dir, params)
+        out += section(sweep_dir, cells, meta)
+        if sweep_dir in args.audits:
+            ranked = effects(cells)
+            out += ["Choices that moved convergence most (change in converged seeds, summed over the five "
+                    "definitions): " + ", ".join(f"{label} ({moved})" for label, moved in ranked[:4]) + ".", ""]
+        claim = PAPER.get(cells[0].env_id)
+        if claim:
+            verdicts += claim_verdict(cells, claim)
+    out += ["## Verdicts", "", *verdicts, ""]
+    for sweep_dir in args.tables:
+        cells, meta = read_sweep(sweep_dir, params)
+        definition = args.definition or "first_success"
+        out += section(sweep_dir, cells, meta)
+        out += [f"Row by row under `{definition}`:", "", *trend_rows(cells, definition), ""]
+    args.out.write_text("\n".join(out), encoding="utf-8")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
