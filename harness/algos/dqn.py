@@ -12,6 +12,7 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.utils import ConstantSchedule
 from stable_baselines3.dqn.policies import DQNPolicy
 
 from harness.algos.masking import action_masks
@@ -56,6 +57,23 @@ class PaperDQN(DQN):
         self.action_masking = action_masking
         self.mask_target = mask_target
         super().__init__(*args, **kwargs)
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """SB3 2.9's ``save``, with SB3's own classes in the file in place of the harness's.
+
+        SB3 pickles ``policy_class`` and ``exploration_schedule`` into ``model.zip``; `PaperPolicy` and
+        `EpisodeSchedule` would make the file load only where ``harness`` imports. `PaperPolicy` holds the same
+        parameters as SB3's `DQNPolicy` and the schedule's current value is all a loaded model needs, so the file
+        names `DQNPolicy` and a `ConstantSchedule` of the current epsilon: plain ``stable_baselines3.DQN.load``
+        reads it (tests/test_run_folder.py loads one in a Python that cannot import ``harness``).
+        """
+        own = {"policy_class": self.policy_class, "exploration_schedule": self.exploration_schedule}
+        self.policy_class = DQNPolicy
+        self.exploration_schedule = ConstantSchedule(self.exploration_rate)
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            self.__dict__.update(own)
 
     def masked_action(self, observations: np.ndarray, explore: bool) -> np.ndarray:
         """A random free move per observation when ``explore``, else the greedy move among the free ones."""
