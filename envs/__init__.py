@@ -18,7 +18,8 @@ _ENTRY_POINT = "envs.gridnav:GridNavEnv"
 _REGISTERED = {
     "GridNav-M1-v0": {"map": "m1"},
     "GridNav-M2-v0": {"map": "m2"},
-    "GridNav-v0": {},
+    # No default map: without ``map=`` GridNav-v0 is an error naming the option, not M1 under another name.
+    "GridNav-v0": {"map": None},
 }
 
 for _env_id, _kwargs in _REGISTERED.items():

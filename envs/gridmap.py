@@ -175,12 +175,16 @@ def builtin_map_path(name: str) -> Path:
 RANDOM_SPEC = re.compile(r"^random:(\d+)x(\d+):([0-9]*\.?[0-9]+):(\d+)$")
 
 
-def load_map(spec: GridMap | str | Path) -> GridMap:
+def load_map(spec: GridMap | str | Path | None) -> GridMap:
     """Load a map from a `GridMap`, a built-in name (``m1``/``m2``), a `RANDOM_SPEC` string, a file path, or
     map text.
 
     A string holding a newline, or made only of map characters, is map text; anything else is a path.
+    None (``gymnasium.make("GridNav-v0")`` without ``map=``) is a `MapError` naming the option.
     """
+    if spec is None:
+        raise MapError("no map given: pass the option map= (a built-in name 'm1' or 'm2', a map file path, map "
+                       "text, or 'random:HxW:DENSITY:SEED').")
     if isinstance(spec, GridMap):
         return spec
     if isinstance(spec, str) and spec.startswith("random:"):

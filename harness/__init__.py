@@ -3,8 +3,15 @@
 ``harness.train(config) -> RunResult`` runs one experiment; ``harness.load_config`` reads and validates one.
 """
 
+from importlib.metadata import PackageNotFoundError, version
+
 from harness.config import ExperimentConfig, load_config
 from harness.errors import ConfigError
 from harness.train import RunResult, train
+
+try:
+    __version__ = version("gridnav-harness")
+except PackageNotFoundError:  # a source tree on sys.path without an install
+    __version__ = "0+unknown"
 
 __all__ = ["ConfigError", "ExperimentConfig", "RunResult", "load_config", "train"]

@@ -38,7 +38,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from harness import __version__
+
     parser = argparse.ArgumentParser(prog="harness", description="Experiment harness for grid-world path planning.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, helptext in (("train", "train one run from a YAML config"),
                            ("check", "validate a config and print the resolved config")):

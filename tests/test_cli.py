@@ -57,6 +57,7 @@ BAD_FILES = {
     "not_a_gridnav_env": (_with(env={"id": "CartPole-v1"}), "env.id", "not a GridNav environment"),
     "missing_map_file": (_with(env={"id": "GridNav-v0", "kwargs": {"map": "maps/none.txt"}}), "env.kwargs.map",
                          "map file not found"),
+    "gridnav_v0_without_map": (_with(env={"id": "GridNav-v0"}), "env.kwargs.map", "no map given: pass the option map="),
     "bad_map_text": (_with(env={"id": "GridNav-v0", "kwargs": {"map": "S..#\n....\n"}}), "env.kwargs.map",
                      "no goal cell"),
     "env_option_not_taken": (_with(env={"kwargs": {"colour": "red"}}), "env.kwargs.colour",
@@ -228,3 +229,13 @@ def test_python_dash_m_harness_bad_option_gives_one_line_on_stderr(tmp_path):
     assert ran.stderr == f"error: {config}: env.kwargs.colour: GridNav-M1-v0 does not take this option.\n"
     assert ran.stdout == ""
     assert not out.exists()
+
+
+def test_version_prints_the_installed_package_version(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out == f"harness {version('gridnav-harness')}\n"
+    assert version("gridnav-harness") == "0.1.0"  # pyproject.toml's

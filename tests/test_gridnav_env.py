@@ -86,6 +86,11 @@ def test_gridnav_v0_takes_a_gridmap():
     assert env.unwrapped.grid is grid
 
 
+def test_gridnav_v0_without_a_map_is_an_error_naming_the_map_option():
+    with pytest.raises(MapError, match="no map given: pass the option map="):
+        gym.make("GridNav-v0")
+
+
 def test_gridnav_v0_with_a_bad_map_raises_map_error():
     with pytest.raises(MapError, match="no goal cell"):
         gym.make("GridNav-v0", map="S..\n...\n")
