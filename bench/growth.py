@@ -66,19 +66,19 @@ def time_greedy(run_dir: Path, evals: int) -> dict[str, Any]:
     from harness.config import load_config
     from harness.environment import make_env
     from harness.greedy import GreedyEvaluator
-    from harness.recorder import EpisodeRecorder
+    from harness.recorder import EpisodeRecorder, FunctionLearner
 
     config = load_config(run_dir / "config.yaml")
     env = make_env(config)
-    recorder = EpisodeRecorder(config, GreedyEvaluator(env.unwrapped))
+    evaluator = GreedyEvaluator(env.unwrapped)
     model = PaperDQN.load(run_dir / "model.zip", device="cpu")
-    observations = torch.as_tensor(recorder.evaluator.observations)
+    observations = torch.as_tensor(evaluator.observations)
 
     def q_table() -> Any:
         with torch.no_grad():
             return model.q_net(observations).numpy()
 
-    recorder.q_table = q_table
+    recorder = EpisodeRecorder(config, evaluator, FunctionLearner(q_values=q_table, epsilon=lambda: 0.0))
     greedy_ms, forward_ms = [], []
     path = None
     for _ in range(evals):

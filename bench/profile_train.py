@@ -30,7 +30,7 @@ PARTS = (
     ("    harness callback (RecorderCallback._on_step)", "harness/algos/dqn.py", "_on_step"),
     ("      EpisodeRecorder.end_episode", "harness/recorder.py", "end_episode"),
     ("        greedy rollout (batched Q + table walk)", "harness/recorder.py", "greedy"),
-    ("        TensorBoard scalars", "harness/recorder.py", "_log"),
+    ("        writers (TensorBoard events, progress)", "harness/writers.py", "episode"),
     ("build_model (SB3 DQN construction)", "harness/algos/dqn.py", "build_model"),
 )
 

@@ -26,7 +26,6 @@ if sys.argv[1] == "off":
         def close(self): pass
     import torch.utils.tensorboard
     torch.utils.tensorboard.SummaryWriter = Dropped
-    harness.train._write_hparams = lambda *args, **kwargs: None
 start = time.perf_counter()
 result = harness.train(sys.argv[2], out=sys.argv[3], progress=False,
                        overrides={"budget.episodes": None, "budget.timesteps": int(sys.argv[4])})

@@ -254,3 +254,19 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Ex
     data = apply_overrides(data, overrides or {})
     _resolve_map_path(data, Path(path).parent)
     return validate(data, str(path))
+
+
+def flat_config(config: ExperimentConfig) -> dict[str, Any]:
+    """Every leaf of a config by its dotted key (``dqn.learning_rate``, ``env.kwargs.map``...), in JSON types;
+    a list (``policy.net_arch``) is one leaf."""
+    flat: dict[str, Any] = {}
+
+    def walk(node: dict[str, Any], prefix: str) -> None:
+        for key, value in node.items():
+            if isinstance(value, dict) and value:
+                walk(value, f"{prefix}{key}.")
+            else:
+                flat[f"{prefix}{key}"] = value
+
+    walk(config.model_dump(mode="json"), "")
+    return flat

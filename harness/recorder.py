@@ -1,21 +1,21 @@
-"""What a run records: one row per training episode, the greedy rollout after it, TensorBoard scalars, and the
-run's summary. Every algorithm reports its episodes here, so the metrics are computed one way for all."""
+"""What a run records: one row per training episode and the greedy rollout after it, handed to one writer per
+output (`harness.writers`), and the run's summary as a pure function of its rows.
+
+Every algorithm reports its episodes here, so the metrics are computed one way for all. An algorithm talks to
+the recorder through a `Learner`, given when the recorder is built.
+"""
 
 from __future__ import annotations
 
-import csv
-import json
-import os
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
-from tensorboard.compat.proto.summary_pb2 import Summary
+import pandas as pd
 
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator, GreedyPath
@@ -27,16 +27,46 @@ EPISODE_COLUMNS = (
     "greedy_success", "greedy_steps", "greedy_turns", "greedy_outcome", "wall_seconds",
 )
 
-#: TensorBoard tag of each per-episode scalar, and its ``episodes.csv`` column.
-TB_SCALARS = (("episode/length", "steps"), ("episode/reward", "reward"), ("episode/success", "success"),
-              ("episode/turns", "turns"), ("episode/epsilon", "epsilon"), ("greedy/success", "greedy_success"),
-              ("greedy/length", "greedy_steps"), ("greedy/turns", "greedy_turns"))
+#: One ``episodes.csv`` row, by column name.
+Row = dict[str, Any]
 
-#: Episodes whose TensorBoard events are buffered before they are written (TensorBoard shows them in batches).
-TB_BATCH_EPISODES = 50
 
-#: (states, 4) Q-values of every state in `GreedyEvaluator.states` order.
-QTable = Callable[[], np.ndarray]
+class Learner(Protocol):
+    """What the recorder reads from an algorithm while it trains."""
+
+    def q_values(self) -> np.ndarray:
+        """(states, 4) current Q-values of every state, in `GreedyEvaluator.states` order."""
+        ...
+
+    def epsilon(self) -> float:
+        """The exploration rate of the episode that just ended."""
+        ...
+
+    def train_stats(self) -> dict[str, float]:
+        """Training scalars under SB3's names (``train/loss``, ``train/learning_rate``); those not known yet
+        (before the first update) are left out."""
+        ...
+
+
+@dataclass(frozen=True)
+class FunctionLearner:
+    """A `Learner` made of three functions (the algorithms and the tests build theirs this way)."""
+
+    q_values: Callable[[], np.ndarray]
+    epsilon: Callable[[], float]
+    train_stats: Callable[[], dict[str, float]] = dict
+
+
+class EpisodeWriter(Protocol):
+    """One output of a run (a file, a progress display): sees every row as it is recorded, then the end."""
+
+    def episode(self, row: Row, stats: dict[str, float]) -> None:
+        """A finished episode's row and the learner's training scalars at its end."""
+        ...
+
+    def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
+        """The run is over: every row and the run's summary."""
+        ...
 
 
 @dataclass
@@ -46,26 +76,23 @@ class EpisodeRecorder:
     Attributes:
         config: the run's config.
         evaluator: greedy rollouts on the run's map.
-        q_table: current Q-values of every free cell (set by the algorithm before training).
-        epsilon: current exploration rate (set by the algorithm).
-        mask_blocked: greedy choice ignores moves into sensed obstacles (action masking).
+        learner: the algorithm's Q-values, epsilon and training scalars.
+        writers: the run's outputs, each handed every row as it is recorded (`harness.writers`).
         on_episode: called with every ``episodes.csv`` row as it is recorded (``harness tune`` prunes from it;
             an exception it raises ends the run).
+        mask_blocked: greedy choice ignores moves into sensed obstacles (action masking).
     """
 
     config: ExperimentConfig
     evaluator: GreedyEvaluator
-    writer: Any = None
-    progress: Any = None
-    on_episode: Callable[[dict[str, Any]], None] | None = None
-    q_table: QTable | None = None
-    epsilon: Callable[[], float] = lambda: float("nan")
+    learner: Learner
+    writers: Sequence[EpisodeWriter] = ()
+    on_episode: Callable[[Row], None] | None = None
     mask_blocked: bool = False
-    rows: list[dict[str, Any]] = field(default_factory=list)
+    rows: list[Row] = field(default_factory=list)
     diverged: bool = False
     last_greedy: GreedyPath | None = None
     _started: float = field(default_factory=time.perf_counter)
-    _tb_pending: list[tuple[Summary, int]] = field(default_factory=list)
     _run: int = 0
 
     @property
@@ -73,13 +100,17 @@ class EpisodeRecorder:
         return len(self.rows)
 
     @property
+    def timesteps(self) -> int:
+        """Environment steps of the recorded episodes."""
+        return int(self.rows[-1]["timesteps"]) if self.rows else 0
+
+    @property
     def converged(self) -> bool:
         return self._run >= self.config.convergence.window
 
     def greedy(self) -> GreedyPath | None:
         """The greedy rollout of the current Q-values; None (and `diverged` set) if they are not finite."""
-        assert self.q_table is not None, "the algorithm must set q_table before training"
-        q = self.q_table()
+        q = self.learner.q_values()
         if not np.all(np.isfinite(q)):
             self.diverged = True
             return None
@@ -96,13 +127,16 @@ class EpisodeRecorder:
         self._run = self._run + 1 if ok else 0
         row = {
             "episode": self.episodes + 1, "timesteps": timesteps, "steps": steps, "reward": reward,
-            "success": bool(success), "collision": bool(collision), "turns": turns, "epsilon": self.epsilon(),
+            "success": bool(success), "collision": bool(collision), "turns": turns,
+            "epsilon": self.learner.epsilon(),
             "greedy_success": ok, "greedy_steps": greedy.steps if greedy else -1,
             "greedy_turns": greedy.turns if greedy else -1, "greedy_outcome": greedy.outcome if greedy else "diverged",
             "wall_seconds": round(time.perf_counter() - self._started, 4),
         }
         self.rows.append(row)
-        self._log(row)
+        stats = self.learner.train_stats()
+        for writer in self.writers:
+            writer.episode(row, stats)
         if self.on_episode is not None:
             self.on_episode(row)
         return self.should_stop(timesteps)
@@ -116,62 +150,63 @@ class EpisodeRecorder:
             or (self.config.early_stop and self.converged)
         )
 
-    def _log(self, row: dict[str, Any]) -> None:
-        if self.writer is not None:
-            # One event per episode, handed to the writer in batches: its background thread, woken for every
-            # event, cost 8% of training on M2's ten-step episodes.
-            values = [Summary.Value(tag=tag, simple_value=float(row[key])) for tag, key in TB_SCALARS]
-            self._tb_pending.append((Summary(value=values), row["episode"]))
-            if len(self._tb_pending) >= TB_BATCH_EPISODES:
-                self.flush_tensorboard()
-        if self.progress is not None:
-            self.progress.update(1)
-            self.progress.set_postfix(eps=f"{row['epsilon']:.3f}", greedy="ok" if row["greedy_success"] else "-")
-
-    def flush_tensorboard(self) -> None:
-        """Hand the buffered per-episode events to the TensorBoard writer."""
-        for summary, step in self._tb_pending:
-            self.writer.file_writer.add_summary(summary, step)
-        self._tb_pending.clear()
-
     # --- results -----------------------------------------------------------------------------------------
 
-    def summary(self, optimal: dict[str, int], param_count: int, timesteps: int) -> dict[str, Any]:
-        """The run's ``summary.json`` content (see the README for each key's definition)."""
-        steps = [r["steps"] for r in self.rows]
-        wall = time.perf_counter() - self._started
-        greedy = self.last_greedy
-        conv = convergence_episode([r["greedy_success"] for r in self.rows], self.config.convergence.window)
-        return {
-            "name": self.config.name,
-            "seed": self.config.seed,
-            "algo": self.config.algo,
-            "env_id": self.config.env.id,
-            "convergence_episode": conv,
-            "convergence_wall_seconds": self.rows[conv - 1]["wall_seconds"] if conv else None,
-            "max_steps": max_steps(steps),
-            "min_steps": min_steps(steps, [r["success"] for r in self.rows]),
-            "episodes": self.episodes,
-            "timesteps": timesteps,
-            "success_rate": float(np.mean([r["success"] for r in self.rows])) if self.rows else 0.0,
-            "final_greedy": {
-                "success": bool(greedy and greedy.success),
-                "path_length": greedy.steps if greedy else None,
-                "turns": greedy.turns if greedy else None,
-                "path": [list(c) for c in greedy.path] if greedy else None,
-            },
-            "optimal": optimal,
-            "param_count": param_count,
-            "wall_seconds": round(wall, 3),
-            "fps": round(timesteps / wall, 1) if wall > 0 else None,
-            "diverged": self.diverged,
-            "versions": versions(),
-        }
+    def summary(self, optimal: dict[str, int], param_count: int) -> dict[str, Any]:
+        """The run's ``summary.json`` content (see `run_summary`)."""
+        return run_summary(self.rows, self.config, final_greedy=self.last_greedy, optimal=optimal,
+                           param_count=param_count, wall_seconds=time.perf_counter() - self._started,
+                           diverged=self.diverged)
 
-    def write(self, run_dir: Path, summary: dict[str, Any]) -> None:
-        """Write ``episodes.csv`` and ``summary.json`` into ``run_dir`` (each via a temporary file)."""
-        _atomic_write(run_dir / "episodes.csv", _csv_text(self.rows))
-        _atomic_write(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    def close(self, summary: dict[str, Any]) -> None:
+        """Hand the rows and the summary to every writer (each writes its file)."""
+        for writer in self.writers:
+            writer.close(self.rows, summary)
+
+    def frame(self) -> pd.DataFrame:
+        """The rows as ``episodes.csv`` holds them."""
+        return episodes_frame(self.rows)
+
+
+def episodes_frame(rows: Sequence[Row]) -> pd.DataFrame:
+    """Rows as a DataFrame with the ``episodes.csv`` columns and dtypes (what ``pandas.read_csv`` gives)."""
+    return pd.DataFrame(list(rows), columns=list(EPISODE_COLUMNS))
+
+
+def run_summary(rows: Sequence[Row], config: ExperimentConfig, *, final_greedy: GreedyPath | None,
+                optimal: dict[str, int], param_count: int, wall_seconds: float, diverged: bool) -> dict[str, Any]:
+    """The run's ``summary.json`` content from its rows (see the README for each key's definition).
+
+    ``final_greedy`` is the last finite greedy rollout, ``wall_seconds`` the run's training time in seconds.
+    """
+    steps = [r["steps"] for r in rows]
+    timesteps = int(rows[-1]["timesteps"]) if rows else 0
+    conv = convergence_episode([r["greedy_success"] for r in rows], config.convergence.window)
+    return {
+        "name": config.name,
+        "seed": config.seed,
+        "algo": config.algo,
+        "env_id": config.env.id,
+        "convergence_episode": conv,
+        "convergence_wall_seconds": rows[conv - 1]["wall_seconds"] if conv else None,
+        "max_steps": max_steps(steps),
+        "min_steps": min_steps(steps, [r["success"] for r in rows]),
+        "episodes": len(rows),
+        "timesteps": timesteps,
+        "success_rate": float(np.mean([r["success"] for r in rows])) if rows else 0.0,
+        "final_greedy": {
+            "success": bool(final_greedy and final_greedy.success),
+            "path_length": final_greedy.steps if final_greedy else None,
+            "turns": final_greedy.turns if final_greedy else None,
+            "path": [list(c) for c in final_greedy.path] if final_greedy else None,
+        },
+        "optimal": optimal,
+        "param_count": param_count,
+        "wall_seconds": round(wall_seconds, 3),
+        "fps": round(timesteps / wall_seconds, 1) if wall_seconds > 0 else None,
+        "diverged": diverged,
+        "versions": versions(),
+    }
 
 
 def versions() -> dict[str, str]:
@@ -183,19 +218,3 @@ def versions() -> dict[str, str]:
     return {"python": platform.python_version(), "torch": torch.__version__,
             "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
             "numpy": np.__version__, "platform": sys.platform}
-
-
-def _csv_text(rows: list[dict[str, Any]]) -> str:
-    import io
-
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=EPISODE_COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buffer.getvalue()
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)

@@ -34,7 +34,7 @@ from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.metrics import convergence_episode
 from harness.progress import progress_bar
-from harness.recorder import EpisodeRecorder
+from harness.recorder import EpisodeRecorder, FunctionLearner
 from harness.registry import LOSSES
 from harness.schedules import EpisodeSchedule, epsilon_after
 from harness.train import RunResult, train
@@ -278,7 +278,7 @@ def test_tensorboard_holds_per_episode_scalars_and_hparams(dqn_run):
     start = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"])
     hparams = start.session_start_info.hparams
     assert hparams["algo"].string_value == "dqn"
-    assert hparams["env"].string_value == "GridNav-M1-v0"
+    assert hparams["env.id"].string_value == "GridNav-M1-v0"
     assert hparams["dqn.learning_rate"].number_value == pytest.approx(0.01)
     assert hparams["dqn.loss"].string_value == "mse"
     assert hparams["exploration.initial"].number_value == pytest.approx(0.9)
@@ -440,9 +440,9 @@ def test_diverging_dqn_stops_marks_diverged_and_writes_its_files(tmp_path):
 
 def test_recorder_marks_non_finite_q_values_as_diverged_and_stops():
     config = tiny()
-    recorder = EpisodeRecorder(config, GreedyEvaluator(make_env(config).unwrapped))
-    q = np.zeros((len(recorder.evaluator.cells), 4))
-    recorder.q_table = lambda: q
+    evaluator = GreedyEvaluator(make_env(config).unwrapped)
+    q = np.zeros((len(evaluator.cells), 4))
+    recorder = EpisodeRecorder(config, evaluator, FunctionLearner(q_values=lambda: q, epsilon=lambda: 0.5))
     episode = {"steps": 1, "reward": -1.0, "success": False, "collision": True, "turns": 0}
     assert recorder.end_episode(timesteps=1, **episode) is False
     q[3, 1] = np.nan

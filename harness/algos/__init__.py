@@ -1,7 +1,8 @@
 """Training algorithms, by the name a config's ``algo`` key gives.
 
-Each is ``run(config, env, recorder, run_dir) -> parameter count``: it trains until the recorder says stop and
-saves its model into ``run_dir``.
+Each is ``run(config, env, evaluator, record, run_dir) -> parameter count``: it builds its learner, gets its
+recorder from ``record(learner)`` (`harness.recorder.Learner`: Q-values of every state of ``evaluator``,
+epsilon, training scalars), trains until the recorder says stop, and saves its model into ``run_dir``.
 """
 
 from __future__ import annotations
@@ -13,8 +14,11 @@ import gymnasium as gym
 
 from harness.algos import dqn, qlearning
 from harness.config import ExperimentConfig
-from harness.recorder import EpisodeRecorder
+from harness.greedy import GreedyEvaluator
+from harness.recorder import EpisodeRecorder, Learner
 
-Runner = Callable[[ExperimentConfig, gym.Env, EpisodeRecorder, Path], int]
+#: Builds the run's recorder around the algorithm's learner.
+RecorderFactory = Callable[[Learner], EpisodeRecorder]
+Runner = Callable[[ExperimentConfig, gym.Env, GreedyEvaluator, RecorderFactory, Path], int]
 
 RUNNERS: dict[str, Runner] = {"dqn": dqn.run, "qlearning": qlearning.run}

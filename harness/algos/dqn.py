@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -17,6 +18,7 @@ from stable_baselines3.dqn.policies import DQNPolicy
 
 from harness.algos.masking import action_masks
 from harness.config import ExperimentConfig
+from harness.greedy import GreedyEvaluator
 from harness.recorder import EpisodeRecorder
 from harness.registry import ACTIVATIONS, LOSSES
 from harness.schedules import EpisodeSchedule
@@ -179,18 +181,38 @@ def param_count(model: PaperDQN) -> int:
     return sum(p.numel() for p in model.q_net.parameters() if p.requires_grad)
 
 
-def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_dir: Path) -> int:
+class DQNLearner:
+    """The recorder's view of a `PaperDQN` (`harness.recorder.Learner`).
+
+    ``train_stats`` reads ``train/loss`` (the mean TD loss of the last ``train`` call) and ``train/learning_rate``
+    from the model's SB3 logger, where SB3 records them, before SB3 clears them at its next ``dump_logs``.
+    """
+
+    STATS = ("train/loss", "train/learning_rate")
+
+    def __init__(self, model: PaperDQN, schedule: EpisodeSchedule, observations: np.ndarray) -> None:
+        self.model = model
+        self.schedule = schedule
+        self.observations = torch.as_tensor(observations)
+
+    def q_values(self) -> np.ndarray:
+        with torch.no_grad():
+            return self.model.q_net(self.observations).numpy()
+
+    def epsilon(self) -> float:
+        return self.schedule.value
+
+    def train_stats(self) -> dict[str, float]:
+        logged = self.model.logger.name_to_value
+        return {key: float(logged[key]) for key in self.STATS if key in logged}
+
+
+def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
+        record: Callable[[DQNLearner], EpisodeRecorder], run_dir: Path) -> int:
     """Train DQN until the recorder stops it; save ``model.zip``; return the parameter count."""
     schedule = EpisodeSchedule(config.exploration)
     model = build_model(config, env, schedule)
-    observations = torch.as_tensor(recorder.evaluator.observations)
-
-    def q_table() -> np.ndarray:
-        with torch.no_grad():
-            return model.q_net(observations).numpy()
-
-    recorder.q_table = q_table
-    recorder.epsilon = lambda: schedule.value
+    recorder = record(DQNLearner(model, schedule, evaluator.observations))
     # SB3's default logger makes an empty /tmp/SB3-<time> folder per run; the recorder does the logging.
     model.set_logger(Logger(folder=None, output_formats=[]))
     # The recorder stops training at the end of an episode, as for Q-learning; SB3's own total_timesteps cap

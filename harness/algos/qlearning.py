@@ -7,32 +7,40 @@ observation holds. With action masking, exploration and the greedy choice only t
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 from harness.config import ExperimentConfig
-from harness.recorder import EpisodeRecorder
+from harness.greedy import GreedyEvaluator
+from harness.recorder import EpisodeRecorder, FunctionLearner, Learner
 from harness.schedules import EpisodeSchedule
 
 
-def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_dir: Path) -> int:
-    """Train a Q-table until the recorder stops it; save ``qtable.npy``; return the table's size."""
+def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
+        record: Callable[[Learner], EpisodeRecorder], run_dir: Path) -> int:
+    """Train a Q-table until the recorder stops it; save ``qtable.npy``; return the table's size.
+
+    Its ``train/loss`` is the mean squared TD error (target - Q(s, a))^2 of the episode's updates, the quantity
+    DQN's MSE loss averages over a batch; ``train/learning_rate`` is alpha.
+    """
     params = config.qlearning
-    evaluator = recorder.evaluator
     table = np.full((len(evaluator.states), 4), params.initial_q, dtype=np.float64)
     masked = config.aids.action_masking
     free = ~evaluator.blocked
     allowed = free if masked else np.ones_like(free)
     schedule = EpisodeSchedule(config.exploration)
     rng = np.random.default_rng(config.seed)
-    recorder.q_table = lambda: table
-    recorder.epsilon = lambda: schedule.value
+    stats = {"train/learning_rate": params.alpha}
+    recorder = record(FunctionLearner(q_values=lambda: table, epsilon=lambda: schedule.value,
+                                      train_stats=lambda: stats))
     timesteps, first = 0, True
     while True:
         _, info = env.reset(seed=config.seed if first else None)
         first, state, reward_sum, done = False, evaluator.state_of(info["position"]), 0.0, False
+        squared_td, updates = 0.0, 0
         while not done:
             moves = np.flatnonzero(allowed[state])
             if rng.random() < schedule.value:
@@ -44,9 +52,11 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
             nxt = evaluator.state_of(info["position"], info["heading"])
             best = table[nxt, free[nxt]].max() if config.aids.mask_target else table[nxt].max()
             target = reward if terminated else reward + params.gamma * best
+            squared_td, updates = squared_td + (target - table[state, action]) ** 2, updates + 1
             table[state, action] = (1 - params.alpha) * table[state, action] + params.alpha * target
             reward_sum += float(info.get("paper_reward", reward))
             state, done = nxt, terminated or truncated
+        stats["train/loss"] = squared_td / updates
         stop = recorder.end_episode(timesteps=timesteps, steps=info["steps"], reward=reward_sum,
                                     success=info["is_success"], collision=info["collision"], turns=info["turns"])
         schedule.advance()

@@ -67,7 +67,7 @@ def run_trial(run: SweepRun, sweep: Sweep, study: optuna.Study, trial: optuna.tr
     storage = study._storage
     with st.heartbeat(storage, trial._trial_id):
         try:
-            result = train(cell.config, seed=seed, out=out, progress=False)
+            result = train(cell.config, seed=seed, out=out, progress=False, **sweep.outputs(run.sweep_dir, cell, seed))
         except Exception as exc:  # a crash of one run is recorded on its trial, not the end of the sweep
             st.fail(storage, trial._trial_id, f"{exc.__class__.__name__}: {exc}")
             traceback.print_exc()

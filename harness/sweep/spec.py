@@ -16,13 +16,22 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from harness.config import ExperimentConfig, apply_overrides, first_error, load_config, read_yaml, validate
+from harness.config import (
+    ExperimentConfig,
+    apply_overrides,
+    first_error,
+    flat_config,
+    load_config,
+    read_yaml,
+    validate,
+)
 from harness.errors import ConfigError
 
 
@@ -107,6 +116,31 @@ class Sweep:
         """The table's leading columns: ``setting`` (with labels), then each swept key."""
         keys = list(self.spec.params) if self.spec.mode != "configs" else ["config"]
         return ["setting", *keys] if self.spec.labels else keys
+
+    def hparam_keys(self) -> list[str]:
+        """The dotted config keys whose values differ between the cells (what TensorBoard's HPARAMS tab shows
+        for every run of the sweep; ``name`` and ``seed`` left out)."""
+        flats = [flat_config(c.config) for c in self.cells]
+        keys = sorted(set().union(*flats)) if flats else []
+        return [k for k in keys if k not in ("name", "seed") and len({json.dumps(f.get(k)) for f in flats}) > 1]
+
+    def run_name(self, cell: Cell) -> str:
+        """The cell's name as a folder name: its title (label or swept values) with path separators and other
+        characters a folder name should not hold replaced by ``_``; prefixed by the index when two cells'
+        titles would be the same."""
+        def clean(title: str) -> str:
+            return re.sub(r"[^A-Za-z0-9 =.,+()\[\]_-]", "_", title)[:120].strip() or f"cell-{cell.index}"
+
+        names = [clean(c.title) for c in self.cells]
+        name = names[cell.index]
+        return name if names.count(name) == 1 else f"{cell.index} {name}"
+
+    def outputs(self, sweep_dir: str | Path, cell: Cell, seed: int) -> dict[str, Any]:
+        """`harness.train.train` keywords for a run of the sweep: its HPARAMS keys, and its event folder
+        ``<sweep>/tb/<run name>/seed-<s>/``, so that ``tensorboard --logdir <sweep>`` names every (cell, seed)
+        by the cell's label or values (the run folder ``cell-<i>/seed-<s>/`` holds everything else)."""
+        return {"hparam_keys": self.hparam_keys(),
+                "tb_dir": Path(sweep_dir) / "tb" / self.run_name(cell) / f"seed-{seed}"}
 
     def fingerprint(self) -> str:
         """A hash of every cell's effective config: a study holds one sweep, never two mixed."""

@@ -1,0 +1,186 @@
+"""The outputs of a run, one writer each: ``episodes.csv``, ``summary.json``, TensorBoard events, and progress
+(a bar on a terminal, a log line every N episodes elsewhere). Each is an `harness.recorder.EpisodeWriter`."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+from tensorboard.compat.proto.summary_pb2 import Summary
+
+from harness.recorder import EPISODE_COLUMNS, Row
+
+#: TensorBoard tag of each per-episode scalar (step: the episode number), and its ``episodes.csv`` column.
+TB_SCALARS = (("episode/length", "steps"), ("episode/reward", "reward"), ("episode/success", "success"),
+              ("episode/turns", "turns"), ("episode/epsilon", "epsilon"), ("greedy/success", "greedy_success"),
+              ("greedy/length", "greedy_steps"), ("greedy/turns", "greedy_turns"))
+
+#: Episodes over which the ``rollout/*`` means are taken: SB3's ``stats_window_size`` default.
+SB3_WINDOW = 100
+
+#: Events are handed to the event file writer in batches of this many episodes, or at least this often (seconds):
+#: its background thread, woken for every event, cost 8% of training on M2's ten-step episodes.
+TB_BATCH_EPISODES = 50
+TB_FLUSH_SECONDS = 5.0
+
+#: A hyper-parameter value as TensorBoard's HPARAMS tab takes it.
+HParam = float | int | str
+
+
+def atomic_write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file, so a reader never sees half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+class EpisodesCsv:
+    """``episodes.csv``: one row per training episode, columns `harness.recorder.EPISODE_COLUMNS`, written at
+    the end of the run."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def episode(self, row: Row, stats: dict[str, float]) -> None:
+        pass
+
+    def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=EPISODE_COLUMNS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write(self.path, buffer.getvalue())
+
+
+class SummaryJson:
+    """``summary.json``: the run's summary (`harness.recorder.run_summary`)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def episode(self, row: Row, stats: dict[str, float]) -> None:
+        pass
+
+    def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
+        atomic_write(self.path, json.dumps(summary, indent=2) + "\n")
+
+
+def hparam_value(value: Any) -> HParam:
+    """A config value as the HPARAMS tab shows it: numbers as numbers; booleans, None and lists as their YAML
+    spelling (``true``, ``null``, ``[128, 128]``), so that every value of a key has one type."""
+    if isinstance(value, bool) or value is None or isinstance(value, list | dict):
+        return json.dumps(value)
+    return value
+
+
+class TensorBoardEvents:
+    """TensorBoard event files in ``log_dir``; every event carries the wall time of the episode it describes.
+
+    - per-episode series (step: the episode number): `TB_SCALARS`;
+    - SB3's and rl-zoo's series (step: environment timesteps), so a zoo run overlays: ``rollout/ep_len_mean``,
+      ``rollout/ep_rew_mean``, ``rollout/success_rate`` (means over the last `SB3_WINDOW` episodes, as SB3
+      takes them), ``rollout/exploration_rate`` (the episode's epsilon), and the learner's ``train/loss`` and
+      ``train/learning_rate``;
+    - at the end, the HPARAMS tab: ``hparams`` and the run's headline metrics (``hparam/*``).
+
+    Args:
+        log_dir: folder of the event file (TensorBoard names the run by it).
+        hparams: hyper-parameters by dotted config key (`hparam_value` makes each showable).
+    """
+
+    def __init__(self, log_dir: Path, hparams: Mapping[str, Any]) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(log_dir=str(log_dir), flush_secs=int(TB_FLUSH_SECONDS))
+        self.hparams = {key: hparam_value(value) for key, value in hparams.items()}
+        self._lengths: deque[float] = deque(maxlen=SB3_WINDOW)
+        self._rewards: deque[float] = deque(maxlen=SB3_WINDOW)
+        self._successes: deque[float] = deque(maxlen=SB3_WINDOW)
+        self._pending: list[tuple[Summary, int, float]] = []
+        self._flushed = time.monotonic()
+
+    def episode(self, row: Row, stats: dict[str, float]) -> None:
+        wall_time = time.time()
+        self._lengths.append(row["steps"])
+        self._rewards.append(row["reward"])
+        self._successes.append(float(row["success"]))
+        per_episode = [Summary.Value(tag=tag, simple_value=float(row[key])) for tag, key in TB_SCALARS]
+        sb3 = {"rollout/ep_len_mean": np.mean(self._lengths), "rollout/ep_rew_mean": np.mean(self._rewards),
+               "rollout/success_rate": np.mean(self._successes), "rollout/exploration_rate": row["epsilon"],
+               **stats}
+        by_timesteps = [Summary.Value(tag=tag, simple_value=float(value)) for tag, value in sb3.items()]
+        self._pending.append((Summary(value=per_episode), row["episode"], wall_time))
+        self._pending.append((Summary(value=by_timesteps), row["timesteps"], wall_time))
+        if len(self._pending) >= 2 * TB_BATCH_EPISODES or time.monotonic() - self._flushed >= TB_FLUSH_SECONDS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the buffered events, each with its own wall time, to the event file writer."""
+        for summary, step, wall_time in self._pending:
+            self.writer.file_writer.add_summary(summary, step, wall_time)
+        self._pending.clear()
+        self._flushed = time.monotonic()
+
+    def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
+        from torch.utils.tensorboard.summary import hparams
+
+        self.flush()
+        conv = summary["convergence_episode"]
+        metrics = {"hparam/convergence_episode": float(conv) if conv else float("nan"),
+                   "hparam/final_greedy_success": float(summary["final_greedy"]["success"]),
+                   "hparam/max_steps": float(summary["max_steps"] or 0)}
+        for event in hparams(self.hparams, metrics):
+            self.writer.file_writer.add_summary(event)
+        for tag, value in metrics.items():
+            self.writer.add_scalar(tag, value, summary["episodes"])
+        self.writer.close()
+
+
+class ProgressBar:
+    """A tqdm bar's advance and postfix (epsilon, whether the greedy path reaches the goal)."""
+
+    def __init__(self, bar: Any) -> None:
+        self.bar = bar
+
+    def episode(self, row: Row, stats: dict[str, float]) -> None:
+        self.bar.update(1)
+        self.bar.set_postfix(eps=f"{row['epsilon']:.3f}", greedy="ok" if row["greedy_success"] else "-")
+
+    def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
+        self.bar.close()
+
+
+class LogLines:
+    """One line every ``every`` episodes on ``stream``, for logs where a progress bar cannot draw (CI, nohup,
+    a pipe): ``NAME seed S: episode E[/BUDGET] timesteps T epsilon X success_rate(100) R greedy OUTCOME[ (N
+    steps)] W s``."""
+
+    def __init__(self, name: str, seed: int, every: int, stream: TextIO, budget: int | None = None) -> None:
+        if every < 1:
+            raise ValueError("every must be >= 1")
+        self.prefix = f"{name} seed {seed}"
+        self.every = every
+        self.stream = stream
+        self.budget = budget
+        self._successes: deque[float] = deque(maxlen=SB3_WINDOW)
+
+    def episode(self, row: Row, stats: dict[str, float]) -> None:
+        self._successes.append(float(row["success"]))
+        if row["episode"] % self.every:
+            return
+        of = f"/{self.budget}" if self.budget else ""
+        greedy = row["greedy_outcome"] + (f" ({row['greedy_steps']} steps)" if row["greedy_success"] else "")
+        print(f"{self.prefix}: episode {row['episode']}{of} timesteps {row['timesteps']} "
+              f"epsilon {row['epsilon']:.3f} success_rate({SB3_WINDOW}) {np.mean(self._successes):.2f} "
+              f"greedy {greedy} {row['wall_seconds']:.1f} s", file=self.stream, flush=True)
+
+    def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
+        pass
