@@ -1,4 +1,4 @@
-"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``report``."""
+"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``."""
 
 from __future__ import annotations
 
@@ -68,6 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", default=None, help="Optuna storage URL (default: a journal file in the folder)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of the base config")
     p.add_argument("--out", default=None, help="tuning folder (default runs/<name>-tune/)")
+    p = sub.add_parser("play", help="roll a run's trained policy out greedily and animate it")
+    p.add_argument("run_dir", help="a run folder (with config.yaml and model.zip or qtable.npy)")
+    p.add_argument("--episodes", type=int, default=1, help="greedy episodes to roll out (default 1)")
+    video = p.add_mutually_exclusive_group()
+    video.add_argument("--gif", default=None, metavar="FILE", help="write the animation as a GIF")
+    video.add_argument("--mp4", default=None, metavar="FILE", help="write the animation as an MP4 (imageio-ffmpeg)")
     p = sub.add_parser("report", help="write report.md and figures for a sweep or run folder")
     p.add_argument("dir", help="a sweep folder (runs/<name>/) or a run folder (with summary.json)")
     return parser
@@ -93,6 +99,20 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_play(args: argparse.Namespace) -> int:
+    from harness.play import play
+
+    episodes, best = play(args.run_dir, episodes=args.episodes, gif=args.gif, mp4=args.mp4)
+    for number, episode in enumerate(episodes, start=1):
+        path = " ".join(f"({r},{c})" for r, c in episode.path)
+        print(f"episode {number}: {episode.outcome}, length {episode.steps}, turns {episode.turns}; "
+              f"planner optimum: length {best['path_length']}, turns {best['turns']}")
+        print(f"  path: {path}")
+    if args.gif or args.mp4:
+        print(f"animation: {args.gif or args.mp4}")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.report import write_report
 
@@ -102,7 +122,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "tune": _cmd_tune,
-            "report": _cmd_report}
+            "play": _cmd_play, "report": _cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,7 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 
+import harness
+from harness.cli import main
+from harness.config import validate
+from harness.errors import ConfigError
 from harness.train import RunResult, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -89,3 +94,103 @@ def test_model_zip_loads_with_plain_sb3_where_harness_cannot_be_imported(m2_best
     with torch.no_grad():
         expected = trained.q_net(torch.as_tensor(obs[None])).numpy()[0]
     np.testing.assert_allclose(out["first_q"], expected, rtol=1e-6)
+
+
+# --- harness.load_run ---------------------------------------------------------------------------------------
+
+#: A small map on which tabular Q-learning with the heading channel converges within a few dozen episodes.
+SMALL_MAP = "S..#\n.#..\n...G\n"
+
+
+@pytest.fixture(scope="module")
+def heading_qlearning(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    config = validate({"name": "qh", "algo": "qlearning", "budget": {"episodes": 300}, "early_stop": True,
+                       "convergence": {"window": 5}, "aids": {"action_masking": True},
+                       "env": {"id": "GridNav-v0", "kwargs": {"map": SMALL_MAP, "observe_heading": True,
+                                                               "turn_penalty": 0.05, "max_episode_steps": 50}}},
+                      "test")
+    result = train(config, out=tmp_path_factory.mktemp("qh") / "run", progress=False)
+    assert result.summary["final_greedy"]["success"]
+    return result
+
+
+def test_load_run_rebuilds_a_dqn_runs_env_and_model_from_its_folder(m2_best: RunResult) -> None:
+    from envs.wrappers import PotentialShaping
+    from harness.algos.dqn import PaperDQN
+
+    model, env, config = harness.load_run(m2_best.run_dir)
+    assert isinstance(model, PaperDQN) and model.action_masking
+    assert config.name == "m2-best" and env.spec.id == "GridNav-M2-v0"
+    assert env.spec.max_episode_steps == 200  # m2-best's env.kwargs
+    assert isinstance(env, PotentialShaping)  # aids.shaping
+    assert env.observation_space == model.observation_space
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert int(action) in range(4)
+
+
+def test_load_run_rebuilds_the_heading_channel_and_wraps_the_q_table(heading_qlearning: RunResult) -> None:
+    from harness.play import QTablePolicy, greedy_episode
+
+    model, env, _ = harness.load_run(heading_qlearning.run_dir)
+    assert isinstance(model, QTablePolicy)
+    assert env.observation_space.shape == (2, 3, 4)  # the heading channel of observe_heading
+    assert env.unwrapped.turn_penalty == 0.05
+    np.testing.assert_array_equal(model.table, np.load(heading_qlearning.run_dir / "qtable.npy"))
+    episode = greedy_episode(model, env)
+    final = heading_qlearning.summary["final_greedy"]
+    assert (episode.outcome, episode.steps, episode.turns) == ("goal", final["path_length"], final["turns"])
+    assert [list(c) for c in episode.path] == final["path"]
+
+
+def test_load_run_of_a_folder_without_a_model_is_a_config_error(tmp_path: Path) -> None:
+    (tmp_path / "config.yaml").write_text("name: x\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match="holds no trained model"):
+        harness.load_run(tmp_path)
+    with pytest.raises(ConfigError, match="not a run folder"):
+        harness.load_run(tmp_path / "nothing")
+
+
+# --- harness play ---------------------------------------------------------------------------------------------
+
+
+def test_play_prints_the_greedy_path_beside_the_optimum_and_writes_a_gif(m2_best: RunResult, tmp_path: Path,
+                                                                         capsys: pytest.CaptureFixture) -> None:
+    gif = tmp_path / "m2.gif"
+    assert main(["play", str(m2_best.run_dir), "--episodes", "2", "--gif", str(gif)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    final = m2_best.summary["final_greedy"]
+    head = (f"episode 1: goal, length 20, turns {final['turns']}; planner optimum: length 20, turns 6")
+    assert out[0] == head
+    assert out[1] == "  path: " + " ".join(f"({r},{c})" for r, c in final["path"])
+    assert out[2] == head.replace("episode 1", "episode 2")
+    assert out[-1] == f"animation: {gif}"
+    with Image.open(gif) as image:
+        assert image.format == "GIF"
+        assert image.size == (11 * 16, 11 * 16)
+        assert image.n_frames == 2 * 21  # two episodes of 20 moves, each with its start frame
+        image.seek(0)
+        first = np.asarray(image.convert("RGB"))
+        image.seek(20)
+        last = np.asarray(image.convert("RGB"))
+    assert not np.array_equal(first, last)  # the robot moved
+
+
+def test_play_writes_an_mp4_with_the_bundled_ffmpeg(heading_qlearning: RunResult, tmp_path: Path) -> None:
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    mp4 = tmp_path / "q.mp4"
+    assert main(["play", str(heading_qlearning.run_dir), "--mp4", str(mp4)]) == 0
+    assert mp4.read_bytes()[4:8] == b"ftyp"
+    frames, _ = imageio_ffmpeg.count_frames_and_secs(str(mp4))
+    assert frames > heading_qlearning.summary["final_greedy"]["path_length"]
+
+
+def test_play_mp4_without_imageio_ffmpeg_is_one_error_line(heading_qlearning: RunResult, tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch,
+                                                           capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import raises ImportError
+    assert main(["play", str(heading_qlearning.run_dir), "--mp4", str(tmp_path / "q.mp4")]) == 2
+    err = capsys.readouterr().err
+    assert err == "error: --mp4: MP4 needs imageio-ffmpeg: pip install 'gridnav-harness[video]' (or write a GIF " \
+                  "with --gif).\n"
+    assert not (tmp_path / "q.mp4").exists()

@@ -1,0 +1,215 @@
+"""Using a run folder: `load_run` rebuilds a run's trained model and its environment from the folder alone, and
+``harness play`` rolls the policy out greedily and animates the robot on the map.
+
+Animations: GIF with Pillow (already a dependency, through matplotlib: no extra package, no binary) and MP4 with
+imageio-ffmpeg (the optional ``video`` extra: a wheel that bundles its own ffmpeg), whose ``write_frames`` takes
+the same RGB arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+
+from envs.gridmap import Cell
+from envs.gridnav import AGENT, GridNavEnv
+from envs.planning import optimum
+from harness.config import ExperimentConfig, load_config, validate
+from harness.environment import make_env
+from harness.errors import ConfigError
+from harness.greedy import GreedyEvaluator
+
+#: Frames per second of an animation; its last frame is held for `HOLD_LAST_MS`.
+FPS = 6
+HOLD_LAST_MS = 1500
+#: Colour of the cells the robot has visited (RGB), blended over the free-cell white.
+TRAIL = (158, 202, 225)
+#: Side of one cell in an animation, in pixels: a multiple of 16, so any map gives frames H.264 takes as they are.
+CELL_PIXELS = 16
+VIDEO_HINT = "MP4 needs imageio-ffmpeg: pip install 'gridnav-harness[video]' (or write a GIF with --gif)."
+
+
+class QTablePolicy:
+    """A trained Q-table (``qtable.npy``) behind SB3's ``predict``: the greedy action of an observation.
+
+    A table row is a state of `GreedyEvaluator` (the agent's cell, and heading when the env observes it), which
+    is read from the observation; with ``masked``, the greedy choice is among the moves into free cells, as in
+    training with ``aids.action_masking``.
+    """
+
+    def __init__(self, table: np.ndarray, evaluator: GreedyEvaluator, masked: bool) -> None:
+        if table.shape != (len(evaluator.states), 4):
+            raise ValueError(f"the Q-table has shape {table.shape}, the map has {len(evaluator.states)} states")
+        self.table = table
+        self.evaluator = evaluator
+        self.masked = masked
+
+    def state(self, observation: np.ndarray) -> int:
+        """The table row of one observation (``(H, W)``, or ``(2, H, W)`` with the heading channel)."""
+        grid = observation[0] if observation.ndim == 3 else observation
+        cell = tuple(int(i) for i in np.argwhere(grid == AGENT)[0])
+        heading = None
+        if observation.ndim == 3:
+            code = round(float(observation[1][cell]) * 4)  # 0 none, 1..4 the actions 0..3
+            heading = code - 1 if code else None
+        return self.evaluator.state_of((cell[0], cell[1]), heading)
+
+    def q_values(self, observation: np.ndarray) -> np.ndarray:
+        """The 4 Q-values of one observation (-inf for blocked moves when ``masked``)."""
+        row = self.state(observation)
+        q = self.table[row].astype(np.float64)
+        return np.where(self.evaluator.blocked[row], -np.inf, q) if self.masked else q
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """SB3's signature; always the greedy action (a table keeps no exploration state)."""
+        return np.asarray(int(np.argmax(self.q_values(observation)))), state
+
+
+class LoadedRun(NamedTuple):
+    """What `load_run` returns: the trained model, the run's environment, and the run's config."""
+
+    model: Any
+    env: gym.Env
+    config: ExperimentConfig
+
+
+def _run_config(run_dir: Path) -> ExperimentConfig:
+    if not (run_dir / "config.yaml").exists():
+        raise ConfigError(str(run_dir), "", "not a run folder (no config.yaml).")
+    return load_config(run_dir / "config.yaml")
+
+
+def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
+    """The trained model of a run folder and the environment it was trained on, rebuilt from ``config.yaml``
+    (env id and keyword arguments, the heading channel, the shaping wrapper).
+
+    The model is a `harness.algos.dqn.PaperDQN` (SB3's ``DQN``, masking its greedy choice where the run used
+    action masking) from ``model.zip``, or a `QTablePolicy` from ``qtable.npy``. Both answer
+    ``model.predict(obs, deterministic=True)``.
+
+    Raises:
+        ConfigError: when the folder holds no config or no model.
+    """
+    run_dir = Path(run_dir)
+    config = _run_config(run_dir)
+    if render_mode is not None:
+        data = config.model_dump(mode="json")
+        data["env"]["kwargs"] = {**data["env"]["kwargs"], "render_mode": render_mode}
+        config = validate(data, str(run_dir / "config.yaml"))
+    env = make_env(config, str(run_dir / "config.yaml"))
+    if (run_dir / "model.zip").exists():
+        from harness.algos.dqn import PaperDQN
+
+        model: Any = PaperDQN.load(run_dir / "model.zip", device="cpu")
+    elif (run_dir / "qtable.npy").exists():
+        table = np.load(run_dir / "qtable.npy")
+        model = QTablePolicy(table, GreedyEvaluator(env.unwrapped), config.aids.action_masking)
+    else:
+        env.close()
+        raise ConfigError(str(run_dir), "", "holds no trained model (model.zip or qtable.npy).")
+    return LoadedRun(model, env, config)
+
+
+@dataclass(frozen=True)
+class Episode:
+    """A greedy rollout: ``path`` the visited cells from S; ``outcome`` goal, collision, loop or time limit;
+    ``steps`` and ``turns`` as the environment counts them; ``frames`` the RGB images, when recorded."""
+
+    path: list[Cell]
+    outcome: str
+    steps: int
+    turns: int
+    frames: list[np.ndarray]
+
+
+def greedy_episode(model: Any, env: gym.Env, record: bool = False) -> Episode:
+    """Roll ``model`` out greedily on ``env`` from its start until the goal, a terminating collision, the time
+    limit, or a repeated state (a deterministic policy on a static map would loop for ever)."""
+    obs, info = env.reset(seed=0)
+    canvas = GridNavEnv(map=env.unwrapped.grid, render_mode="rgb_array", cell_pixels=CELL_PIXELS)
+    path: list[Cell] = [info["position"]]
+    seen = {(info["position"], info["heading"])}
+    frames = [draw(canvas, path)] if record else []
+    while True:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(int(action))
+        if info["position"] != path[-1]:
+            path.append(info["position"])
+        if record:
+            frames.append(draw(canvas, path))
+        state = (info["position"], info["heading"])
+        outcome = ("goal" if info["is_success"] else "collision" if terminated else "time limit" if truncated
+                   else "loop" if state in seen else None)
+        if outcome is not None:
+            return Episode(path, outcome, info["steps"], info["turns"], frames)
+        seen.add(state)
+
+
+def draw(canvas: GridNavEnv, path: Sequence[Cell]) -> np.ndarray:
+    """The map as ``canvas`` renders it (an ``rgb_array`` env), the robot on the last cell of ``path`` and the
+    cells it visited before shaded."""
+    canvas.position = path[-1]
+    image = canvas.render()
+    for row, col in path[:-1]:
+        if (row, col) != canvas.grid.goal:
+            block = image[row * CELL_PIXELS + 1:(row + 1) * CELL_PIXELS, col * CELL_PIXELS + 1:(col + 1) * CELL_PIXELS]
+            block[:] = TRAIL
+    return image
+
+
+def write_gif(frames: Sequence[np.ndarray], path: Path, fps: int = FPS) -> None:
+    """An animated GIF that loops, one frame per step, the last held for `HOLD_LAST_MS`."""
+    from PIL import Image
+
+    images = [Image.fromarray(frame) for frame in frames]
+    durations = [1000 // fps] * (len(images) - 1) + [HOLD_LAST_MS]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0)
+
+
+def write_mp4(frames: Sequence[np.ndarray], path: Path, fps: int = FPS) -> None:
+    """An H.264 MP4 with imageio-ffmpeg's bundled ffmpeg; `ConfigError` when imageio-ffmpeg is not installed."""
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise ConfigError("--mp4", "", VIDEO_HINT) from None
+    height, width = frames[0].shape[:2]
+    hold = [frames[-1]] * max(0, HOLD_LAST_MS * fps // 1000 - 1)
+    writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, macro_block_size=1,
+                                         ffmpeg_log_level="error")
+    writer.send(None)
+    for frame in [*frames, *hold]:
+        writer.send(np.ascontiguousarray(frame))
+    writer.close()
+
+
+def play(run_dir: str | Path, episodes: int = 1, gif: str | Path | None = None,
+         mp4: str | Path | None = None) -> tuple[list[Episode], dict[str, int]]:
+    """Greedy rollouts of a run's trained policy; the animation of them all to ``gif`` or ``mp4``.
+
+    Returns the episodes and the planner's optimum (``path_length``, ``turns``) on the run's map.
+    """
+    if episodes < 1:
+        raise ConfigError("--episodes", "", "must be >= 1.")
+    if mp4 is not None:
+        try:
+            import imageio_ffmpeg  # noqa: F401 - fail before the rollout, not after
+        except ImportError:
+            raise ConfigError("--mp4", "", VIDEO_HINT) from None
+    model, env, _ = load_run(run_dir)
+    try:
+        done = [greedy_episode(model, env, record=gif is not None or mp4 is not None) for _ in range(episodes)]
+        best = optimum(env.unwrapped.grid)
+    finally:
+        env.close()
+    frames = [frame for episode in done for frame in episode.frames]
+    if gif is not None:
+        write_gif(frames, Path(gif))
+    if mp4 is not None:
+        write_mp4(frames, Path(mp4))
+    return done, best
