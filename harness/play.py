@@ -163,6 +163,14 @@ def draw(canvas: GridNavEnv, path: Sequence[Cell]) -> np.ndarray:
     return image
 
 
+def path_frames(grid: Any, path: Sequence[Sequence[int]]) -> list[np.ndarray]:
+    """One frame per cell of a recorded path (``summary.json``'s ``final_greedy.path``), the robot moving along
+    it."""
+    canvas = GridNavEnv(map=grid, render_mode="rgb_array", cell_pixels=CELL_PIXELS)
+    cells: list[Cell] = [(int(r), int(c)) for r, c in path]
+    return [draw(canvas, cells[: i + 1]) for i in range(len(cells))]
+
+
 def write_gif(frames: Sequence[np.ndarray], path: Path, fps: int = FPS) -> None:
     """An animated GIF that loops, one frame per step, the last held for `HOLD_LAST_MS`."""
     from PIL import Image

@@ -6,6 +6,9 @@ Figures (PNG, matplotlib's Agg backend):
   seeds with the band between the lowest and highest seed, smoothed over a few episodes;
 - ``greedy_paths.png``: the final greedy path of every seed drawn on the map beside the planner's optimum
   (paper Figs. 8 and 10).
+
+Animations (GIF, `harness.play`): the robot along the final greedy path, ``greedy_path.gif`` for a run and
+``greedy_cell-<i>.gif`` per cell of a sweep (from the cell's first finished seed).
 """
 
 from __future__ import annotations
@@ -97,6 +100,16 @@ def _figure(panels: int) -> tuple[Any, list[Any]]:
     return fig, flat[:panels]
 
 
+def write_path_gif(grid: GridMap, path: list[list[int]] | None, out: Path) -> bool:
+    """The robot along a recorded greedy path, as a GIF at ``out``; False (nothing written) without a path."""
+    from harness.play import path_frames, write_gif
+
+    if not path:
+        return False
+    write_gif(path_frames(grid, path), out)
+    return True
+
+
 def _save(fig: Any, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -115,8 +128,10 @@ def run_report(run_dir: Path) -> Path:
     plot_steps(ax, [episodes["steps"].tolist()], f"{config.name} seed {config.seed}")
     _save(fig, run_dir / "steps_per_episode.png")
     fig, (ax,) = _figure(1)
-    plot_paths(ax, _map_of(config), [summary["final_greedy"]["path"]], f"{config.name}: final greedy path")
+    grid = _map_of(config)
+    plot_paths(ax, grid, [summary["final_greedy"]["path"]], f"{config.name}: final greedy path")
     _save(fig, run_dir / "greedy_paths.png")
+    animated = write_path_gif(grid, summary["final_greedy"]["path"], run_dir / "greedy_path.gif")
     greedy, optimal = summary["final_greedy"], summary["optimal"]
     text = f"""# Run report: {config.name}, seed {config.seed}
 
@@ -135,6 +150,8 @@ def run_report(run_dir: Path) -> Path:
 
 ![greedy path](greedy_paths.png)
 """
+    if animated:
+        text += "\n![the robot along the final greedy path](greedy_path.gif)\n"
     path = run_dir / "report.md"
     path.write_text(text, encoding="utf-8")
     return path
@@ -167,6 +184,12 @@ def sweep_report(sweep_dir: Path) -> Path:
         ax, [c["steps"] for c in of_cell(curves, cell) if c.get("steps")], title))
     _cell_figure(sweep, sweep_dir / "greedy_paths.png", lambda cell, ax, title: plot_paths(
         ax, _map_of(cell.config), [s["final_greedy"]["path"] for s in of_cell(summaries, cell)], title))
+    animations = []
+    for cell in sweep.cells:
+        first = of_cell(summaries, cell)[:1]
+        name = f"greedy_cell-{cell.index}.gif"
+        if first and write_path_gif(_map_of(cell.config), first[0]["final_greedy"]["path"], sweep_dir / name):
+            animations.append(f"**{cell.title}**\n\n![{cell.title}]({name})\n")
     done = len(summaries)
     total = len(run.targets(sweep))
     text = f"""# Sweep report: {sweep.spec.name}
@@ -184,6 +207,8 @@ overrides {run.overrides or 'none'}. Ours are medians over seeds; the paper's nu
 
 ![greedy paths](greedy_paths.png)
 """
+    if animations:
+        text += "\n## The robot along each cell's final greedy path (first seed)\n\n" + "\n".join(animations)
     path = sweep_dir / "report.md"
     path.write_text(text, encoding="utf-8")
     return path

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
 
 import matplotlib.image
 import pytest
+from PIL import Image
 from sweep_helpers import REPO, write_spec
 
 from harness.cli import main
@@ -26,6 +28,13 @@ def assert_png(path: Path, min_width: int = 300) -> None:
     assert image.std() > 0.05  # not a blank canvas
 
 
+def assert_gif(path: Path, frames: int) -> None:
+    with Image.open(path) as image:
+        assert image.format == "GIF"
+        assert image.n_frames == frames  # one per cell of the path
+        assert image.size[0] >= 9 * 16
+
+
 def test_run_report_writes_its_table_and_figures(tmp_path: Path) -> None:
     result = train(REPO / "experiments" / "m2-best.yaml", out=tmp_path / "run",
                    overrides={"budget.episodes": 30}, progress=False)
@@ -38,6 +47,8 @@ def test_run_report_writes_its_table_and_figures(tmp_path: Path) -> None:
     for name in ("steps_per_episode.png", "greedy_paths.png"):
         assert f"]({name})" in text
         assert_png(result.run_dir / name)
+    assert "](greedy_path.gif)" in text
+    assert_gif(result.run_dir / "greedy_path.gif", frames=len(s["final_greedy"]["path"]))
 
 
 def test_sweep_report_holds_the_trend_table_beside_the_paper_and_figures(tmp_path: Path) -> None:
@@ -53,6 +64,12 @@ def test_sweep_report_holds_the_trend_table_beside_the_paper_and_figures(tmp_pat
     assert "differs: the paper converges at 640, we do not" in text
     for name in ("steps_per_episode.png", "greedy_paths.png"):
         assert_png(Path(run.sweep_dir) / name, min_width=600)
+    # One animation per cell: the final greedy path of the cell's first seed.
+    for cell in (0, 1):
+        assert f"](greedy_cell-{cell}.gif)" in text
+        path = json.loads((Path(run.sweep_dir) / f"cell-{cell}" / "seed-0" / "summary.json").read_text())[
+            "final_greedy"]["path"]
+        assert_gif(Path(run.sweep_dir) / f"greedy_cell-{cell}.gif", frames=len(path))
 
 
 def test_report_of_a_folder_that_is_neither_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
