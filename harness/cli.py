@@ -17,10 +17,19 @@ def _overrides(pairs: Sequence[str] | None) -> dict:
     return dict(parse_override(p) for p in pairs or ())
 
 
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError("must be >= 1")
+    return value
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from harness.train import train
 
-    result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set))
+    # A log file, a pipe or CI gets a line every --log-every episodes; a terminal has the progress bar.
+    log_every = None if sys.stdout.isatty() else args.log_every
+    result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set), log_every=log_every)
     s = result.summary
     greedy = {k: v for k, v in s["final_greedy"].items() if k != "path"}
     print(f"{result.run_dir}: convergence_episode={s['convergence_episode']} episodes={s['episodes']} "
@@ -51,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted key (repeatable)")
         if name == "train":
             p.add_argument("--out", default=None, help="run folder (default runs/<name>/seed-<N>/)")
+            p.add_argument("--log-every", type=_positive, default=50, metavar="N",
+                           help="when stdout is not a terminal, print a line every N episodes (default 50)")
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
     p.add_argument("spec", help="sweep spec (YAML)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")

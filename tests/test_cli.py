@@ -239,3 +239,20 @@ def test_version_prints_the_installed_package_version(capsys):
     assert info.value.code == 0
     assert capsys.readouterr().out == f"harness {version('gridnav-harness')}\n"
     assert version("gridnav-harness") == "0.1.0"  # pyproject.toml's
+
+
+def test_train_prints_a_line_every_n_episodes_when_stdout_is_not_a_terminal(tmp_path):
+    config = _write(tmp_path / "exp.yaml", _with(algo="qlearning", budget={"episodes": 5}))
+    out = tmp_path / "run"
+    ran = subprocess.run([sys.executable, "-m", "harness", "train", str(config), "--out", str(out), "--log-every", "2"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+    assert ran.returncode == 0, ran.stderr
+    lines = ran.stdout.splitlines()
+    assert [line.split(":")[0] for line in lines[:2]] == ["tiny seed 0", "tiny seed 0"]
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    for line, episode in zip(lines[:2], (2, 4), strict=True):
+        row = rows[episode - 1]
+        assert line.startswith(f"tiny seed 0: episode {episode}/5 timesteps {row['timesteps']} "
+                               f"epsilon {float(row['epsilon']):.3f} success_rate(100) ")
+    assert lines[2].startswith(f"{out}: convergence_episode=")
+    assert len(lines) == 3
