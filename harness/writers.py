@@ -74,9 +74,12 @@ class SummaryJson:
 
 
 def hparam_value(value: Any) -> HParam:
-    """A config value as the HPARAMS tab shows it: numbers as numbers; booleans, None and lists as their YAML
-    spelling (``true``, ``null``, ``[128, 128]``), so that every value of a key has one type."""
-    if isinstance(value, bool) or value is None or isinstance(value, list | dict):
+    """A config value as the HPARAMS tab shows it: numbers as numbers, None as NaN (an optional number such as
+    ``dqn.max_grad_norm`` keeps one type across the runs of a sweep); booleans and lists as their YAML
+    spelling (``true``, ``[128, 128]``)."""
+    if value is None:
+        return float("nan")
+    if isinstance(value, bool | list | dict):
         return json.dumps(value)
     return value
 

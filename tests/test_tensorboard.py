@@ -101,6 +101,13 @@ def test_single_run_hparams_hold_every_scalar_key_of_its_config(dqn_run: RunResu
     assert shown["budget.episodes"] == 12
 
 
+def test_a_null_hparam_is_nan_so_an_optional_number_keeps_one_type(tmp_path: Path) -> None:
+    config = validate(tiny_dqn(**{"dqn.max_grad_norm": None, "budget.episodes": 1}), "test")
+    result = train(config, out=tmp_path / "run", progress=False)
+    shown = hparams_of(accumulator(result.run_dir / "tb"))
+    assert np.isnan(shown["dqn.max_grad_norm"])
+
+
 def test_sweep_runs_are_named_by_cell_label_and_hold_the_keys_that_differ(tmp_path: Path) -> None:
     spec = tmp_path / "tb-sweep.yaml"
     spec.write_text(f"""\
