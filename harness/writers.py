@@ -13,7 +13,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
 from tensorboard.compat.proto.summary_pb2 import Summary
 
 from harness.recorder import EPISODE_COLUMNS, Row
@@ -84,6 +83,10 @@ def hparam_value(value: Any) -> HParam:
     return value
 
 
+def _mean(values: deque[float]) -> float:
+    return sum(values) / len(values)  # a fifth of numpy.mean's time on 100 values
+
+
 class TensorBoardEvents:
     """TensorBoard event files in ``log_dir``; every event carries the wall time of the episode it describes.
 
@@ -102,7 +105,10 @@ class TensorBoardEvents:
     def __init__(self, log_dir: Path, hparams: Mapping[str, Any]) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(log_dir=str(log_dir), flush_secs=int(TB_FLUSH_SECONDS))
+        # A queue that holds a whole batch: with SummaryWriter's default of 10, handing over a batch waited on the
+        # writer thread at every tenth event (0.6 ms an episode).
+        self.writer = SummaryWriter(log_dir=str(log_dir), max_queue=2 * TB_BATCH_EPISODES + 8,
+                                    flush_secs=int(TB_FLUSH_SECONDS))
         self.hparams = {key: hparam_value(value) for key, value in hparams.items()}
         self._lengths: deque[float] = deque(maxlen=SB3_WINDOW)
         self._rewards: deque[float] = deque(maxlen=SB3_WINDOW)
@@ -116,8 +122,8 @@ class TensorBoardEvents:
         self._rewards.append(row["reward"])
         self._successes.append(float(row["success"]))
         per_episode = [Summary.Value(tag=tag, simple_value=float(row[key])) for tag, key in TB_SCALARS]
-        sb3 = {"rollout/ep_len_mean": np.mean(self._lengths), "rollout/ep_rew_mean": np.mean(self._rewards),
-               "rollout/success_rate": np.mean(self._successes), "rollout/exploration_rate": row["epsilon"],
+        sb3 = {"rollout/ep_len_mean": _mean(self._lengths), "rollout/ep_rew_mean": _mean(self._rewards),
+               "rollout/success_rate": _mean(self._successes), "rollout/exploration_rate": row["epsilon"],
                **stats}
         by_timesteps = [Summary.Value(tag=tag, simple_value=float(value)) for tag, value in sb3.items()]
         self._pending.append((Summary(value=per_episode), row["episode"], wall_time))
@@ -182,7 +188,7 @@ class LogLines:
         of = f"/{self.budget}" if self.budget else ""
         greedy = row["greedy_outcome"] + (f" ({row['greedy_steps']} steps)" if row["greedy_success"] else "")
         print(f"{self.prefix}: episode {row['episode']}{of} timesteps {row['timesteps']} "
-              f"epsilon {row['epsilon']:.3f} success_rate({SB3_WINDOW}) {np.mean(self._successes):.2f} "
+              f"epsilon {row['epsilon']:.3f} success_rate({SB3_WINDOW}) {_mean(self._successes):.2f} "
               f"greedy {greedy} {row['wall_seconds']:.1f} s", file=self.stream, flush=True)
 
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:

@@ -451,6 +451,35 @@ def test_recorder_marks_non_finite_q_values_as_diverged_and_stops():
     assert recorder.rows[-1]["greedy_outcome"] == "diverged"
 
 
+def test_run_summary_is_a_pure_function_of_the_rows():
+    from harness.recorder import run_summary
+
+    config = tiny({"convergence.window": 2})
+    flags = [False, True, True, True]
+    rows = [{"episode": i + 1, "timesteps": 10 * (i + 1), "steps": 10, "reward": 1.0 if ok else -1.0, "success": ok,
+             "collision": not ok, "turns": 1, "epsilon": 0.5, "greedy_success": ok, "greedy_steps": 16,
+             "greedy_turns": 2, "greedy_outcome": "goal" if ok else "loop", "wall_seconds": 0.5 * (i + 1)}
+            for i, ok in enumerate(flags)]
+    rows[2]["steps"], rows[3]["steps"] = 7, 30
+    summary = run_summary(rows, config, final_greedy=None, optimal={"path_length": 16, "turns": 2}, param_count=9,
+                          wall_seconds=4.0, diverged=False)
+    assert (summary["convergence_episode"], summary["convergence_wall_seconds"]) == (2, 1.0)
+    assert (summary["max_steps"], summary["min_steps"], summary["episodes"], summary["timesteps"]) == (30, 7, 4, 40)
+    assert summary["success_rate"] == 0.75
+    assert summary["fps"] == 10.0
+    assert summary["final_greedy"] == {"success": False, "path_length": None, "turns": None, "path": None}
+
+
+def test_run_result_episodes_come_from_the_rows_not_from_rereading_the_csv(tmp_path, monkeypatch):
+    def no_reading(*args, **kwargs):
+        raise AssertionError("train() read a CSV file")
+
+    monkeypatch.setattr(pd, "read_csv", no_reading)
+    result = train(line_qlearning({"budget.episodes": 4}), out=tmp_path / "run")
+    monkeypatch.undo()
+    pd.testing.assert_frame_equal(result.episodes, pd.read_csv(result.run_dir / "episodes.csv"))
+
+
 # --- determinism ----------------------------------------------------------------------------------------
 
 
