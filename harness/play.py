@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.gridmap import Cell
-from envs.gridnav import AGENT, GridNavEnv
+from envs.gridnav import GridNavEnv
 from envs.planning import optimum
 from harness.config import ExperimentConfig, load_config, validate
 from harness.environment import make_env
@@ -37,9 +37,10 @@ VIDEO_HINT = "MP4 needs imageio-ffmpeg: pip install 'gridnav-harness[video]' (or
 class QTablePolicy:
     """A trained Q-table (``qtable.npy``) behind SB3's ``predict``: the greedy action of an observation.
 
-    A table row is a state of `GreedyEvaluator` (the agent's cell, and heading when the env observes it), which
-    is read from the observation; with ``masked``, the greedy choice is among the moves into free cells, as in
-    training with ``aids.action_masking``.
+    A table row is a state of `GreedyEvaluator` (the agent's cell, and heading when the env observes it); an
+    observation is matched to its state by its bytes against the evaluator's observation of every state, so no
+    cell code is assumed. With ``masked``, the greedy choice is among the moves into free cells, as in training
+    with ``aids.action_masking``.
     """
 
     def __init__(self, table: np.ndarray, evaluator: GreedyEvaluator, masked: bool) -> None:
@@ -48,16 +49,12 @@ class QTablePolicy:
         self.table = table
         self.evaluator = evaluator
         self.masked = masked
+        self._rows = {np.ascontiguousarray(obs).tobytes(): i for i, obs in enumerate(evaluator.observations)}
+        self._dtype = evaluator.observations.dtype
 
     def state(self, observation: np.ndarray) -> int:
-        """The table row of one observation (``(H, W)``, or ``(2, H, W)`` with the heading channel)."""
-        grid = observation[0] if observation.ndim == 3 else observation
-        cell = tuple(int(i) for i in np.argwhere(grid == AGENT)[0])
-        heading = None
-        if observation.ndim == 3:
-            code = round(float(observation[1][cell]) * 4)  # 0 none, 1..4 the actions 0..3
-            heading = code - 1 if code else None
-        return self.evaluator.state_of((cell[0], cell[1]), heading)
+        """The table row of one observation."""
+        return self._rows[np.ascontiguousarray(observation, dtype=self._dtype).tobytes()]
 
     def q_values(self, observation: np.ndarray) -> np.ndarray:
         """The 4 Q-values of one observation (-inf for blocked moves when ``masked``)."""
