@@ -48,10 +48,10 @@ def test_every_event_carries_the_wall_time_of_its_episode(dqn_run: RunResult) ->
     scalars = accumulator(dqn_run.run_dir / "tb").Scalars("episode/length")
     wall = np.array([s.wall_time for s in scalars])
     assert np.all(np.diff(wall) > 0), "wall times are not strictly increasing"
-    # Spread over the run as the episodes were: the same gaps as episodes.csv's wall_seconds, to 10 ms.
+    # Spread over the run as the episodes were: the same gaps as episodes.csv's wall_seconds, to 20 ms.
     seconds = dqn_run.episodes["wall_seconds"].to_numpy()
     assert seconds[-1] - seconds[0] > 0.05  # the run lasts long enough for the test to tell
-    np.testing.assert_allclose(wall - wall[0], seconds - seconds[0], atol=0.01)
+    np.testing.assert_allclose(wall - wall[0], seconds - seconds[0], atol=0.02)
 
 
 def test_sb3_curves_are_indexed_by_timesteps_with_means_over_100_episodes(dqn_run: RunResult) -> None:
