@@ -1,4 +1,4 @@
-"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``report``."""
+"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``."""
 
 from __future__ import annotations
 
@@ -17,10 +17,19 @@ def _overrides(pairs: Sequence[str] | None) -> dict:
     return dict(parse_override(p) for p in pairs or ())
 
 
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError("must be >= 1")
+    return value
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from harness.train import train
 
-    result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set))
+    # A log file, a pipe or CI gets a line every --log-every episodes; a terminal has the progress bar.
+    log_every = None if sys.stdout.isatty() else args.log_every
+    result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set), log_every=log_every)
     s = result.summary
     greedy = {k: v for k, v in s["final_greedy"].items() if k != "path"}
     print(f"{result.run_dir}: convergence_episode={s['convergence_episode']} episodes={s['episodes']} "
@@ -38,7 +47,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from harness import __version__
+
     parser = argparse.ArgumentParser(prog="harness", description="Experiment harness for grid-world path planning.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, helptext in (("train", "train one run from a YAML config"),
                            ("check", "validate a config and print the resolved config")):
@@ -48,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted key (repeatable)")
         if name == "train":
             p.add_argument("--out", default=None, help="run folder (default runs/<name>/seed-<N>/)")
+            p.add_argument("--log-every", type=_positive, default=50, metavar="N",
+                           help="when stdout is not a terminal, print a line every N episodes (default 50)")
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
     p.add_argument("spec", help="sweep spec (YAML)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")
@@ -65,6 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", default=None, help="Optuna storage URL (default: a journal file in the folder)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of the base config")
     p.add_argument("--out", default=None, help="tuning folder (default runs/<name>-tune/)")
+    p = sub.add_parser("play", help="roll a run's trained policy out greedily and animate it")
+    p.add_argument("run_dir", help="a run folder (with config.yaml and model.zip or qtable.npy)")
+    p.add_argument("--episodes", type=int, default=1, help="greedy episodes to roll out (default 1)")
+    video = p.add_mutually_exclusive_group()
+    video.add_argument("--gif", default=None, metavar="FILE", help="write the animation as a GIF")
+    video.add_argument("--mp4", default=None, metavar="FILE", help="write the animation as an MP4 (imageio-ffmpeg)")
     p = sub.add_parser("report", help="write report.md and figures for a sweep or run folder")
     p.add_argument("dir", help="a sweep folder (runs/<name>/) or a run folder (with summary.json)")
     return parser
@@ -90,6 +110,20 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_play(args: argparse.Namespace) -> int:
+    from harness.play import play
+
+    episodes, best = play(args.run_dir, episodes=args.episodes, gif=args.gif, mp4=args.mp4)
+    for number, episode in enumerate(episodes, start=1):
+        path = " ".join(f"({r},{c})" for r, c in episode.path)
+        print(f"episode {number}: {episode.outcome}, length {episode.steps}, turns {episode.turns}; "
+              f"planner optimum: length {best['path_length']}, turns {best['turns']}")
+        print(f"  path: {path}")
+    if args.gif or args.mp4:
+        print(f"animation: {args.gif or args.mp4}")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.report import write_report
 
@@ -99,7 +133,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "tune": _cmd_tune,
-            "report": _cmd_report}
+            "play": _cmd_play, "report": _cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -34,7 +34,7 @@ from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episode, convergence_episodes
 from harness.progress import progress_bar
-from harness.recorder import EpisodeRecorder
+from harness.recorder import EpisodeRecorder, FunctionLearner
 from harness.registry import LOSSES
 from harness.schedules import EpisodeSchedule, epsilon_after
 from harness.train import RunResult, train
@@ -310,7 +310,7 @@ def test_tensorboard_holds_per_episode_scalars_and_hparams(dqn_run):
     start = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"])
     hparams = start.session_start_info.hparams
     assert hparams["algo"].string_value == "dqn"
-    assert hparams["env"].string_value == "GridNav-M1-v0"
+    assert hparams["env.id"].string_value == "GridNav-M1-v0"
     assert hparams["dqn.learning_rate"].number_value == pytest.approx(0.01)
     assert hparams["dqn.loss"].string_value == "mse"
     assert hparams["exploration.initial"].number_value == pytest.approx(0.9)
@@ -486,15 +486,44 @@ def test_diverging_dqn_stops_marks_diverged_and_writes_its_files(tmp_path):
 
 def test_recorder_marks_non_finite_q_values_as_diverged_and_stops():
     config = tiny()
-    recorder = EpisodeRecorder(config, GreedyEvaluator(make_env(config).unwrapped))
-    q = np.zeros((len(recorder.evaluator.cells), 4))
-    recorder.q_table = lambda: q
+    evaluator = GreedyEvaluator(make_env(config).unwrapped)
+    q = np.zeros((len(evaluator.cells), 4))
+    recorder = EpisodeRecorder(config, evaluator, FunctionLearner(q_values=lambda: q, epsilon=lambda: 0.5))
     episode = {"steps": 1, "reward": -1.0, "success": False, "collision": True, "turns": 0}
     assert recorder.end_episode(timesteps=1, **episode) is False
     q[3, 1] = np.nan
     assert recorder.end_episode(timesteps=2, **episode) is True
     assert recorder.diverged
     assert recorder.rows[-1]["greedy_outcome"] == "diverged"
+
+
+def test_run_summary_is_a_pure_function_of_the_rows():
+    from harness.recorder import run_summary
+
+    config = tiny({"convergence.window": 2})
+    flags = [False, True, True, True]
+    rows = [{"episode": i + 1, "timesteps": 10 * (i + 1), "steps": 10, "reward": 1.0 if ok else -1.0, "success": ok,
+             "collision": not ok, "turns": 1, "epsilon": 0.5, "greedy_success": ok, "greedy_steps": 16,
+             "greedy_turns": 2, "greedy_outcome": "goal" if ok else "loop", "wall_seconds": 0.5 * (i + 1)}
+            for i, ok in enumerate(flags)]
+    rows[2]["steps"], rows[3]["steps"] = 7, 30
+    summary = run_summary(rows, config, final_greedy=None, optimal={"path_length": 16, "turns": 2}, param_count=9,
+                          wall_seconds=4.0, diverged=False)
+    assert (summary["convergence_episode"], summary["convergence_wall_seconds"]) == (2, 1.0)
+    assert (summary["max_steps"], summary["min_steps"], summary["episodes"], summary["timesteps"]) == (30, 7, 4, 40)
+    assert summary["success_rate"] == 0.75
+    assert summary["fps"] == 10.0
+    assert summary["final_greedy"] == {"success": False, "path_length": None, "turns": None, "path": None}
+
+
+def test_run_result_episodes_come_from_the_rows_not_from_rereading_the_csv(tmp_path, monkeypatch):
+    def no_reading(*args, **kwargs):
+        raise AssertionError("train() read a CSV file")
+
+    monkeypatch.setattr(pd, "read_csv", no_reading)
+    result = train(line_qlearning({"budget.episodes": 4}), out=tmp_path / "run")
+    monkeypatch.undo()
+    pd.testing.assert_frame_equal(result.episodes, pd.read_csv(result.run_dir / "episodes.csv"))
 
 
 # --- determinism ----------------------------------------------------------------------------------------
