@@ -71,14 +71,45 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from harness.sweep import run_sweep
+    from harness.sweep import Interrupted, run_sweep
+    from harness.sweep.study import SweepError
 
-    run, final = run_sweep(args.spec, seeds=args.seeds, workers=args.workers, storage=args.storage,
-                           overrides=_overrides(args.set), out=args.out)
-    print(f"{run.sweep_dir}: {final.complete} runs complete, {final.failed} failed; "
-          f"table in {run.sweep_dir}/trend_table.md")
-    print((Path(run.sweep_dir) / "trend_table.md").read_text(encoding="utf-8"))
-    return 0 if final.failed == 0 else 1
+    try:
+        run, final = run_sweep(args.spec, seeds=args.seeds, workers=args.workers, storage=args.storage,
+                               overrides=_overrides(args.set), out=args.out)
+    except Interrupted as exc:
+        print(f"interrupted by {signal_name(exc.signum)}: {_how_far(exc)}; the stopped runs' trials are marked "
+              f"failed; resume with: {exc.run.resume_command()}", file=sys.stderr)
+        return exc.exit_code
+    except SweepError as exc:
+        print(f"{exc.line()} {_how_far(exc)}; resume with: {exc.run.resume_command()}", file=sys.stderr)
+        return 1
+    total = final.complete + final.failed + final.unfinished
+    table = Path(run.sweep_dir) / "trend_table.md"
+    if final.finished:
+        print(f"{run.sweep_dir}: {final.complete} runs complete, {final.failed} failed; table in {table}")
+        print(table.read_text(encoding="utf-8"))
+        return 0 if final.failed == 0 else 1
+    where = f"table of those runs in {table}" if final.complete else "no run finished, so no table was written"
+    print(f"{run.sweep_dir}: {final.complete} runs complete, {final.failed} failed, {final.unfinished} did not "
+          f"finish; {where}")
+    print(f"error: {run.sweep_dir}: {final.unfinished} of {total} runs did not finish ({final.pending} pending, "
+          f"{final.missing} missing: their workers died); resume with: {run.resume_command()}", file=sys.stderr)
+    return 1
+
+
+def _how_far(exc: BaseException) -> str:
+    now = getattr(exc, "progress", None)
+    if now is None:
+        return "how many runs finished is unknown (the storage did not answer)"
+    total = now.complete + now.failed + now.unfinished
+    return f"{now.complete} of {total} runs complete, {now.failed} failed, {now.unfinished} left"
+
+
+def signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:

@@ -5,78 +5,111 @@ from __future__ import annotations
 import datetime
 import json
 import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from harness.errors import ConfigError
 from harness.sweep import study as st
-from harness.sweep.run import SweepRun, execute
+from harness.sweep.run import Interrupted, SweepRun, execute, stop_signals, write_file
 from harness.sweep.spec import Sweep, load_sweep
 from harness.sweep.table import comparison_markdown, comparison_table, to_csv_frame, to_markdown, trend_table
 
-__all__ = ["Sweep", "SweepRun", "load_sweep", "run_sweep", "write_tables"]
+__all__ = ["Interrupted", "Sweep", "SweepRun", "load_sweep", "run_sweep", "write_tables"]
 
 
 def collect(run: SweepRun, sweep: Sweep) -> tuple[dict[st.Pair, dict[str, Any]], dict[st.Pair, dict[str, Any]]]:
     """Summaries and episode curves of every completed (cell, seed), read from the study."""
-    study = run.open(sweep)
-    done = st.completed(study, run.targets(sweep))
+    done = run.open(sweep).completed(run.targets(sweep))
     return ({pair: t.user_attrs["summary"] for pair, t in done.items()},
             {pair: t.user_attrs.get("curves", {}) for pair, t in done.items()})
 
 
 def write_tables(run: SweepRun, sweep: Sweep, summaries: dict[st.Pair, dict[str, Any]] | None = None) -> Path:
     """Write ``trend_table.csv`` and ``trend_table.md`` into the sweep folder (from ``summaries``, read from the
-    study when not given); return the Markdown path."""
+    study when not given), each whole or not at all; return the Markdown path."""
     if summaries is None:
         summaries, _ = collect(run, sweep)
     sweep_dir = Path(run.sweep_dir)
     if sweep.spec.mode == "configs":
         table = comparison_table(sweep, summaries)
-        table.to_csv(sweep_dir / "trend_table.csv", index=False)
+        csv = table.to_csv(index=False)
         markdown = comparison_markdown(table)
     else:
         table = trend_table(sweep, summaries)
-        to_csv_frame(table).to_csv(sweep_dir / "trend_table.csv", index=False)
+        csv = to_csv_frame(table).to_csv(index=False)
         markdown = to_markdown(table, sweep.swept_keys)
+    write_file(sweep_dir / "trend_table.csv", csv)
     path = sweep_dir / "trend_table.md"
-    path.write_text(f"# {sweep.spec.name}\n\n{markdown}", encoding="utf-8")
+    write_file(path, f"# {sweep.spec.name}\n\n{markdown}")
     return path
 
 
 def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int = 1, storage: str | None = None,
               overrides: dict[str, Any] | None = None, out: str | Path | None = None,
               progress: bool | None = None) -> tuple[SweepRun, st.Progress]:
-    """Run (or resume, or join) a sweep and write its trend table; return where it is and how it ended."""
+    """Run (or resume, or join) a sweep and write its trend table; return where it is and how it ended. No table
+    is written when no run is complete.
+
+    Raises:
+        ConfigError: a bad spec or option, before the sweep folder is created.
+        Interrupted: SIGINT or SIGTERM; the workers are stopped and their trials failed.
+        SweepError: the storage stayed away past the retry bound, or the disk is full.
+    """
     if workers < 1:
         raise ConfigError("--workers", str(workers), "must be at least 1.")
     if seeds is not None and seeds < 1:
         raise ConfigError("--seeds", str(seeds), "must be at least 1.")
-    sweep = load_sweep(spec_path, overrides)
-    ranges = [key for key, value in sweep.spec.params.items() if not isinstance(value, list)]
+    loaded = load_sweep(spec_path, overrides)
+    ranges = [key for key, value in loaded.spec.params.items() if not isinstance(value, list)]
     if ranges:
         raise ConfigError(str(spec_path), f"params.{ranges[0]}", "is a range {low, high}, which only a tuning "
                           "search takes; a sweep needs a list of values.")
-    sweep_dir = Path(out) if out is not None else Path("runs") / sweep.spec.name
+    sweep_dir = Path(out) if out is not None else Path("runs") / loaded.spec.name
     run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage,
-                   seeds if seeds is not None else sweep.spec.seeds)
+                   seeds if seeds is not None else loaded.spec.seeds)
+    with stop_signals():
+        try:
+            return _run(run, loaded, workers, progress)
+        except (Interrupted, st.SweepError) as exc:
+            exc.run = run  # type: ignore[attr-defined]  # for the one line that says how to resume
+            exc.progress = _progress_or_none(run, loaded)  # type: ignore[attr-defined]
+            raise
+
+
+def _progress_or_none(run: SweepRun, loaded: Sweep) -> st.Progress | None:
+    """The sweep's progress, or None when the storage cannot tell (it is the fault being reported)."""
+    try:
+        return run.open(loaded).progress(run.targets(loaded))
+    except Exception:
+        return None
+
+
+def _run(run: SweepRun, loaded: Sweep, workers: int, progress: bool | None) -> tuple[SweepRun, st.Progress]:
+    sweep_dir = Path(run.sweep_dir)
     started = datetime.datetime.now(datetime.UTC)
     clock = time.perf_counter()
     created = not sweep_dir.exists()
     sweep_dir.mkdir(parents=True, exist_ok=True)
+    if run.storage_url is None:
+        torn = st.repair_journal(sweep_dir)
+        if torn is not None:
+            print(f"warning: {sweep_dir / st.JOURNAL_FILE}: its last record was torn (a crash or a full disk); "
+                  f"the whole records are kept, the original is saved as {torn.name}", file=sys.stderr)
     try:
-        before = len(st.completed(run.open(sweep), run.targets(sweep)))
+        before = len(run.open(loaded).completed(run.targets(loaded)))
     except ConfigError:  # a storage that cannot be used: leave nothing behind
         if created:
             shutil.rmtree(sweep_dir, ignore_errors=True)
         raise
-    final = execute(run, workers, progress)
-    write_tables(run, sweep)
+    final = execute(run, workers, progress, loaded)
+    if final.complete:
+        write_tables(run, loaded)
     timing = {"started": started.isoformat(timespec="seconds"),
               "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
               "wall_seconds": round(time.perf_counter() - clock, 1), "workers": workers,
-              "runs": len(run.targets(sweep)), "ran": final.complete - before, "complete": final.complete,
-              "failed": final.failed}
-    (sweep_dir / "timing.json").write_text(json.dumps(timing, indent=2) + "\n", encoding="utf-8")
+              "runs": len(run.targets(loaded)), "ran": final.complete - before, "complete": final.complete,
+              "failed": final.failed, "unfinished": final.unfinished}
+    write_file(sweep_dir / "timing.json", json.dumps(timing, indent=2) + "\n")
     return run, final
