@@ -82,7 +82,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
               f"failed; resume with: {exc.run.resume_command()}", file=sys.stderr)
         return exc.exit_code
     except SweepError as exc:
-        print(f"{exc.line()} {_how_far(exc)}; resume with: {exc.run.resume_command()}", file=sys.stderr)
+        print(f"{exc.line()}; {_how_far(exc)}; resume with: {exc.run.resume_command()}", file=sys.stderr)
         return 1
     total = final.complete + final.failed + final.unfinished
     table = Path(run.sweep_dir) / "trend_table.md"
@@ -101,7 +101,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _how_far(exc: BaseException) -> str:
     now = getattr(exc, "progress", None)
     if now is None:
-        return "how many runs finished is unknown (the storage did not answer)"
+        return "the storage cannot tell how many runs finished"
     total = now.complete + now.failed + now.unfinished
     return f"{now.complete} of {total} runs complete, {now.failed} failed, {now.unfinished} left"
 

@@ -67,7 +67,7 @@ def finish(proc: subprocess.Popen, timeout: float = 180) -> tuple[str, str]:
         return proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
+        _, err = proc.communicate()
         pytest.fail(f"the sweep hung (killed after {timeout} s); stderr:\n{err[-3000:]}")
 
 
@@ -153,8 +153,11 @@ def test_a_signal_stops_every_worker_fails_their_trials_and_says_how_to_resume(
     time.sleep(1.0)  # well inside training
     sent = time.monotonic()
     # `timeout`, schedulers and systemd signal the sweep process; Ctrl-C signals the terminal's process group.
-    os.killpg(proc.pid, sig) if to_group else os.kill(proc.pid, sig)
-    stdout, stderr = finish(proc, timeout=60)
+    if to_group:
+        os.killpg(proc.pid, sig)
+    else:
+        os.kill(proc.pid, sig)
+    _, stderr = finish(proc, timeout=60)
     took = time.monotonic() - sent
     assert proc.returncode == code, stderr
     assert took < 10, took

@@ -6,8 +6,12 @@ skip on a workstation but fail under CI, where the server is part of the test se
 
 from __future__ import annotations
 
+import json
 import os
+import signal
 import subprocess
+import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -112,3 +116,257 @@ def test_an_unreachable_storage_is_one_error_line(tmp_path: Path, capsys: pytest
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1
     assert err[0].startswith(f"error: --storage: {url}: cannot open the study storage (OperationalError: ")
+
+
+# --- faults: a host killed, a server outage, a fresh database, a password --------------------------------------
+
+FAST_HEARTBEAT = {"GRIDNAV_HEARTBEAT_SECONDS": "1", "GRIDNAV_HEARTBEAT_GRACE_SECONDS": "4"}
+
+
+def on_host(host: str, command: list[str]) -> list[str]:
+    """``command`` run as if on another machine: in its own UTS namespace, with its own host name."""
+    return ["unshare", "-u", "sh", "-c", f'hostname {host} && exec "$@"', "sh", *command]
+
+
+def pg_trials(url: str, name: str) -> list[optuna.trial.FrozenTrial]:
+    storage = optuna.storages.RDBStorage(url)
+    try:
+        return optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False)
+    except KeyError:
+        return []
+    finally:
+        storage.remove_session()
+        storage.engine.dispose()
+
+
+def heartbeat_count(url: str, trial_id: int) -> int:
+    import sqlalchemy
+
+    engine = sqlalchemy.create_engine(url)
+    try:
+        with engine.connect() as conn:
+            return conn.execute(sqlalchemy.text("SELECT count(*) FROM trial_heartbeats WHERE trial_id = :t"),
+                                {"t": trial_id}).scalar_one()
+    finally:
+        engine.dispose()
+
+
+def wait_for(proc: subprocess.Popen, check, what: str, timeout: float = 120):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"the sweep ended before {what}"
+        found = check()
+        if found:
+            return found
+        time.sleep(0.2)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def test_another_host_fails_a_killed_hosts_trial_after_the_heartbeat_grace_and_reruns_it(
+        tmp_path: Path, pg_url: str, study_name: str) -> None:
+    if subprocess.run(["unshare", "-u", "true"], capture_output=True).returncode != 0:
+        _unavailable("unshare -u does not work here (needs root or user namespaces)")
+    spec = write_spec(tmp_path, study_name)
+    args = ("--storage", pg_url, "--workers", "1", "--seeds", "2", "--set", "budget.episodes=60")
+    env = {**os.environ, **FAST_HEARTBEAT}
+    logs = {host: (tmp_path / f"{host}.log").open("w") for host in ("hostA", "hostB")}
+    try:
+        host_a = subprocess.Popen(on_host("hostA", sweep_command(spec, tmp_path / "a", *args)), cwd=tmp_path,
+                                  env=env, stdout=logs["hostA"], stderr=subprocess.STDOUT, start_new_session=True)
+        host_b = subprocess.Popen(on_host("hostB", sweep_command(spec, tmp_path / "b", *args)), cwd=tmp_path,
+                                  env=env, stdout=logs["hostB"], stderr=subprocess.STDOUT)
+
+        def a_beating() -> optuna.trial.FrozenTrial | None:
+            for trial in pg_trials(pg_url, study_name):
+                if (trial.state == TrialState.RUNNING and trial.user_attrs.get("host") == "hostA"
+                        and heartbeat_count(pg_url, trial._trial_id) == 1):
+                    return trial
+            return None
+
+        victim = wait_for(host_a, a_beating, "host A ran a trial with a heartbeat")
+        os.killpg(host_a.pid, signal.SIGKILL)  # host A is gone mid-trial, its workers with it
+        host_a.wait()
+        try:
+            code = host_b.wait(timeout=180)
+        except subprocess.TimeoutExpired:
+            host_b.kill()
+            pytest.fail("host B waited forever on host A's RUNNING trial")
+    finally:
+        for log in logs.values():
+            log.close()
+    assert code == 0, (tmp_path / "hostB.log").read_text(encoding="utf-8")
+    trials = {t.number: t for t in pg_trials(pg_url, study_name)}
+    assert trials[victim.number].state == TrialState.FAIL
+    assert complete_pairs(list(trials.values())) == all_pairs(cells=2, seeds=2)
+    rerun = [t for t in trials.values() if t.state == TrialState.COMPLETE and pair_of(t) == pair_of(victim)]
+    assert rerun[0].user_attrs["host"] == "hostB"
+    assert rerun[0].number > victim.number
+
+
+@pytest.fixture(scope="module")
+def own_server() -> dict[str, str]:
+    """A throw-away PostgreSQL server of this test module on another loopback port, which tests stop and start."""
+    import shutil
+    import socket
+    import tempfile
+
+    found = sorted(Path("/usr/lib/postgresql").glob("*/bin/pg_ctl"))
+    if not found or os.geteuid() != 0:
+        _unavailable("no PostgreSQL binaries under /usr/lib/postgresql, or not root (the server runs as postgres)")
+    bin_dir = found[-1].parent
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    data = Path(tempfile.mkdtemp(prefix="gridnav-pg-outage-", dir="/tmp"))
+    shutil.chown(data, "postgres")
+    server = {"bin": str(bin_dir), "data": str(data), "port": str(port),
+              "url": f"postgresql+psycopg2://postgres@127.0.0.1:{port}/postgres"}
+    subprocess.run(["su", "postgres", "-c", f"{bin_dir}/initdb -D {data} -A trust -U postgres"], check=True,
+                   capture_output=True)
+    pg_ctl(server, "start")
+    yield server
+    pg_ctl(server, "stop")
+    shutil.rmtree(data, ignore_errors=True)
+
+
+def pg_ctl(server: dict[str, str], action: str) -> None:
+    """Start or stop (fast: connections are dropped, as in a crash or a restart) the test's own server."""
+    options = f"-o '-p {server['port']} -k /tmp -c listen_addresses=127.0.0.1' -l {server['data']}/log"
+    command = f"{server['bin']}/pg_ctl -D {server['data']} -w " + (
+        f"{options} start" if action == "start" else "-m fast stop")
+    subprocess.run(["su", "postgres", "-c", command], check=True, capture_output=True)
+
+
+def test_an_outage_mid_sweep_is_retried_and_a_result_finished_meanwhile_is_kept_and_stored(
+        tmp_path: Path, own_server: dict[str, str]) -> None:
+    url = own_server["url"]
+    name = f"outage-{uuid.uuid4().hex[:8]}"
+    spec = write_spec(tmp_path, name)
+    out = tmp_path / "out"
+    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "90", "GRIDNAV_HEARTBEAT_SECONDS": "1",
+           "GRIDNAV_HEARTBEAT_GRACE_SECONDS": "60"}
+    proc = subprocess.Popen(sweep_command(spec, out, "--storage", url, "--workers", "1", "--seeds", "2", "--set",
+                                          "budget.episodes=30"), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        running = wait_for(proc, lambda: [t for t in pg_trials(url, name) if t.state == TrialState.RUNNING
+                                          and "pid" in t.user_attrs], "a trial ran")
+        pg_ctl(own_server, "stop")
+        try:
+            # The run finishes while the server is away: its result is kept on disk, not lost.
+            pending = wait_for(proc, lambda: list((out / "pending-results").glob("trial-*.json")),
+                               "the finished run's result was kept", timeout=60)
+        finally:
+            pg_ctl(own_server, "start")
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert stdout.startswith(f"{out}: 4 runs complete, 0 failed;")
+    assert "Traceback" not in stderr, stderr
+    kept = json.loads(pending[0].read_text(encoding="utf-8")) if pending[0].exists() else None
+    assert not list((out / "pending-results").glob("trial-*.json"))  # stored once the server was back
+    trials = {t.number: t for t in pg_trials(url, name)}
+    assert complete_pairs(list(trials.values())) == all_pairs(cells=2, seeds=2)
+    assert len(trials) == 4  # nothing ran twice
+    assert trials[running[0].number].state == TrialState.COMPLETE
+    assert kept is None or kept["number"] == running[0].number
+
+
+def test_an_outage_past_the_retry_bound_is_one_error_line_and_the_resume_stores_the_kept_result(
+        tmp_path: Path, own_server: dict[str, str]) -> None:
+    url = own_server["url"]
+    name = f"away-{uuid.uuid4().hex[:8]}"
+    spec = write_spec(tmp_path, name)
+    out = tmp_path / "out"
+    args = ("--storage", url, "--workers", "1", "--seeds", "2", "--set", "budget.episodes=30")
+    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "12"}
+    proc = subprocess.Popen(sweep_command(spec, out, *args), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        running = wait_for(proc, lambda: [t for t in pg_trials(url, name) if t.state == TrialState.RUNNING
+                                          and "pid" in t.user_attrs], "a trial ran")
+        pg_ctl(own_server, "stop")
+        try:
+            _, stderr = proc.communicate(timeout=120)
+        finally:
+            pg_ctl(own_server, "start")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stderr
+    assert "Traceback" not in stderr, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith(f"error: --storage: {url}: the study storage did not answer for 12 s while "), lines[0]
+    assert "exceeding max length" not in lines[0]
+    assert lines[0].endswith(f"resume with: harness sweep {spec} --out {out} --seeds 2 --storage {url} --set "
+                             "budget.episodes=30"), lines[0]
+    # The run that finished during the outage was kept on disk; the resume stores it instead of running it again.
+    pending = list((out / "pending-results").glob("trial-*.json"))
+    assert [json.loads(p.read_text(encoding="utf-8"))["number"] for p in pending] == [running[0].number]
+    run_dir = out / f"cell-{running[0].user_attrs['cell']}" / f"seed-{running[0].user_attrs['seed']}"
+    written = (run_dir / "summary.json").stat().st_mtime_ns
+
+    resumed = subprocess.run(sweep_command(spec, out, *args), cwd=tmp_path, capture_output=True, text=True,
+                             timeout=240)
+    assert resumed.returncode == 0, resumed.stderr
+    trials = {t.number: t for t in pg_trials(url, name)}
+    assert complete_pairs(list(trials.values())) == all_pairs(cells=2, seeds=2)
+    assert trials[running[0].number].state == TrialState.COMPLETE
+    assert (run_dir / "summary.json").stat().st_mtime_ns == written
+    assert not list((out / "pending-results").glob("trial-*.json"))
+
+
+def test_processes_opening_a_fresh_database_at_once_all_succeed(own_server: dict[str, str]) -> None:
+    import sqlalchemy
+
+    database = f"fresh_{uuid.uuid4().hex[:8]}"
+    admin = sqlalchemy.create_engine(own_server["url"], isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(sqlalchemy.text(f"CREATE DATABASE {database}"))
+    url = own_server["url"].rsplit("/", 1)[0] + f"/{database}"
+    start = time.time() + 4  # after every process has imported Optuna, so that they create the tables together
+    code = ("import sys, time; from pathlib import Path; from harness.sweep.study import open_storage; "
+            f"time.sleep(max(0, {start} - time.time())); open_storage(sys.argv[1], Path('.'))")
+    try:
+        procs = [subprocess.Popen([sys.executable, "-c", code, url], stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True) for _ in range(4)]
+        results = [(proc.wait(timeout=120), proc.stdout.read()) for proc in procs]
+    finally:
+        with admin.connect() as conn:
+            conn.execute(sqlalchemy.text(f"DROP DATABASE IF EXISTS {database} WITH (FORCE)"))
+        admin.dispose()
+    assert [code for code, _ in results] == [0, 0, 0, 0], [text for _, text in results]
+
+
+def test_a_password_in_the_storage_url_is_masked_everywhere_and_the_folder_still_reports(
+        tmp_path: Path, pg_url: str, study_name: str) -> None:
+    password = "s3cret-Pw-4711"
+    user, rest = pg_url.split("://", 1)[1].split("@", 1)
+    with_password = f"postgresql+psycopg2://{user}:{password}@{rest}"  # the server trusts, the password is unused
+    spec = write_spec(tmp_path, study_name)
+    out = tmp_path / "out"
+    ran = subprocess.run(sweep_command(spec, out, "--storage", with_password, "--seeds", "1", "--set",
+                                       "budget.episodes=3"), cwd=tmp_path, capture_output=True, text=True,
+                         timeout=240)
+    assert ran.returncode == 0, ran.stderr
+    report = subprocess.run([sys.executable, "-m", "harness", "report", str(out)], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=240, env={**os.environ, "PGPASSWORD": password})
+    assert report.returncode == 0, report.stderr
+    bad = f"postgresql+psycopg2://{user}:{password}@127.0.0.1:1/postgres"  # nothing listens on port 1
+    refused = subprocess.run(sweep_command(spec, tmp_path / "other", "--storage", bad), cwd=tmp_path,
+                             capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 2
+    assert refused.stderr.startswith(f"error: --storage: postgresql+psycopg2://{user}:***@127.0.0.1:1/postgres: "
+                                     "cannot open the study storage (OperationalError: ")
+    outputs = [ran.stdout, ran.stderr, report.stdout, report.stderr, refused.stdout, refused.stderr]
+    for text in outputs:
+        assert password not in text
+    files = [path for path in out.rglob("*") if path.is_file()]
+    assert len(files) > 10
+    for path in files:
+        assert password.encode() not in path.read_bytes(), path
+    meta = json.loads((out / "sweep.json").read_text(encoding="utf-8"))
+    assert meta["storage"] == f"postgresql+psycopg2://{user}:***@{rest}"

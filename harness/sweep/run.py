@@ -146,7 +146,7 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
                 with contextlib.suppress(st.SweepError, OSError):
                     study.fail(claim, died="no space left on the device")
                 raise st.DiskFullError(str(out), "no space left on the device while writing the run; free some "
-                                       "and run the same command again to resume.") from None
+                                       "space") from None
             _record_failure(study, claim, exc)
             return
         except Exception as exc:  # a crash of one run is recorded on its trial, not the end of the sweep
@@ -227,8 +227,7 @@ def write_file(path: Path, text: str) -> None:
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         if st._is_disk_full(exc):
-            raise st.DiskFullError(str(path), "no space left on the device; free some and run the same command "
-                                   "again to resume.") from None
+            raise st.DiskFullError(str(path), "no space left on the device; free some space") from None
         raise
 
 

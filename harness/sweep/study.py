@@ -291,6 +291,19 @@ def _first_line(exc: BaseException) -> str:
     return f"{exc.__class__.__name__}: {text[0]}" if text else exc.__class__.__name__
 
 
+def _cause_line(exc: BaseException) -> str:
+    """The first line of what made the server unreachable (Optuna's StorageInternalError wraps it in a message
+    about invalid data that would mislead here)."""
+    import sqlalchemy
+
+    cause: BaseException | None = exc
+    while cause is not None:
+        if isinstance(cause, sqlalchemy.exc.DBAPIError):
+            return _first_line(cause)
+        cause = cause.__cause__ or cause.__context__
+    return _first_line(exc)
+
+
 def _retrying(call: Callable[[], T], *, url: str | None, seconds: float, what: str,
               retry_if: Callable[[BaseException], bool] = _is_unreachable) -> T:
     """``call()``, again with backoff (0.25 s doubling to 5 s) while it raises an error ``retry_if`` accepts, for
@@ -304,8 +317,8 @@ def _retrying(call: Callable[[], T], *, url: str | None, seconds: float, what: s
             if not retry_if(exc):
                 raise
             if time.monotonic() + wait > deadline:
-                raise StorageUnavailableError("--storage " + mask_url(url), scrub(
-                    f"the study storage did not answer for {seconds:g} s while {what} ({_first_line(exc)}).",
+                raise StorageUnavailableError("--storage: " + mask_url(url), scrub(
+                    f"the study storage did not answer for {seconds:g} s while {what} ({_cause_line(exc)})",
                     url)) from None
             time.sleep(wait)
             wait = min(2 * wait, 5.0)
@@ -326,8 +339,7 @@ def open_storage(url: str | None, sweep_dir: Path, *, timing: Timing | None = No
             return JournalStorage(WholeRecordJournal(path, lock_obj=_journal_lock(Path(path))))
         except OSError as exc:
             if _is_disk_full(exc):
-                raise DiskFullError(path, "no space left on the device; free some and run the same command again to "
-                               "resume.") from None
+                raise DiskFullError(path, "no space left on the device; free some space") from None
             raise
     if url.startswith("sqlite"):
         raise ConfigError("--storage", mask_url(url), "SQLite is not safe for parallel workers; use the default "
@@ -643,7 +655,7 @@ class SweepStudy:
         except OSError as exc:
             if _is_disk_full(exc):
                 raise DiskFullError(str(path.parent), "no space left on the device while keeping a finished result; "
-                               "free some and run the same command again to resume.") from None
+                               "free some space") from None
             raise
 
     def store_pending(self, targets: list[Pair]) -> int:
@@ -675,7 +687,7 @@ class SweepStudy:
 
 
 def _where(url: str | None, sweep_dir: Path) -> str:
-    return "--storage " + mask_url(url) if url else str(sweep_dir / JOURNAL_FILE)
+    return "--storage: " + mask_url(url) if url else str(sweep_dir / JOURNAL_FILE)
 
 
 def _storage_call(call: Callable[[], T], *, url: str | None, sweep_dir: Path, timing: Timing, what: str) -> T:
@@ -686,8 +698,8 @@ def _storage_call(call: Callable[[], T], *, url: str | None, sweep_dir: Path, ti
         return _retrying(call, url=url, seconds=timing.retry_seconds, what=what)
     except OSError as exc:
         if _is_disk_full(exc):
-            raise DiskFullError(_where(url, sweep_dir), f"no space left on the device while {what}; free some and run "
-                           "the same command again to resume.") from None
+            raise DiskFullError(_where(url, sweep_dir),
+                                f"no space left on the device while {what}; free some space") from None
         raise
 
 
