@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard bench ablation clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation clean
 
 install: $(STAMP)
 
@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet "$(TORCH)"
-	$(PY) -m pip install --quiet -e '.[test,bench]'
+	$(PY) -m pip install --quiet -e '.[test,bench,dashboard]'
 	touch $@
 
 test: install
@@ -28,40 +28,45 @@ clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache
 
 # --- the main jobs -----------------------------------------------------------------------------------------
-WORKERS ?= 2
-SWEEP   := $(HARNESS) sweep --workers $(WORKERS)
+# auto: the cores this process may use (harness sweep --workers auto)
+WORKERS ?= auto
+SWEEP_CMD := $(HARNESS) sweep --workers $(WORKERS)
 
 sweep-m1: install  ## the paper's Table 3 beside ours: runs/sweep-m1/trend_table.md and report.md
-	$(SWEEP) sweeps/m1.yaml
+	$(SWEEP_CMD) sweeps/m1.yaml
 	$(HARNESS) report runs/sweep-m1
 
 sweep-m2: install  ## the paper's Table 4 beside ours: runs/sweep-m2/
-	$(SWEEP) sweeps/m2.yaml
+	$(SWEEP_CMD) sweeps/m2.yaml
 	$(HARNESS) report runs/sweep-m2
 
 compare-m1: install  ## section 4.4: proposed DQN vs classic DQN vs Q-learning vs planner on M1
-	$(SWEEP) sweeps/compare-m1.yaml
+	$(SWEEP_CMD) sweeps/compare-m1.yaml
 	$(HARNESS) report runs/compare-m1
 
 compare-m2: install
-	$(SWEEP) sweeps/compare-m2.yaml
+	$(SWEEP_CMD) sweeps/compare-m2.yaml
 	$(HARNESS) report runs/compare-m2
 
 report: install  ## (re)write report.md and figures of every sweep folder under runs/
 	@for d in runs/*/; do [ -f "$$d/sweep.json" ] && $(HARNESS) report "$$d" || true; done
 
 smoke: install  ## 2 cells x 2 seeds, tiny budget, 2 workers, plus its report (CI runs it)
-	$(SWEEP) sweeps/smoke.yaml --set budget.episodes=30 --out runs/smoke
+	$(SWEEP_CMD) sweeps/smoke.yaml --set budget.episodes=30 --out runs/smoke
 	$(HARNESS) report runs/smoke
+
+SWEEP ?= runs/sweep-m1
+dashboard: install  ## optuna-dashboard on a sweep's study: make dashboard SWEEP=runs/sweep-m1 (http://127.0.0.1:8080)
+	$(PY) -m harness.sweep.dashboard $(SWEEP)
 
 tensorboard: install  ## TensorBoard on runs/ (every run writes its event files to runs/.../tb/)
 	$(VENV)/bin/tensorboard --logdir runs --bind_all
 
 ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 seeds), random maps -> results/ablation.md
-	$(SWEEP) sweeps/best.yaml && $(HARNESS) report runs/best
-	$(SWEEP) sweeps/ablation-m2.yaml && $(HARNESS) report runs/ablation-m2
-	$(SWEEP) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
-	$(SWEEP) sweeps/robust.yaml && $(HARNESS) report runs/robust
+	$(SWEEP_CMD) sweeps/best.yaml && $(HARNESS) report runs/best
+	$(SWEEP_CMD) sweeps/ablation-m2.yaml && $(HARNESS) report runs/ablation-m2
+	$(SWEEP_CMD) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
+	$(SWEEP_CMD) sweeps/robust.yaml && $(HARNESS) report runs/robust
 	$(PY) results/assemble.py
 
 bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)

@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
     p.add_argument("spec", help="sweep spec (YAML)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")
-    p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--workers", type=workers_count, default=1,
+                   help="local worker processes, or 'auto' for the usable cores (default 1)")
     p.add_argument("--storage", default=None,
                    help="Optuna storage URL, e.g. postgresql+psycopg2://user@host/db (default: a journal file "
                         "in the sweep folder)")
@@ -68,6 +69,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="write report.md and figures for a sweep or run folder")
     p.add_argument("dir", help="a sweep folder (runs/<name>/) or a run folder (with summary.json)")
     return parser
+
+
+def workers_count(text: str) -> int:
+    """``--workers``: a whole number, or ``auto``: the cores this process may run on (its CPU affinity, which
+    also reflects ``taskset`` and container CPU sets; the machine's core count where affinity is unknown)."""
+    import os
+
+    if text == "auto":
+        try:
+            return len(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            return os.cpu_count() or 1
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number or 'auto', not {text!r}") from None
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:

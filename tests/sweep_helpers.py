@@ -54,3 +54,10 @@ def complete_pairs(trials: list[FrozenTrial]) -> Counter[tuple[int, int]]:
 
 def all_pairs(cells: int, seeds: int) -> Counter[tuple[int, int]]:
     return Counter((cell, seed) for cell in range(cells) for seed in range(seeds))
+
+
+def summary_line(stdout: str, out: Path) -> str:
+    """The line ``harness sweep`` ends with (``OUT: N runs complete, ...``); before it come its per-run lines."""
+    lines = [line for line in stdout.splitlines() if line.startswith(f"{out}: ")]
+    assert len(lines) == 1, stdout
+    return lines[0]

@@ -16,7 +16,15 @@ from pathlib import Path
 
 import pytest
 from optuna.trial import TrialState
-from sweep_helpers import all_pairs, complete_pairs, journal_trials, run_sweep_cli, sweep_command, write_spec
+from sweep_helpers import (
+    all_pairs,
+    complete_pairs,
+    journal_trials,
+    run_sweep_cli,
+    summary_line,
+    sweep_command,
+    write_spec,
+)
 
 from harness.sweep.study import JOURNAL_FILE, pair_of
 
@@ -88,7 +96,7 @@ def test_kill_9_of_one_worker_fails_its_trial_reruns_it_and_the_sweep_completes(
     os.kill(victim.user_attrs["pid"], signal.SIGKILL)
     stdout, stderr = finish(proc)
     assert proc.returncode == 0, stderr
-    assert stdout.startswith(f"{out}: 6 runs complete, 0 failed;")
+    assert summary_line(stdout, out).startswith(f"{out}: 6 runs complete, 0 failed;")
     pid = victim.user_attrs["pid"]
     assert f"warning: sweep worker {pid} was killed by SIGKILL (cell {victim.user_attrs['cell']} seed " \
            f"{victim.user_attrs['seed']} in flight); starting a new worker" in stderr
@@ -126,8 +134,8 @@ def test_a_sweep_whose_workers_keep_dying_exits_nonzero_says_what_is_missing_and
     assert "Traceback" not in stderr
     # A table is never written from no data without saying so.
     if int(found[1]) == 4:
-        assert stdout == f"{out}: 0 runs complete, 0 failed, 4 did not finish; no run finished, so no table was " \
-                         "written\n"
+        assert summary_line(stdout, out) == f"{out}: 0 runs complete, 0 failed, 4 did not finish; no run " \
+                                            "finished, so no table was written"
         assert not (out / "trend_table.csv").exists()
 
     # The command it names resumes the sweep.
@@ -136,7 +144,7 @@ def test_a_sweep_whose_workers_keep_dying_exits_nonzero_says_what_is_missing_and
     resumed = subprocess.run([sys.executable, "-m", "harness", *command[1:]], cwd=tmp_path, capture_output=True,
                              text=True, timeout=240)
     assert resumed.returncode == 0, resumed.stderr
-    assert resumed.stdout.startswith(f"{out}: 4 runs complete, 0 failed;")
+    assert summary_line(resumed.stdout, out).startswith(f"{out}: 4 runs complete, 0 failed;")
     assert complete_pairs(journal_trials(out, "alldead")) == all_pairs(cells=2, seeds=2)
 
 
@@ -197,7 +205,7 @@ def test_a_torn_journal_tail_is_set_aside_and_the_resume_reruns_only_the_lost_ru
 
     resumed = run_sweep_cli(spec, out, *args)
     assert resumed.returncode == 0, resumed.stderr
-    assert resumed.stdout.startswith(f"{out}: 4 runs complete, 0 failed;")
+    assert summary_line(resumed.stdout, out).startswith(f"{out}: 4 runs complete, 0 failed;")
     copies = list(out.glob(f"{JOURNAL_FILE}.torn-*"))
     assert len(copies) == 1
     assert copies[0].read_bytes() == torn
@@ -257,6 +265,6 @@ def test_a_full_disk_ends_the_sweep_with_one_error_line_and_whole_records(small_
     subprocess.run(["mount", "-o", "remount,size=16m", str(small_disk)], check=True)
     resumed = run_sweep_cli(spec, out, *args)
     assert resumed.returncode == 0, resumed.stderr
-    assert resumed.stdout.startswith(f"{out}: 4 runs complete, 0 failed;")
+    assert summary_line(resumed.stdout, out).startswith(f"{out}: 4 runs complete, 0 failed;")
     trials = journal_trials(out, "full")
     assert complete_pairs(trials) == all_pairs(cells=2, seeds=2)

@@ -19,7 +19,7 @@ import optuna
 import pandas as pd
 import pytest
 from optuna.trial import TrialState
-from sweep_helpers import all_pairs, complete_pairs, sweep_command, write_spec
+from sweep_helpers import all_pairs, complete_pairs, summary_line, sweep_command, write_spec
 
 from harness.cli import main
 from harness.sweep.study import open_storage, pair_of
@@ -263,7 +263,7 @@ def test_an_outage_mid_sweep_is_retried_and_a_result_finished_meanwhile_is_kept_
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr
-    assert stdout.startswith(f"{out}: 4 runs complete, 0 failed;")
+    assert summary_line(stdout, out).startswith(f"{out}: 4 runs complete, 0 failed;")
     assert "Traceback" not in stderr, stderr
     kept = json.loads(pending[0].read_text(encoding="utf-8")) if pending[0].exists() else None
     assert not list((out / "pending-results").glob("trial-*.json"))  # stored once the server was back
@@ -319,7 +319,7 @@ def test_an_outage_past_the_retry_bound_is_one_error_line_and_the_resume_stores_
     assert not list((out / "pending-results").glob("trial-*.json"))
 
 
-def test_processes_opening_a_fresh_database_at_once_all_succeed(own_server: dict[str, str]) -> None:
+def test_processes_opening_a_fresh_database_at_once_all_succeed(tmp_path: Path, own_server: dict[str, str]) -> None:
     import sqlalchemy
 
     database = f"fresh_{uuid.uuid4().hex[:8]}"
@@ -327,18 +327,28 @@ def test_processes_opening_a_fresh_database_at_once_all_succeed(own_server: dict
     with admin.connect() as conn:
         conn.execute(sqlalchemy.text(f"CREATE DATABASE {database}"))
     url = own_server["url"].rsplit("/", 1)[0] + f"/{database}"
-    start = time.time() + 4  # after every process has imported Optuna, so that they create the tables together
-    code = ("import sys, time; from pathlib import Path; from harness.sweep.study import open_storage; "
-            f"time.sleep(max(0, {start} - time.time())); open_storage(sys.argv[1], Path('.'))")
+    go = tmp_path / "go"
+    # Each process imports everything, says so, and waits for the go file, so that all create Optuna's tables
+    # at the same moment (without this test's fix, most of 6 such processes fail with an IntegrityError).
+    code = ("import sys, os; from pathlib import Path; from harness.sweep.study import open_storage; "
+            "print('ready', flush=True)\n"
+            "while not os.path.exists(sys.argv[2]): pass\n"
+            "open_storage(sys.argv[1], Path('.'))")
+    procs = [subprocess.Popen([sys.executable, "-c", code, url, str(go)], stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for _ in range(6)]
     try:
-        procs = [subprocess.Popen([sys.executable, "-c", code, url], stdout=subprocess.PIPE,
-                                  stderr=subprocess.STDOUT, text=True) for _ in range(4)]
+        for proc in procs:
+            assert proc.stdout.readline() == "ready\n"
+        go.touch()
         results = [(proc.wait(timeout=120), proc.stdout.read()) for proc in procs]
     finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
         with admin.connect() as conn:
             conn.execute(sqlalchemy.text(f"DROP DATABASE IF EXISTS {database} WITH (FORCE)"))
         admin.dispose()
-    assert [code for code, _ in results] == [0, 0, 0, 0], [text for _, text in results]
+    assert [code for code, _ in results] == [0] * 6, [text for _, text in results]
 
 
 def test_a_password_in_the_storage_url_is_masked_everywhere_and_the_folder_still_reports(

@@ -15,7 +15,15 @@ import pandas as pd
 import pytest
 import yaml
 from optuna.trial import TrialState
-from sweep_helpers import all_pairs, complete_pairs, journal_trials, run_sweep_cli, sweep_command, write_spec
+from sweep_helpers import (
+    all_pairs,
+    complete_pairs,
+    journal_trials,
+    run_sweep_cli,
+    summary_line,
+    sweep_command,
+    write_spec,
+)
 
 from harness.sweep.study import JOURNAL_FILE, pair_of
 from harness.sweep.table import TABLE_COLUMNS
@@ -31,7 +39,7 @@ def three_seeds(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     out = folder / "out"
     result = run_sweep_cli(spec, out, *TINY, "--seeds", "3")
     assert result.returncode == 0, result.stderr
-    assert result.stdout.startswith(f"{out}: 6 runs complete, 0 failed;")
+    assert summary_line(result.stdout, out).startswith(f"{out}: 6 runs complete, 0 failed;")
     return spec, out
 
 
@@ -150,7 +158,7 @@ def test_resume_after_kill_9_reruns_only_the_runs_in_flight(tmp_path: Path) -> N
 
     resumed = run_sweep_cli(spec, out, *args)
     assert resumed.returncode == 0, resumed.stderr
-    assert resumed.stdout.startswith(f"{out}: 8 runs complete, 0 failed;")
+    assert summary_line(resumed.stdout, out).startswith(f"{out}: 8 runs complete, 0 failed;")
     after = {t.number: t for t in journal_trials(out, "killed")}
     assert complete_pairs(list(after.values())) == all_pairs(cells=2, seeds=4)
     complete_number = {pair_of(t): n for n, t in after.items() if t.state == TrialState.COMPLETE}
@@ -183,7 +191,7 @@ def test_a_failing_run_fails_its_trial_and_the_sweep_finishes_the_rest(tmp_path:
     (out / "cell-1").write_text("not a folder", encoding="utf-8")
     result = run_sweep_cli(spec, out, *TINY)
     assert result.returncode == 1
-    assert result.stdout.startswith(f"{out}: 2 runs complete, 2 failed;")
+    assert summary_line(result.stdout, out).startswith(f"{out}: 2 runs complete, 2 failed;")
     trials = journal_trials(out, "failing")
     assert complete_pairs(trials) == Counter({(0, 0): 1, (0, 1): 1})
     failed = sorted((pair_of(t), t.number) for t in trials if t.state == TrialState.FAIL)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from optuna.trial import FrozenTrial, TrialState
 
 from harness.progress import progress_bar
 from harness.sweep import study as st
@@ -88,6 +89,11 @@ class SweepRun:
         for key, value in self.overrides.items():
             words += ["--set", f"{key}={json.dumps(value) if not isinstance(value, str) else value}"]
         return shlex.join(words)
+
+
+def space_of(sweep: Sweep) -> dict[str, Any]:
+    """The sweep's search space as Optuna distributions (one categorical per swept key)."""
+    return st.search_space([cell.values for cell in sweep.cells])
 
 
 def objective_value(summary: dict[str, Any], episode_budget: int | None) -> float:
@@ -157,7 +163,8 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
     curves = {"steps": result.episodes["steps"].astype(int).tolist(),
               "greedy_success": result.episodes["greedy_success"].astype(int).tolist()}
     value = objective_value(summary, cell.config.budget.episodes)
-    study.finish(claim, value, {"summary": summary, "curves": curves, "run_dir": str(out), "values": cell.values})
+    study.finish(claim, value, {"summary": summary, "curves": curves, "run_dir": str(out), "values": cell.values},
+                 params=cell.values, distributions=space_of(sweep))
 
 
 def _record_failure(study: st.SweepStudy, claim: st.Claim, exc: Exception) -> None:
@@ -212,7 +219,7 @@ def prepare(run: SweepRun, sweep: Sweep) -> st.SweepStudy:
              for c in sweep.cells]
     write_file(sweep_dir / "cells.yaml", yaml.safe_dump(cells, sort_keys=False))
     targets = run.targets(sweep)
-    study.store_pending(targets)
+    study.store_pending(targets, space_of(sweep))
     study.enqueue_missing(targets, retry_failed=True)
     return study
 
@@ -314,15 +321,21 @@ def execute(run: SweepRun, workers: int, show_progress: bool | None = None,
     study = prepare(run, sweep)
     targets = run.targets(sweep)
     bar = progress_bar(show_progress, total=len(targets), desc="sweep", unit="run")
+    log = RunLog(sweep, targets, study.trials()) if not sys.stdout.isatty() else None
     pool = _Pool(run)
     restarts = RESTARTS_PER_WORKER * workers
     try:
         for _ in range(workers):
             pool.start()
         while pool.workers:
-            _update(bar, study.progress(targets))
+            trials = study.trials()
+            _update(bar, st.progress_of(trials, targets))
+            if log is not None:
+                log.report(trials)
             for worker in pool.wait(POLL_SECONDS):
                 restarts -= _handle_exit(study, pool, worker, targets, restarts)
+        if log is not None:
+            log.report(study.trials())
     except BaseException:
         pids = pool.stop()
         if _stop.signum is not None:
@@ -357,6 +370,44 @@ def _handle_exit(study: st.SweepStudy, pool: _Pool, worker: _Worker, targets: li
     study.enqueue_missing(targets, retry_failed=False)
     pool.start()
     return 1
+
+
+class RunLog:
+    """One line on stdout per run that finishes, for logs (stdout not a terminal): cell, seed, outcome, seconds,
+    runs left. Trials that had finished before this invocation are not repeated."""
+
+    def __init__(self, sweep: Sweep, targets: list[st.Pair], trials: list[FrozenTrial]) -> None:
+        self.sweep, self.targets = sweep, targets
+        self.seen = {t.number for t in trials if self._outcome(t) is not None}
+
+    @staticmethod
+    def _outcome(trial: FrozenTrial) -> str | None:
+        attrs = trial.user_attrs
+        if trial.state == TrialState.COMPLETE:
+            episode = attrs.get("summary", {}).get("convergence_episode")
+            return f"converged at episode {episode}" if episode is not None else "no convergence"
+        if trial.state == TrialState.FAIL:
+            if "error" in attrs:
+                return f"failed ({attrs['error'].splitlines()[0][:200]})"
+            why = attrs.get("died") or attrs.get("interrupted")
+            if why:
+                return f"stopped ({why})"
+        return None
+
+    def report(self, trials: list[FrozenTrial]) -> None:
+        wanted = set(self.targets)
+        left = st.progress_of(trials, self.targets)
+        for trial in trials:
+            outcome = self._outcome(trial)
+            pair = st.pair_of(trial)
+            if outcome is None or trial.number in self.seen or pair not in wanted:
+                continue
+            self.seen.add(trial.number)
+            cell = self.sweep.cells[pair[0]]
+            seconds = (trial.datetime_complete - trial.datetime_start).total_seconds() if (
+                trial.datetime_complete and trial.datetime_start) else float("nan")
+            print(f"run cell {cell.index} ({cell.title}) seed {pair[1]}: {outcome}, {seconds:.1f} s; "
+                  f"{left.unfinished} runs left", flush=True)
 
 
 def _update(bar: Any, now: st.Progress) -> None:

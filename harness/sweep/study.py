@@ -370,6 +370,33 @@ def pair_of(trial: FrozenTrial) -> Pair | None:
     return (int(attrs["cell"]), int(attrs["seed"])) if "cell" in attrs and "seed" in attrs else None
 
 
+#: The study's objective, by name (``Study.set_metric_names``): a trial's convergence episode, or twice the
+#: episode budget for a run that never converged (see ``harness.sweep.run.objective_value``).
+METRIC_NAME = "convergence_episode"
+
+Scalar = None | bool | int | float | str
+
+
+def param_value(value: Any) -> Scalar:
+    """A swept value as Optuna can hold it in a categorical parameter: itself if a scalar, else its JSON text
+    (``[64, 64]`` for a network)."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return json.dumps(value, sort_keys=True)
+
+
+def search_space(rows: list[dict[str, Any]]) -> dict[str, optuna.distributions.CategoricalDistribution]:
+    """One categorical distribution per swept key, over the values the sweep's cells take (in cell order), so that
+    Optuna's importances, ``optuna trials`` and optuna-dashboard's plots see the sweep's search space."""
+    choices: dict[str, list[Scalar]] = {}
+    for row in rows:
+        for key, value in row.items():
+            seen = choices.setdefault(key, [])
+            if param_value(value) not in seen:
+                seen.append(param_value(value))
+    return {key: optuna.distributions.CategoricalDistribution(values) for key, values in choices.items()}
+
+
 @dataclass(frozen=True)
 class Claim:
     """A trial this process moved to RUNNING and must finish: Optuna's trial ``number`` and storage ``trial_id``,
@@ -432,6 +459,14 @@ def statuses(trials: list[FrozenTrial], targets: list[Pair]) -> dict[Pair, str]:
     return {pair: next((s for s in order if s in found), "missing") for pair, found in by_pair.items()}
 
 
+def progress_of(trials: list[FrozenTrial], targets: list[Pair]) -> Progress:
+    """How far the sweep of ``targets`` is, given the study's trials."""
+    counts = dict.fromkeys(("complete", "pending", "failed", "missing"), 0)
+    for status in statuses(trials, targets).values():
+        counts[status] += 1
+    return Progress(**counts)
+
+
 class SweepStudy:
     """The sweep's Optuna study and every access to its storage (see the module docstring)."""
 
@@ -459,10 +494,7 @@ class SweepStudy:
         return self._call(lambda: self.study.get_trials(deepcopy=False, states=states), "reading the trials")
 
     def progress(self, targets: list[Pair]) -> Progress:
-        counts = dict.fromkeys(("complete", "pending", "failed", "missing"), 0)
-        for status in statuses(self.trials(), targets).values():
-            counts[status] += 1
-        return Progress(**counts)
+        return progress_of(self.trials(), targets)
 
     def completed(self, targets: list[Pair]) -> dict[Pair, FrozenTrial]:
         """The COMPLETE trial of every finished target pair (the first, if a race ever made two)."""
@@ -601,15 +633,20 @@ class SweepStudy:
             stop.set()
             thread.join()
 
-    def finish(self, claim: Claim, value: float, attrs: dict[str, Any]) -> None:
-        """Store the run's results on its trial and mark it COMPLETE.
+    def finish(self, claim: Claim, value: float, attrs: dict[str, Any],
+               params: dict[str, Any] | None = None,
+               distributions: dict[str, optuna.distributions.BaseDistribution] | None = None) -> None:
+        """Store the run's results on its trial (``attrs`` as user attributes, the cell's swept ``params`` with
+        their ``distributions``) and mark it COMPLETE.
 
         If the server does not answer, the results are first kept in ``pending-results/`` of the sweep folder and
         removed once stored, so that a storage that stays away past the retry bound loses nothing: the next
         start stores them (`store_pending`).
         """
+        params, distributions = params or {}, distributions or {}
+
         def store() -> None:
-            self._store(claim.number, claim.trial_id, claim.pair, value, attrs)
+            self._store(claim.number, claim.trial_id, claim.pair, value, attrs, params, distributions)
 
         if self.url is not None:
             try:
@@ -619,19 +656,24 @@ class SweepStudy:
                     raise
             pending = self._pending_path(claim)
             record = {"number": claim.number, "cell": claim.cell, "seed": claim.seed, "value": value,
-                      "attrs": attrs}
+                      "attrs": attrs, "params": params}
             self._write_pending(pending, record)
             self._call(store, "storing a result")
             pending.unlink(missing_ok=True)
             return None
         return self._call(store, "storing a result")
 
-    def _store(self, number: int, trial_id: int, pair: Pair, value: float, attrs: dict[str, Any]) -> None:
+    def _store(self, number: int, trial_id: int, pair: Pair, value: float, attrs: dict[str, Any],
+               params: dict[str, Any], distributions: dict[str, optuna.distributions.BaseDistribution]) -> None:
         storage = self._storage
+        params = {key: param_value(val) for key, val in params.items() if key in distributions}
         try:
             if storage.get_trial(trial_id).state == TrialState.RUNNING:
                 for key, val in attrs.items():
                     storage.set_trial_user_attr(trial_id, key, val)
+                for key, val in params.items():
+                    storage.set_trial_param(trial_id, key, distributions[key].to_internal_repr(val),
+                                            distributions[key])
                 storage.set_trial_state_values(trial_id, state=TrialState.COMPLETE, values=[value])
                 return
         except optuna.exceptions.UpdateFinishedTrialError:
@@ -641,7 +683,8 @@ class SweepStudy:
         if any(pair_of(t) == pair for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))):
             return
         self.study.add_trial(optuna.trial.create_trial(
-            value=value, user_attrs={"cell": pair[0], "seed": pair[1], **attrs, "stored_late_for": number}))
+            value=value, params=params, distributions={key: distributions[key] for key in params},
+            user_attrs={"cell": pair[0], "seed": pair[1], **attrs, "stored_late_for": number}))
 
     def _pending_path(self, claim: Claim) -> Path:
         return self.sweep_dir / PENDING_DIR / f"trial-{claim.number}.json"
@@ -658,7 +701,8 @@ class SweepStudy:
                                "free some space") from None
             raise
 
-    def store_pending(self, targets: list[Pair]) -> int:
+    def store_pending(self, targets: list[Pair],
+                      distributions: dict[str, optuna.distributions.BaseDistribution] | None = None) -> int:
         """Store the results that earlier workers of this sweep folder kept in ``pending-results/`` because the
         storage was away; returns how many."""
         folder = self.sweep_dir / PENDING_DIR
@@ -674,8 +718,9 @@ class SweepStudy:
             pair = (int(record["cell"]), int(record["seed"]))
             trial = by_number.get(int(record["number"]))
             if pair in wanted and trial is not None and pair_of(trial) == pair:
-                self._call(lambda r=record, t=trial, p=pair: self._store(r["number"], t._trial_id, p, r["value"],
-                                                                        r["attrs"]), "storing a kept result")
+                self._call(lambda r=record, t=trial, p=pair: self._store(
+                    r["number"], t._trial_id, p, r["value"], r["attrs"], r.get("params", {}), distributions or {}),
+                    "storing a kept result")
                 stored += 1
             path.unlink()
         return stored
@@ -707,6 +752,7 @@ def _join_study(storage: BaseStorage, name: str, fingerprint: str) -> optuna.Stu
     try:
         study = optuna.create_study(study_name=name, storage=storage, direction="minimize")
         study.set_user_attr("fingerprint", fingerprint)
+        _name_metric(study)
         return study
     except optuna.exceptions.DuplicatedStudyError:
         study = optuna.load_study(study_name=name, storage=storage)
@@ -718,4 +764,12 @@ def _join_study(storage: BaseStorage, name: str, fingerprint: str) -> optuna.Stu
     if found not in (None, fingerprint):
         raise ConfigError("--storage", name, "the study of this name holds a different sweep (its cells' "
                           "configs differ); rename the sweep or use another storage.")
+    if study.metric_names is None:  # a study made before the objective had a name
+        _name_metric(study)
     return study
+
+
+def _name_metric(study: optuna.Study) -> None:
+    with warnings.catch_warnings():  # set_metric_names is "experimental" in Optuna
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        study.set_metric_names([METRIC_NAME])
