@@ -53,6 +53,9 @@ Pair = tuple[int, int]  # (cell index, seed)
 T = TypeVar("T")
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
+# While the server is away, Optuna's RDB storage logs each failed query (many lines, the SQL included) before it
+# raises; the retry here reports the outage in one line instead.
+optuna.logging.get_logger("optuna.storages._rdb.storage").setLevel(optuna.logging.ERROR)
 
 
 class SweepError(RuntimeError):
