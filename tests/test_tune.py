@@ -30,6 +30,7 @@ def test_tune_runs_the_asked_trials_and_writes_the_best_config(tmp_path: Path) -
     out = tmp_path / "out"
     tune_dir, study = tune(write_spec(tmp_path), trials=3, workers=1, out=out)
     assert tune_dir == out
+    assert study.metric_names == ["median_convergence_episode"]  # what optuna-dashboard calls the objective
     finished = [t for t in study.trials if t.state.is_finished()]
     assert len(finished) == 3
     for trial in finished:

@@ -256,10 +256,18 @@ def repair_journal(sweep_dir: Path) -> Path | None:
             return None
         stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%S%fZ")
         copy = path.with_name(f"{JOURNAL_FILE}.torn-{stamp}")
-        shutil.copyfile(path, copy)
         tmp = path.with_name(f"{JOURNAL_FILE}.repair")
-        tmp.write_bytes(b"".join(records))
-        os.replace(tmp, path)
+        try:
+            shutil.copyfile(path, copy)
+            tmp.write_bytes(b"".join(records))
+            os.replace(tmp, path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            if _is_disk_full(exc):
+                copy.unlink(missing_ok=True)
+                raise DiskFullError(str(path), "its last record is torn and there is no space left on the device to "
+                                    "set it aside; free some space") from None
+            raise
     return copy
 
 
@@ -755,7 +763,7 @@ def _join_study(storage: BaseStorage, name: str, fingerprint: str) -> optuna.Stu
     try:
         study = optuna.create_study(study_name=name, storage=storage, direction="minimize")
         study.set_user_attr("fingerprint", fingerprint)
-        _name_metric(study)
+        name_metric(study, METRIC_NAME)
         return study
     except optuna.exceptions.DuplicatedStudyError:
         study = optuna.load_study(study_name=name, storage=storage)
@@ -768,11 +776,12 @@ def _join_study(storage: BaseStorage, name: str, fingerprint: str) -> optuna.Stu
         raise ConfigError("--storage", name, "the study of this name holds a different sweep (its cells' "
                           "configs differ); rename the sweep or use another storage.")
     if study.metric_names is None:  # a study made before the objective had a name
-        _name_metric(study)
+        name_metric(study, METRIC_NAME)
     return study
 
 
-def _name_metric(study: optuna.Study) -> None:
+def name_metric(study: optuna.Study, name: str) -> None:
+    """Name the study's objective ``name`` (optuna-dashboard and ``trials_dataframe`` show it)."""
     with warnings.catch_warnings():  # set_metric_names is "experimental" in Optuna
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        study.set_metric_names([METRIC_NAME])
+        study.set_metric_names([name])

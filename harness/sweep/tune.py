@@ -91,12 +91,19 @@ def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float
     return objective
 
 
+#: The objective's name in the study (optuna-dashboard shows it): the median over seeds of `objective_value`.
+METRIC_NAME = "median_convergence_episode"
+
+
 def _open(run: TuneRun, sweep: Sweep) -> optuna.Study:
     storage = st.open_storage(run.storage_url, Path(run.tune_dir))
-    return optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
-                               sampler=optuna.samplers.TPESampler(seed=0),
-                               pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=REPORT_EVERY),
-                               load_if_exists=True)
+    study = optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
+                                sampler=optuna.samplers.TPESampler(seed=0),
+                                pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=REPORT_EVERY),
+                                load_if_exists=True)
+    if study.metric_names is None:
+        st.name_metric(study, METRIC_NAME)
+    return study
 
 
 def _work(run: TuneRun) -> None:
