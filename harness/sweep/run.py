@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import datetime
 import json
 import multiprocessing
 import multiprocessing.connection
@@ -396,18 +397,19 @@ class RunLog:
 
     def report(self, trials: list[FrozenTrial]) -> None:
         wanted = set(self.targets)
-        left = st.progress_of(trials, self.targets)
-        for trial in trials:
-            outcome = self._outcome(trial)
-            pair = st.pair_of(trial)
-            if outcome is None or trial.number in self.seen or pair not in wanted:
-                continue
+        fresh = sorted((t for t in trials if t.number not in self.seen and st.pair_of(t) in wanted
+                        and self._outcome(t) is not None),
+                       key=lambda t: (t.datetime_complete or datetime.datetime.max, t.number))
+        unfinished = st.progress_of(trials, self.targets).unfinished
+        for i, trial in enumerate(fresh):
             self.seen.add(trial.number)
-            cell = self.sweep.cells[pair[0]]
+            cell_index, seed = st.pair_of(trial)
+            cell = self.sweep.cells[cell_index]
             seconds = (trial.datetime_complete - trial.datetime_start).total_seconds() if (
                 trial.datetime_complete and trial.datetime_start) else float("nan")
-            print(f"run cell {cell.index} ({cell.title}) seed {pair[1]}: {outcome}, {seconds:.1f} s; "
-                  f"{left.unfinished} runs left", flush=True)
+            # Runs left after this one, counting those reported after it in this batch as not yet finished.
+            print(f"run cell {cell.index} ({cell.title}) seed {seed}: {self._outcome(trial)}, {seconds:.1f} s; "
+                  f"{unfinished + len(fresh) - 1 - i} runs left", flush=True)
 
 
 def _update(bar: Any, now: st.Progress) -> None:
