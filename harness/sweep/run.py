@@ -290,10 +290,12 @@ class _Pool:
                 os.kill(worker.process.pid, signal.SIGTERM)
         deadline = time.monotonic() + STOP_SECONDS
         while self.workers and time.monotonic() < deadline:
-            self.wait(min(0.2, max(0.0, deadline - time.monotonic())))
+            for worker in self.wait(min(0.2, max(0.0, deadline - time.monotonic()))):
+                worker.report.close()
         for worker in self.workers.values():
             worker.process.kill()
             worker.process.join()
+            worker.report.close()
         self.workers.clear()
         return pids
 
@@ -334,7 +336,10 @@ def execute(run: SweepRun, workers: int, show_progress: bool | None = None,
             if log is not None:
                 log.report(trials)
             for worker in pool.wait(POLL_SECONDS):
-                restarts -= _handle_exit(study, pool, worker, targets, restarts)
+                try:
+                    restarts -= _handle_exit(study, pool, worker, targets, restarts)
+                finally:
+                    worker.report.close()
         if log is not None:
             log.report(study.trials())
     except BaseException:
