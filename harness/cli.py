@@ -65,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
     p.add_argument("spec", help="sweep spec (YAML)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")
-    p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    p.add_argument("--workers", type=workers_count, default=1,
+                   help="local worker processes, or 'auto' for the usable cores (default 1)")
     p.add_argument("--storage", default=None,
                    help="Optuna storage URL, e.g. postgresql+psycopg2://user@host/db (default: a journal file "
                         "in the sweep folder)")
@@ -90,15 +91,62 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _cmd_sweep(args: argparse.Namespace) -> int:
-    from harness.sweep import run_sweep
+def workers_count(text: str) -> int:
+    """``--workers``: a whole number, or ``auto``: the cores this process may run on (its CPU affinity, which
+    also reflects ``taskset`` and container CPU sets; the machine's core count where affinity is unknown)."""
+    import os
 
-    run, final = run_sweep(args.spec, seeds=args.seeds, workers=args.workers, storage=args.storage,
-                           overrides=_overrides(args.set), out=args.out)
-    print(f"{run.sweep_dir}: {final.complete} runs complete, {final.failed} failed; "
-          f"table in {run.sweep_dir}/trend_table.md")
-    print((Path(run.sweep_dir) / "trend_table.md").read_text(encoding="utf-8"))
-    return 0 if final.failed == 0 else 1
+    if text == "auto":
+        try:
+            return len(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            return os.cpu_count() or 1
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number or 'auto', not {text!r}") from None
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from harness.sweep import Interrupted, run_sweep
+    from harness.sweep.study import SweepError
+
+    try:
+        run, final = run_sweep(args.spec, seeds=args.seeds, workers=args.workers, storage=args.storage,
+                               overrides=_overrides(args.set), out=args.out)
+    except Interrupted as exc:
+        print(f"interrupted by {signal_name(exc.signum)}: {_how_far(exc)}; the stopped runs' trials are marked "
+              f"failed; resume with: {exc.run.resume_command()}", file=sys.stderr)
+        return exc.exit_code
+    except SweepError as exc:
+        print(f"{exc.line()}; {_how_far(exc)}; resume with: {exc.run.resume_command()}", file=sys.stderr)
+        return 1
+    total = final.complete + final.failed + final.unfinished
+    table = Path(run.sweep_dir) / "trend_table.md"
+    if final.finished:
+        print(f"{run.sweep_dir}: {final.complete} runs complete, {final.failed} failed; table in {table}")
+        print(table.read_text(encoding="utf-8"))
+        return 0 if final.failed == 0 else 1
+    where = f"table of those runs in {table}" if final.complete else "no run finished, so no table was written"
+    print(f"{run.sweep_dir}: {final.complete} runs complete, {final.failed} failed, {final.unfinished} did not "
+          f"finish; {where}")
+    print(f"error: {run.sweep_dir}: {final.unfinished} of {total} runs did not finish ({final.pending} pending, "
+          f"{final.missing} missing: their workers died); resume with: {run.resume_command()}", file=sys.stderr)
+    return 1
+
+
+def _how_far(exc: BaseException) -> str:
+    now = getattr(exc, "progress", None)
+    if now is None:
+        return "the storage cannot tell how many runs finished"
+    total = now.complete + now.failed + now.unfinished
+    return f"{now.complete} of {total} runs complete, {now.failed} failed, {now.unfinished} left"
+
+
+def signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
