@@ -11,7 +11,9 @@ Coordinates are ``(row, col)`` with ``(0, 0)`` the top-left cell.
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 from collections import deque
 from dataclasses import dataclass
 from importlib import resources
@@ -32,6 +34,15 @@ _CHARS = {OBSTACLE_CHAR, FREE_CHAR, START_CHAR, GOAL_CHAR}
 MOVES: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
 
 BUILTIN_MAPS = ("m1", "m2")
+
+#: Most cells a map may have (about 316x316); the paper's maps have 81 and 121. A run holds several arrays of
+#: one value per cell and state, so an unbounded map ends in an out-of-memory kill instead of an error.
+MAX_MAP_CELLS = 100_000
+#: Largest map file read, in bytes: room for `MAX_MAP_CELLS` cells, line ends and comments.
+MAX_MAP_BYTES = 1 << 20
+#: Share of a map's first row that must be map characters for an unknown one to be quoted in the error; below
+#: it, the file is not a map at all (a system file given by mistake) and none of its content is echoed.
+_MAP_LIKE = 0.5
 
 
 class MapError(ValueError):
@@ -132,6 +143,13 @@ def parse_map(text: str, source: str = "<text>") -> GridMap:
     if not rows:
         raise MapError(f"{source}: the map is empty (no rows of '#', '.', 'S', 'G').")
     width = len(rows[0][1])
+    if len(rows) * width > MAX_MAP_CELLS:
+        raise MapError(f"{source}: the map has {len(rows)}x{width} = {len(rows) * width} cells; at most "
+                       f"{MAX_MAP_CELLS} are allowed.")
+    first = rows[0][1]
+    if sum(char in _CHARS for char in first) < _MAP_LIKE * len(first):
+        raise MapError(f"{source}: line {rows[0][0]}: this is not a map (a map's rows are made of '#', '.', 'S' "
+                       "and 'G').")
     starts: list[tuple[int, int, Cell]] = []
     goals: list[tuple[int, int, Cell]] = []
     obstacles = np.zeros((len(rows), width), dtype=bool)
@@ -190,13 +208,23 @@ def load_map(spec: GridMap | str | Path) -> GridMap:
     if isinstance(spec, str) and ("\n" in spec or (spec and set(spec) <= _CHARS)):
         return parse_map(spec)
     path = Path(spec)
+    return parse_map(_read_map_file(path), str(path))
+
+
+def _read_map_file(path: Path) -> str:
+    """The text of a map file: a regular file of at most `MAX_MAP_BYTES`, UTF-8 with or without a BOM."""
     try:
-        text = path.read_text(encoding="utf-8")
+        if not stat.S_ISREG(os.stat(path).st_mode):  # /dev/zero reads forever, a FIFO blocks until written
+            raise MapError(f"{path}: cannot read the map file (not a regular file).")
+        with open(path, "rb") as handle:
+            data = handle.read(MAX_MAP_BYTES + 1)
+        if len(data) > MAX_MAP_BYTES:
+            raise MapError(f"{path}: the map file is larger than {MAX_MAP_BYTES} bytes, the limit of a map.")
+        return data.decode("utf-8-sig")  # a BOM is accepted, as in configs
     except FileNotFoundError:
         raise MapError(f"{path}: map file not found.") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MapError(f"{path}: cannot read the map file ({exc.__class__.__name__}).") from None
-    return parse_map(text, str(path))
 
 
 def _random_from_spec(spec: str) -> GridMap:

@@ -90,8 +90,8 @@ class GridNavEnv(gym.Env):
     ) -> None:
         if on_collision not in COLLISION_MODES:
             raise ValueError(f"on_collision must be one of {COLLISION_MODES}, got {on_collision!r}")
-        if step_penalty < 0 or turn_penalty < 0:
-            raise ValueError("step_penalty and turn_penalty must be >= 0")
+        if not (0 <= step_penalty < np.inf and 0 <= turn_penalty < np.inf):  # NaN fails both comparisons
+            raise ValueError("step_penalty and turn_penalty must be >= 0 and finite")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.grid = load_map(map)

@@ -1,12 +1,14 @@
 """The experiment config: one typed, validated object, the single source of truth for a run.
 
-A config is YAML data (``yaml.safe_load`` only). Its keys are a public contract addressed by dotted path
+A config is YAML data (read by `ConfigLoader`, a ``yaml.SafeLoader``).
+Its keys are a public contract addressed by dotted path
 (``dqn.learning_rate``, ``exploration.initial``...) from ``--set``, sweep specs and tests.
 """
 
 from __future__ import annotations
 
 import copy
+import re
 from collections.abc import Collection
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -14,6 +16,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from harness import limits
 from harness.errors import ConfigError
 from harness.registry import ACTIVATIONS, ALGORITHMS, LOSSES
 
@@ -30,7 +33,8 @@ def _registered(names: Collection[str], what: str) -> AfterValidator:
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # strict: a YAML ``true`` or ``'5'`` is not a number; numbers must be finite (``.inf``, ``.nan`` refused).
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, strict=True, allow_inf_nan=False)
 
 
 class EnvConfig(_Strict):
@@ -56,6 +60,14 @@ class DQNConfig(_Strict):
     n_steps: int = Field(1, ge=1)
     loss: Annotated[str, _registered(LOSSES, "loss")] = "mse"
 
+    @field_validator("learning_rate")
+    @classmethod
+    def _float32(cls, value: float) -> float:
+        if value > limits.FLOAT32_MAX:  # torch would hold it as inf
+            raise ValueError(f"is above {limits.FLOAT32_MAX:.4g}, the largest float32, the precision the network "
+                             "trains in")
+        return value
+
 
 class QLearningConfig(_Strict):
     """``qlearning``: tabular Q-learning by the paper's Eq. 1 (alpha the learning rate)."""
@@ -76,6 +88,8 @@ class PolicyConfig(_Strict):
     def _positive_layers(cls, value: list[int]) -> list[int]:
         if any(size < 1 for size in value):
             raise ValueError("every layer size must be >= 1")
+        if len(value) > limits.MAX_HIDDEN_LAYERS:
+            raise ValueError(f"has {len(value)} layers; at most {limits.MAX_HIDDEN_LAYERS} are allowed")
         return value
 
 
@@ -92,6 +106,12 @@ class ExplorationConfig(_Strict):
     final: float = Field(0.01, ge=0, le=1)
     decay: float = Field(0.99, gt=0, le=1)
     decay_episodes: int = Field(500, ge=1)
+
+    @model_validator(mode="after")
+    def _final_at_most_initial(self) -> ExplorationConfig:
+        if self.final > self.initial:
+            raise ValueError(f"final ({self.final}) must not be above initial ({self.initial})")
+        return self
 
 
 class AidsConfig(_Strict):
@@ -148,6 +168,14 @@ class ExperimentConfig(_Strict):
     early_stop: bool = False
     torch_threads: int = Field(1, ge=1)
 
+    @field_validator("torch_threads")
+    @classmethod
+    def _at_most_cores(cls, value: int) -> int:
+        cores = limits.cpu_cores()
+        if value > cores:  # more threads than cores only slows torch down, and 10**5 of them crash it
+            raise ValueError(f"is {value} but this machine has {cores} CPU cores for this process")
+        return value
+
     @property
     def gamma(self) -> float:
         """The discount factor of the configured algorithm."""
@@ -162,21 +190,78 @@ class ExperimentConfig(_Strict):
 # --- loading ---------------------------------------------------------------------------------------------
 
 
+class UnsupportedTagError(yaml.constructor.ConstructorError):
+    """A YAML tag (``!!python/object``, ``!foo``) that the config loader does not construct."""
+
+
+class ConfigLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` for configs: refuses duplicate keys and unsupported tags, and reads ``1e-3`` as a number.
+
+    PyYAML implements YAML 1.1, whose floats need a dot (``1.0e-3``); YAML 1.2 and every user write ``1e-3``. With
+    strict config types a string would be refused, so the loader resolves that form as a float.
+    """
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # ``<<: *base`` may repeat keys; the mapping's own win
+                continue
+            key = self.construct_object(key_node, deep=deep)
+            if isinstance(key, list | dict):
+                continue  # unhashable; SafeConstructor reports it
+            if key in seen:  # SafeLoader keeps the last silently
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+    def construct_unsupported(self, node: yaml.Node) -> Any:
+        tag = node.tag.replace("tag:yaml.org,2002:", "!!")
+        raise UnsupportedTagError(None, None, f"unsupported YAML tag {tag!r}", node.start_mark)
+
+
+ConfigLoader.add_constructor(None, ConfigLoader.construct_unsupported)
+ConfigLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
+
+
+def load_yaml_text(text: str) -> Any:
+    """``text`` as YAML data, by `ConfigLoader` (safe: plain data only, never an object built from a tag)."""
+    return yaml.load(text, Loader=ConfigLoader)  # ConfigLoader is a SafeLoader
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+    if isinstance(exc, UnsupportedTagError):
+        return f"{exc.problem}{where}; a config holds plain data only."
+    if isinstance(exc, yaml.constructor.ConstructorError) and str(exc.problem).startswith("duplicate key"):
+        return f"{exc.problem}{where}; every key may appear once."
+    return f"malformed YAML{where}."
+
+
 def read_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping with ``yaml.safe_load``; `ConfigError` if missing, malformed or not a mapping."""
+    """Read a YAML mapping by `load_yaml_text`; `ConfigError` if missing, not a regular file, larger than
+    `limits.MAX_CONFIG_BYTES`, malformed, expanding to more than `limits.MAX_CONFIG_VALUES` values, or not a
+    mapping."""
     path = Path(path)
+    problem = limits.regular_file_problem(path)
+    if problem is not None:
+        raise ConfigError(str(path), "", problem)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), "", "file not found.") from None
+        raw = limits.read_bounded(path, limits.MAX_CONFIG_BYTES)
+        if raw is None:
+            raise ConfigError(str(path), "", f"is larger than {limits.MAX_CONFIG_BYTES} bytes, the limit of a "
+                              "config file.")
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(str(path), "", f"cannot read the file ({exc.__class__.__name__}).") from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml_text(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(str(path), "", f"malformed YAML{where}.") from None
+        raise ConfigError(str(path), "", _yaml_problem(exc)) from None
+    if limits.count_values(data, limits.MAX_CONFIG_VALUES) > limits.MAX_CONFIG_VALUES:
+        raise ConfigError(str(path), "", f"expands to more than {limits.MAX_CONFIG_VALUES} values (YAML aliases "
+                          "included), the limit of a config.")
     if not isinstance(data, dict):
         raise ConfigError(str(path), "", "expected a YAML mapping of keys to values.")
     return data
@@ -188,9 +273,14 @@ def parse_override(text: str) -> tuple[str, Any]:
     if not sep or not key.strip():
         raise ConfigError("--set", text, "expected KEY=VALUE with a dotted KEY, e.g. dqn.learning_rate=0.1.")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError:
-        raise ConfigError("--set", key.strip(), f"cannot parse the value {raw!r} as YAML.") from None
+        value = load_yaml_text(raw) if raw.strip() else None
+    except yaml.YAMLError as exc:
+        problem = _yaml_problem(exc)
+        if problem.startswith("malformed YAML"):
+            problem = f"cannot parse the value {raw!r} as YAML."
+        raise ConfigError("--set", key.strip(), problem) from None
+    if limits.count_values(value, limits.MAX_CONFIG_VALUES) > limits.MAX_CONFIG_VALUES:
+        raise ConfigError("--set", key.strip(), f"expands to more than {limits.MAX_CONFIG_VALUES} values.")
     return key.strip(), value
 
 
@@ -235,22 +325,41 @@ def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
         raise ConfigError(source, key, message) from None
 
 
+def _resolved_map(spec: str, base_dir: Path) -> str:
+    """A map file path made absolute against ``base_dir`` when the file exists there; other specs unchanged."""
+    if "\n" in spec or spec in ("m1", "m2") or spec.startswith("random:") or Path(spec).is_absolute():
+        return spec
+    candidate = base_dir / spec
+    return str(candidate.resolve()) if candidate.exists() else spec
+
+
 def _resolve_map_path(data: dict[str, Any], base_dir: Path) -> None:
     """Make a relative ``env.kwargs.map`` file path absolute, relative to the config file when it exists there."""
     kwargs = (data.get("env") or {}).get("kwargs") if isinstance(data.get("env"), dict) else None
     if not isinstance(kwargs, dict) or not isinstance(kwargs.get("map"), str):
         return
-    spec = kwargs["map"]
-    if "\n" in spec or spec in ("m1", "m2") or spec.startswith("random:") or Path(spec).is_absolute():
-        return
-    candidate = base_dir / spec
-    if candidate.exists():
-        kwargs["map"] = str(candidate.resolve())
+    kwargs["map"] = _resolved_map(kwargs["map"], base_dir)
+
+
+def _names_override(key: str, overrides: Collection[str]) -> bool:
+    """True when the problem at dotted ``key`` comes from an override: the key one sets, lies under or above."""
+    return any(key == k or key.startswith(f"{k}.") or k.startswith(f"{key}.") for k in overrides)
+
+
+def validate_overridden(data: dict[str, Any], overrides: Collection[str], source: str,
+                        override_source: str = "--set") -> ExperimentConfig:
+    """Validate ``data`` (with ``overrides`` already applied); a problem at an overridden key names
+    ``override_source``: ``--set a.b.c.d=1`` is the command line's mistake, not the file's."""
+    try:
+        return validate(data, source)
+    except ConfigError as exc:
+        if exc.key and _names_override(exc.key, overrides):
+            raise ConfigError(override_source, exc.key, exc.problem) from None
+        raise
 
 
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
     """Read, override and validate an experiment config file."""
-    data = read_yaml(path)
-    data = apply_overrides(data, overrides or {})
+    data = apply_overrides(read_yaml(path), overrides or {})
     _resolve_map_path(data, Path(path).parent)
-    return validate(data, str(path))
+    return validate_overridden(data, list(overrides or {}), str(path))

@@ -1,45 +1,114 @@
-"""Building the configured environment, and turning what can go wrong into a `ConfigError`."""
+"""Building the configured environment, and turning what can go wrong into a `ConfigError`.
+
+An ``env.id`` must name an environment registered after ``import envs`` (or after importing a module the user
+listed with ``--gym-packages``): Gymnasium's ``module:id`` form would import ``module`` first, so a config could
+run code; the id is looked up in the registry, and refused there, before ``gymnasium.make`` sees it.
+"""
 
 from __future__ import annotations
 
-import re
+import importlib
+import inspect
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
+from gymnasium.envs.registration import EnvSpec, load_env_creator
 
 import envs  # noqa: F401 - registers the GridNav environments
 from envs import GridNavEnv, MapError
 from envs.wrappers import PotentialShaping
+from harness import limits
 from harness.config import ExperimentConfig
 from harness.errors import ConfigError
+
+#: Keywords ``gymnasium.make`` takes itself (``max_episode_steps``, ``disable_env_checker``); the rest go to the env.
+MAKE_KEYWORDS = frozenset(p for p in inspect.signature(gym.make).parameters if p not in ("id", "kwargs"))
+
+
+def import_gym_packages(modules: Sequence[str]) -> None:
+    """Import the modules a user named with ``--gym-packages`` (for the environments they register)."""
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:
+            raise ConfigError("--gym-packages", name, f"cannot import it ({exc.__class__.__name__}: {exc}).") from None
+
+
+def registered_spec(env_id: str, source: str) -> EnvSpec:
+    """The registry entry of ``env_id``; `ConfigError` for an id nobody registered (nothing is imported)."""
+    spec = gym.registry.get(env_id)
+    if spec is None:
+        hint = " (the module:id form is not taken; list the module with --gym-packages)" if ":" in env_id else ""
+        raise ConfigError(source, "env.id", f"unknown environment id {env_id!r}{hint}; registered GridNav ids: "
+                          f"{sorted(k for k in gym.registry if k.startswith('GridNav'))}.")
+    return spec
+
+
+def check_env_kwargs(config: ExperimentConfig, spec: EnvSpec, source: str) -> None:
+    """Check ``env.kwargs`` against the env class's signature and ``gymnasium.make``'s own keywords."""
+    creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
+    if not (isinstance(creator, type) and issubclass(creator, GridNavEnv)):
+        raise ConfigError(source, "env.id", f"{config.env.id!r} is not a GridNav environment.")
+    given = config.env.kwargs
+    env_kwargs = {k: v for k, v in {**spec.kwargs, **given}.items() if k not in MAKE_KEYWORDS}
+    signature = inspect.signature(creator)
+    try:
+        signature.bind(**env_kwargs)
+    except TypeError:  # every GridNavEnv parameter has a default, so only a name it does not take gets here
+        unknown = [k for k in given if k not in signature.parameters and k not in MAKE_KEYWORDS]
+        key = f"env.kwargs.{unknown[0]}" if unknown else "env.kwargs"
+        raise ConfigError(source, key, f"{config.env.id} does not take this option.") from None
+    steps = given.get("max_episode_steps")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise ConfigError(source, "env.kwargs.max_episode_steps", f"must be a whole number >= 1, got {steps!r}.")
 
 
 def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:
     """``gymnasium.make(config.env.id, **config.env.kwargs)``, shaped if ``aids.shaping``; bad ids, options and
     maps become `ConfigError`."""
+    spec = registered_spec(config.env.id, source)
+    check_env_kwargs(config, spec, source)
     try:
-        env = gym.make(config.env.id, **config.env.kwargs)
-    except gym.error.Error as exc:
-        raise ConfigError(source, "env.id", f"unknown environment id {config.env.id!r} ({exc}).") from None
+        env = gym.make(spec, **config.env.kwargs)
     except MapError as exc:
         raise ConfigError(source, "env.kwargs.map", str(exc)) from None
-    except TypeError as exc:
-        match = re.search(r"unexpected keyword argument '(\w+)'", str(exc))
-        if match is None:  # an option it takes, given a value of the wrong type
-            raise ConfigError(source, "env.kwargs", f"an option has a value of the wrong type ({exc}).") from None
-        key = f"env.kwargs.{match.group(1)}"
-        raise ConfigError(source, key, f"{config.env.id} does not take this option.") from None
+    except TypeError as exc:  # an option it takes, given a value of the wrong type
+        raise ConfigError(source, "env.kwargs", f"an option has a value of the wrong type ({exc}).") from None
     except ValueError as exc:
         named = [k for k in config.env.kwargs if str(exc).startswith(k)]
         key = f"env.kwargs.{named[0]}" if named else "env.kwargs"
         raise ConfigError(source, key, f"{exc}.") from None
-    if not isinstance(env.unwrapped, GridNavEnv):
-        env.close()
-        raise ConfigError(source, "env.id", f"{config.env.id!r} is not a GridNav environment.")
     if config.aids.shaping:
         env = PotentialShaping(env, gamma=config.gamma, scale=config.aids.shaping_scale)
     return env
 
 
+def check_memory(config: ExperimentConfig, observation_shape: Sequence[int], source: str) -> None:
+    """Refuse a DQN run whose replay buffer and networks (`limits.dqn_memory_bytes`) would take more than
+    `limits.MEMORY_FRACTION` of this machine's memory, before anything is allocated."""
+    if config.algo != "dqn":
+        return  # a Q-table is 4 values per state, bounded by the map's size
+    need = limits.dqn_memory_bytes(observation_shape, config.dqn.buffer_size, config.policy.net_arch)
+    have = limits.memory_bytes()
+    if need > limits.MEMORY_FRACTION * have:
+        network = limits.dqn_memory_bytes(observation_shape, 0, config.policy.net_arch)
+        key = "policy.net_arch" if network > need / 2 else "dqn.buffer_size"  # blame the larger part
+        raise ConfigError(source, key, f"the replay buffer and network would take about "
+                          f"{limits.human_bytes(need)} (buffer_size {config.dqn.buffer_size}, net_arch "
+                          f"{_short(config.policy.net_arch)}, observation {tuple(observation_shape)}); at most "
+                          f"{limits.MEMORY_FRACTION:.0%} of this machine's {limits.human_bytes(have)} is allowed.")
+
+
+def _short(values: Sequence[Any]) -> str:
+    return str(list(values)) if len(values) <= 6 else f"[{', '.join(map(str, values[:6]))}, ...]"
+
+
 def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
-    """Build the environment once and close it, so that a bad option fails before any run folder exists."""
-    make_env(config, source).close()
+    """Build the environment once and close it, so that a bad option, map or memory estimate fails before any
+    run folder exists."""
+    env = make_env(config, source)
+    try:
+        check_memory(config, env.observation_space.shape, source)
+    finally:
+        env.close()

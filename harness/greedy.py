@@ -2,12 +2,14 @@
 
 On a static map the observation is a function of the agent's cell (and, with ``observe_heading``, its heading)
 alone, so the greedy action of every state comes from a single forward pass; the rollout then only follows a
-lookup table.
+lookup table. Every state's observation holds the whole grid, so all of them together take states x cells values:
+up to `CACHE_VALUES` they are built once and kept (M1, M2 and maps up to about 60x60); beyond, they are built
+in chunks of that size for each evaluation, so memory grows with the map, not with the map squared.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +20,8 @@ from envs.planning import count_turns
 
 #: Q-values of a batch of observations: (N, *observation shape) float32 -> (N, 4).
 QFunction = Callable[[np.ndarray], np.ndarray]
+#: Observation values (float32, 16 MiB) kept precomputed, and the size of one chunk on larger maps.
+CACHE_VALUES = 1 << 22
 #: A state: the agent's cell and heading (the last move's action; None when the env does not observe it).
 State = tuple[Cell, int | None]
 
@@ -47,7 +51,8 @@ class GreedyEvaluator:
     """Rolls out the greedy policy of a Q-function on one environment's map.
 
     States are every free cell (times the 5 headings None, up, down, left, right when the env observes its
-    heading), in `states` order; `observations` holds their observations, `blocked` their moves into obstacles.
+    heading), in `states` order; `observation_chunks` gives their observations, `blocked` their moves into
+    obstacles.
     The rollout stops at the goal, at a collision (a move into an obstacle or off the grid) or when a state
     repeats (a loop: a deterministic policy on a static map never leaves it).
     """
@@ -59,7 +64,9 @@ class GreedyEvaluator:
         headings: tuple[int | None, ...] = (None, 0, 1, 2, 3) if self.with_heading else (None,)
         self.states: list[State] = [(cell, h) for cell in self.cells for h in headings]
         self.index = {state: i for i, state in enumerate(self.states)}
-        self.observations = np.stack([env.observation_at(cell, h) for cell, h in self.states])
+        self._observe = env.observation_at
+        self.chunk_states = max(1, CACHE_VALUES // int(np.prod(env.observation_space.shape)))
+        self._cached = self._build(0, len(self.states)) if len(self.states) <= self.chunk_states else None
         self._next = np.full((len(self.states), 4), -1, dtype=np.int64)  # -1: collision
         for i, ((row, col), _) in enumerate(self.states):
             for action, (d_row, d_col) in enumerate(MOVES):
@@ -71,9 +78,26 @@ class GreedyEvaluator:
         """Index of the state of an agent at ``cell`` whose last move was ``heading``."""
         return self.index[(cell, heading if self.with_heading else None)]
 
+    def _build(self, start: int, stop: int) -> np.ndarray:
+        return np.stack([self._observe(cell, h) for cell, h in self.states[start:stop]])
+
+    def observation_chunks(self) -> Iterator[np.ndarray]:
+        """The observations of every state in `states` order, in arrays of at most `chunk_states` states."""
+        if self._cached is not None:
+            yield self._cached
+            return
+        for start in range(0, len(self.states), self.chunk_states):
+            yield self._build(start, start + self.chunk_states)
+
+    @property
+    def observations(self) -> np.ndarray:
+        """Every state's observation in one array, shape (states, *observation shape); on a map too large for
+        the cache this allocates states x cells values (`q_values` does not need it)."""
+        return self._cached if self._cached is not None else self._build(0, len(self.states))
+
     def q_values(self, q_function: QFunction) -> np.ndarray:
-        """Q-values of every state, shape (states, 4), in `states` order."""
-        return np.asarray(q_function(self.observations), dtype=np.float64)
+        """Q-values of every state, shape (states, 4), in `states` order, evaluated chunk by chunk."""
+        return np.concatenate([np.asarray(q_function(obs), dtype=np.float64) for obs in self.observation_chunks()])
 
     def rollout(self, actions: np.ndarray) -> GreedyPath:
         """Follow ``actions`` (one per state, in `states` order) from the start."""

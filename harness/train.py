@@ -15,7 +15,7 @@ import torch
 
 from envs.planning import optimum
 from harness.algos import RUNNERS
-from harness.config import ExperimentConfig, apply_overrides, load_config, validate
+from harness.config import ExperimentConfig, apply_overrides, load_config, validate, validate_overridden
 from harness.environment import check_env_config, make_env
 from harness.greedy import GreedyEvaluator
 from harness.progress import progress_bar
@@ -53,7 +53,7 @@ def resolve(config: ExperimentConfig | str | Path, seed: int | None = None,
         source = "config"
         data = config.model_dump()
         if overrides:
-            config = validate(apply_overrides(data, overrides), source)
+            config = validate_overridden(apply_overrides(data, overrides), list(overrides), source)
     else:
         source = str(config)
         config = load_config(config, overrides)

@@ -102,9 +102,10 @@ BAD_ARGS = {
     "set_without_key": (["--set", "=0.1"], "error: --set: =0.1: ", "expected KEY=VALUE"),
     "set_unparsable_value": (["--set", "policy.net_arch=[64,"], "error: --set: policy.net_arch: ", "cannot parse"),
     "set_below_a_scalar": (["--set", "dqn.buffer_size.x=1"], "error: --set: dqn.buffer_size: ", "is not a mapping"),
-    "set_unknown_key": (["--set", "dqn.lr=0.1"], "error: {config}: dqn.lr: ", "unknown key."),
-    "set_out_of_range": (["--set", "dqn.gamma=2"], "error: {config}: dqn.gamma: ", "less than or equal to 1"),
-    "set_wrong_type": (["--set", "early_stop=maybe"], "error: {config}: early_stop: ", "valid boolean"),
+    "set_unknown_key": (["--set", "dqn.lr=0.1"], "error: --set: dqn.lr: ", "unknown key."),
+    "set_unknown_deep_key": (["--set", "a.b.c.d=1"], "error: --set: a: ", "unknown key."),
+    "set_out_of_range": (["--set", "dqn.gamma=2"], "error: --set: dqn.gamma: ", "less than or equal to 1"),
+    "set_wrong_type": (["--set", "early_stop=maybe"], "error: --set: early_stop: ", "valid boolean"),
     "negative_seed": (["--seed", "-1"], "error: --seed: seed: ", "greater than or equal to 0"),
     "seed_too_large": (["--seed", str(2**32)], "error: --seed: seed: ", "less than or equal to 4294967295"),
 }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import re
 from pathlib import Path
 
 import pytest
@@ -160,9 +161,10 @@ def test_read_yaml_rejects_a_missing_file(tmp_path):
 
 
 def test_yaml_tags_are_not_constructed(tmp_path):
-    # safe_load refuses Python object tags: a config is data, never code.
+    # The loader refuses Python object tags: a config is data, never code.
     path = _write(tmp_path / "evil.yaml", "name: !!python/object/apply:os.system ['echo hi']\n")
-    with pytest.raises(ConfigError, match="malformed YAML"):
+    unsupported = re.escape("unsupported YAML tag '!!python/object/apply:os.system' at line 1")
+    with pytest.raises(ConfigError, match=unsupported):
         read_yaml(path)
 
 
@@ -229,7 +231,7 @@ def test_load_config_applies_overrides_before_validation(tmp_path):
     assert config.policy.net_arch == [64, 64]
     with pytest.raises(ConfigError) as info:
         load_config(path, {"dqn.gamma": 2})
-    assert (info.value.source, info.value.key) == (str(path), "dqn.gamma")
+    assert (info.value.source, info.value.key) == ("--set", "dqn.gamma")  # the override is to blame, not the file
 
 
 def test_load_config_resolves_a_relative_map_file_against_the_config_folder(tmp_path):

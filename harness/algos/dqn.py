@@ -165,11 +165,12 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
     """Train DQN until the recorder stops it; save ``model.zip``; return the parameter count."""
     schedule = EpisodeSchedule(config.exploration)
     model = build_model(config, env, schedule)
-    observations = torch.as_tensor(recorder.evaluator.observations)
+    evaluator = recorder.evaluator
 
-    def q_table() -> np.ndarray:
+    def q_table() -> np.ndarray:  # chunk by chunk: a large map's observations do not fit at once
         with torch.no_grad():
-            return model.q_net(observations).numpy()
+            return np.concatenate([model.q_net(torch.as_tensor(obs)).numpy()
+                                   for obs in evaluator.observation_chunks()])
 
     recorder.q_table = q_table
     recorder.epsilon = lambda: schedule.value
