@@ -17,10 +17,28 @@ def _overrides(pairs: Sequence[str] | None) -> dict:
     return dict(parse_override(p) for p in pairs or ())
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
-    from harness.train import train
+#: Exit code of a command stopped by SIGINT (128 + 2, as a shell reports it).
+EXIT_INTERRUPTED = 130
 
-    result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set))
+
+def _import_gym_packages(args: argparse.Namespace) -> None:
+    from harness.environment import import_gym_packages
+
+    import_gym_packages(args.gym_packages or ())
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from harness.train import TrainingInterrupted, train
+
+    _import_gym_packages(args)
+    try:
+        result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set),
+                       overwrite=args.overwrite)
+    except TrainingInterrupted as stopped:
+        s = stopped.result.summary
+        print(f"{stopped.result.run_dir}: interrupted after {s['episodes']} episodes ({s['timesteps']} timesteps); "
+              "its episodes, summary, model and TensorBoard events so far are written", file=sys.stderr)
+        return EXIT_INTERRUPTED
     s = result.summary
     greedy = {k: v for k, v in s["final_greedy"].items() if k != "path"}
     print(f"{result.run_dir}: convergence_episode={s['convergence_episode']} episodes={s['episodes']} "
@@ -32,6 +50,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_check(args: argparse.Namespace) -> int:
     from harness.train import resolve
 
+    _import_gym_packages(args)
     config, _ = resolve(args.config, args.seed, _overrides(args.set))
     sys.stdout.write(config.to_yaml())
     return 0
@@ -46,8 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("config", help="experiment config (YAML)")
         p.add_argument("--seed", type=int, default=None, help="seed (overrides the config's seed)")
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted key (repeatable)")
+        p.add_argument("--gym-packages", nargs="+", metavar="MODULE", default=None,
+                       help="import these modules first, for the environment ids they register")
         if name == "train":
             p.add_argument("--out", default=None, help="run folder (default runs/<name>/seed-<N>/)")
+            p.add_argument("--overwrite", action="store_true",
+                           help="write into a folder that holds something other than a run of this config and seed")
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
     p.add_argument("spec", help="sweep spec (YAML)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")
@@ -111,6 +134,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(exc.line(), file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C outside a training loop (loading, writing): one line, no traceback
+        print(f"harness {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

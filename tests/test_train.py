@@ -293,10 +293,10 @@ def test_default_run_folder_is_runs_name_seed(tmp_path, monkeypatch):
     assert (tmp_path / "runs" / "tiny" / "seed-3" / "summary.json").exists()
 
 
-def test_rerun_into_a_folder_removes_the_earlier_runs_files(tmp_path):
+def test_overwrite_into_a_folder_removes_the_earlier_runs_files(tmp_path):
     out = tmp_path / "run"
     train(tiny({"budget.episodes": 2}), out=out)
-    train(line_qlearning({"budget.episodes": 2}), out=out)
+    train(line_qlearning({"budget.episodes": 2}), out=out, overwrite=True)
     names = {p.name for p in out.iterdir()}
     assert "model.zip" not in names
     assert "qtable.npy" in names

@@ -16,6 +16,7 @@ from stable_baselines3.dqn.policies import DQNPolicy
 
 from harness.algos.masking import action_masks
 from harness.config import ExperimentConfig
+from harness.interrupt import stop_requested
 from harness.recorder import EpisodeRecorder
 from harness.registry import ACTIVATIONS, LOSSES
 from harness.schedules import EpisodeSchedule
@@ -125,14 +126,14 @@ class RecorderCallback(BaseCallback):
         info = self.locals["infos"][0]
         self._reward += float(info.get("paper_reward", self.locals["rewards"][0]))
         if not self.locals["dones"][0]:
-            return True
+            return not stop_requested()  # SIGINT: end after this step; the unfinished episode is not recorded
         stop = self.recorder.end_episode(
             timesteps=self.num_timesteps, steps=info["steps"], reward=self._reward,
             success=info["is_success"], collision=info["collision"], turns=info["turns"],
         )
         self._reward = 0.0
         self.model.exploration_rate = self.schedule.advance()
-        return not stop
+        return not (stop or stop_requested())
 
 
 def build_model(config: ExperimentConfig, env: gym.Env, schedule: EpisodeSchedule) -> PaperDQN:

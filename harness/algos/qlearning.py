@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from harness.config import ExperimentConfig
+from harness.interrupt import stop_requested
 from harness.recorder import EpisodeRecorder
 from harness.schedules import EpisodeSchedule
 
@@ -47,10 +48,14 @@ def run(config: ExperimentConfig, env: gym.Env, recorder: EpisodeRecorder, run_d
             table[state, action] = (1 - params.alpha) * table[state, action] + params.alpha * target
             reward_sum += float(info.get("paper_reward", reward))
             state, done = nxt, terminated or truncated
+            if stop_requested():  # SIGINT: end after this step
+                break
+        if not done:  # stopped mid-episode: the unfinished episode is not recorded
+            break
         stop = recorder.end_episode(timesteps=timesteps, steps=info["steps"], reward=reward_sum,
                                     success=info["is_success"], collision=info["collision"], turns=info["turns"])
         schedule.advance()
-        if stop:
+        if stop or stop_requested():
             break
     np.save(run_dir / "qtable.npy", table)
     return int(table.size)
