@@ -325,7 +325,7 @@ def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
         raise ConfigError(source, key, message) from None
 
 
-def _resolved_map(spec: str, base_dir: Path) -> str:
+def resolved_map(spec: str, base_dir: Path) -> str:
     """A map file path made absolute against ``base_dir`` when the file exists there; other specs unchanged."""
     if "\n" in spec or spec in ("m1", "m2") or spec.startswith("random:") or Path(spec).is_absolute():
         return spec
@@ -338,7 +338,7 @@ def _resolve_map_path(data: dict[str, Any], base_dir: Path) -> None:
     kwargs = (data.get("env") or {}).get("kwargs") if isinstance(data.get("env"), dict) else None
     if not isinstance(kwargs, dict) or not isinstance(kwargs.get("map"), str):
         return
-    kwargs["map"] = _resolved_map(kwargs["map"], base_dir)
+    kwargs["map"] = resolved_map(kwargs["map"], base_dir)
 
 
 def _names_override(key: str, overrides: Collection[str]) -> bool:

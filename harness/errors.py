@@ -19,3 +19,17 @@ class ConfigError(ValueError):
     def line(self) -> str:
         where = f"{self.source}: {self.key}" if self.key else self.source
         return f"error: {where}: {self.problem}"
+
+
+def storage_problem(exc: BaseException) -> str:
+    """The one sentence that says why an Optuna storage URL could not be opened, from the exception it raised.
+
+    A URL without a driver (``postgresql://``) makes SQLAlchemy pick one that may not be installed (psycopg 3 for
+    PostgreSQL since SQLAlchemy 2.1); Optuna then only says "Failed to import DB access module". Name the missing
+    module and the URL form that works with the driver the harness installs.
+    """
+    cause = exc.__cause__ or exc.__context__
+    if isinstance(exc, ImportError) and isinstance(cause, ModuleNotFoundError):
+        return (f"the database driver this URL asks for ({cause.name}) is not installed; write it as "
+                "postgresql+psycopg2://USER@HOST/DB (psycopg2 is installed with the harness).")
+    return f"cannot open the study storage ({exc.__class__.__name__}: {str(exc).splitlines()[0]})."

@@ -16,20 +16,34 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from harness.config import ExperimentConfig, apply_overrides, first_error, load_config, read_yaml, validate
+from harness import limits
+from harness.config import (
+    ExperimentConfig,
+    apply_overrides,
+    first_error,
+    load_config,
+    read_yaml,
+    resolved_map,
+    validate,
+)
+from harness.environment import check_env_config
 from harness.errors import ConfigError
+
+#: The dotted key of a map; a relative file path under it in a spec is relative to the spec file.
+MAP_KEY = "env.kwargs.map"
 
 
 class Range(BaseModel):
     """A search range for ``harness tune``: a float in [low, high], sampled on a log scale when ``log``."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
     low: float
     high: float
     log: bool = False
@@ -43,10 +57,21 @@ class Range(BaseModel):
         return self
 
 
+class PaperRow(BaseModel):
+    """What the paper reports for one cell (its "No convergence" as null)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    convergence_episode: int | None = Field(None, ge=1)
+    max_steps: int | None = Field(None, ge=0)
+    min_steps: int | None = Field(None, ge=0)
+    turns: int | None = Field(None, ge=0)
+
+
 class SweepSpec(BaseModel):
     """A validated sweep spec (see the module docstring and the README, "Sweep spec")."""
 
-    model_config = ConfigDict(extra="forbid")
+    # strict: ``seeds: '5'`` or ``true`` is not a number
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     base: str | None = None
     mode: Literal["zip", "grid", "configs"] = "zip"
@@ -55,7 +80,7 @@ class SweepSpec(BaseModel):
     seeds: int = Field(5, ge=1)
     set: dict[str, Any] = Field(default_factory=dict)
     labels: list[str] | None = None
-    paper: list[dict[str, Any] | None] | None = None
+    paper: list[PaperRow | None] | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> SweepSpec:
@@ -114,6 +139,16 @@ class Sweep:
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def cell_count(spec: SweepSpec) -> int:
+    """How many cells ``spec`` expands to, counted without expanding it."""
+    if spec.mode == "configs":
+        return len(spec.configs)
+    lengths = [len(v) for v in spec.params.values() if isinstance(v, list)]
+    if not lengths:
+        return 1
+    return lengths[0] if spec.mode == "zip" else math.prod(lengths)
+
+
 def _rows(spec: SweepSpec) -> list[dict[str, Any]]:
     lists = {k: v for k, v in spec.params.items() if isinstance(v, list)}
     if not lists:
@@ -124,7 +159,10 @@ def _rows(spec: SweepSpec) -> list[dict[str, Any]]:
 
 
 def cell_config(data: dict[str, Any], values: dict[str, Any], name: str, source: str) -> ExperimentConfig:
-    """The validated config of one cell: the base ``data`` with the cell's dotted ``values`` and ``name``."""
+    """The validated config of one cell: the base ``data`` with the cell's dotted ``values`` and ``name``; a
+    relative map file path among ``values`` is relative to the spec file ``source``."""
+    if isinstance(values.get(MAP_KEY), str):
+        values = {**values, MAP_KEY: resolved_map(values[MAP_KEY], Path(source).parent)}
     merged = apply_overrides(data, {**values, "name": name}, source)
     try:
         return validate(merged, source)
@@ -142,7 +180,14 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     except ValidationError as exc:
         key, message = first_error(exc)
         raise ConfigError(str(path), key, message) from None
-    overrides = {**spec.set, **(overrides or {})}  # the command line's --set wins over the spec's set
+    cells = cell_count(spec)
+    if cells > limits.MAX_SWEEP_CELLS:
+        raise ConfigError(str(path), "params" if spec.mode != "configs" else "configs", f"expands to {cells} "
+                          f"cells; at most {limits.MAX_SWEEP_CELLS} are allowed.")
+    spec_set = dict(spec.set)
+    if isinstance(spec_set.get(MAP_KEY), str):  # written in the spec, so relative to it
+        spec_set[MAP_KEY] = resolved_map(spec_set[MAP_KEY], path.parent)
+    overrides = {**spec_set, **(overrides or {})}  # the command line's --set wins over the spec's set
     base: dict[str, Any] | None = None
     rows: list[tuple[dict[str, Any], ExperimentConfig]] = []
     if spec.mode == "configs":
@@ -159,6 +204,28 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     for key, given in (("paper", spec.paper), ("labels", spec.labels)):
         if given is not None and len(given) != len(rows):
             raise ConfigError(str(path), key, f"has {len(given)} rows but the sweep has {len(rows)} cells.")
-    cells = [Cell(i, values, config, spec.paper[i] if spec.paper else None, spec.labels[i] if spec.labels else None)
+    check_cell_environments(rows, spec, str(path))
+    papers = [row.model_dump(exclude_unset=True) if row is not None else None for row in spec.paper or []]
+    cells = [Cell(i, values, config, papers[i] if papers else None, spec.labels[i] if spec.labels else None)
              for i, (values, config) in enumerate(rows)]
     return Sweep(spec, path, cells, base)
+
+
+def check_cell_environments(rows: list[tuple[dict[str, Any], ExperimentConfig]], spec: SweepSpec,
+                            source: str) -> None:
+    """Build each distinct environment of the cells once (`harness.environment.check_env_config`), so that an
+    option the environment does not take, a bad map or a run too large for memory fails before any sweep
+    folder exists; a problem at a swept key is named ``params.KEY``."""
+    checked: set[str] = set()
+    for values, config in rows:
+        what = json.dumps([config.env.model_dump(mode="json"), config.algo, config.aids.model_dump(mode="json"),
+                           config.dqn.buffer_size, config.policy.net_arch], sort_keys=True, default=str)
+        if what in checked:
+            continue
+        checked.add(what)
+        try:
+            check_env_config(config, source)
+        except ConfigError as exc:
+            swept = [k for k in values if exc.key == k or exc.key.startswith(f"{k}.") or k.startswith(f"{exc.key}.")]
+            key = f"params.{swept[0]}" if swept and spec.mode != "configs" else exc.key
+            raise ConfigError(exc.source, key, exc.problem) from None

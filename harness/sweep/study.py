@@ -29,7 +29,7 @@ from optuna.storages import BaseStorage, JournalStorage, RDBStorage
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 from optuna.trial import FrozenTrial, TrialState
 
-from harness.errors import ConfigError
+from harness.errors import ConfigError, storage_problem
 
 #: Seconds between heartbeats of a running trial, and without one after which it counts as dead (RDB only).
 HEARTBEAT_SECONDS = 10
@@ -54,8 +54,7 @@ def open_storage(url: str | None, sweep_dir: Path) -> BaseStorage:
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             return RDBStorage(url, heartbeat_interval=HEARTBEAT_SECONDS, grace_period=GRACE_SECONDS)
     except Exception as exc:  # SQLAlchemy raises many kinds; the user needs one line
-        raise ConfigError("--storage", url, f"cannot open the study storage ({exc.__class__.__name__}: "
-                          f"{str(exc).splitlines()[0]}).") from None
+        raise ConfigError("--storage", url, storage_problem(exc)) from None
 
 
 def join_study(storage: BaseStorage, name: str, fingerprint: str) -> optuna.Study:
