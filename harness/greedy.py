@@ -65,7 +65,8 @@ class GreedyEvaluator:
         self.states: list[State] = [(cell, h) for cell in self.cells for h in headings]
         self.index = {state: i for i, state in enumerate(self.states)}
         self._observe = env.observation_at
-        self.chunk_states = max(1, CACHE_VALUES // int(np.prod(env.observation_space.shape)))
+        self._shape = env.observation_space.shape
+        self.chunk_states = max(1, CACHE_VALUES // int(np.prod(self._shape)))
         self._cached = self._build(0, len(self.states)) if len(self.states) <= self.chunk_states else None
         self._next = np.full((len(self.states), 4), -1, dtype=np.int64)  # -1: collision
         for i, ((row, col), _) in enumerate(self.states):
@@ -79,7 +80,11 @@ class GreedyEvaluator:
         return self.index[(cell, heading if self.with_heading else None)]
 
     def _build(self, start: int, stop: int) -> np.ndarray:
-        return np.stack([self._observe(cell, h) for cell, h in self.states[start:stop]])
+        states = self.states[start:stop]
+        batch = np.empty((len(states), *self._shape), dtype=np.float32)  # filled in place: no list of copies
+        for k, (cell, heading) in enumerate(states):
+            batch[k] = self._observe(cell, heading)
+        return batch
 
     def observation_chunks(self) -> Iterator[np.ndarray]:
         """The observations of every state in `states` order, in arrays of at most `chunk_states` states."""
