@@ -22,7 +22,7 @@ from harness import limits
 from harness.cli import main
 from harness.config import read_yaml
 from harness.errors import ConfigError
-from harness.greedy import CACHE_VALUES, GreedyEvaluator
+from harness.greedy import GreedyEvaluator
 from harness.sweep.spec import load_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -118,7 +118,8 @@ def test_paper_row_of_a_sweep_spec_must_be_numbers(tmp_path):
                                        "paper: [{convergence_episode: abc}]\n")
     with pytest.raises(ConfigError) as caught:
         load_sweep(spec)
-    assert (caught.value.key, caught.value.problem) == ("paper.0.convergence_episode", "Input should be a valid integer")
+    assert caught.value.key == "paper.0.convergence_episode"
+    assert caught.value.problem == "Input should be a valid integer"
 
 
 def test_sweep_seeds_must_be_a_number_not_a_string(tmp_path):
@@ -146,7 +147,8 @@ def test_sweep_map_paths_in_params_resolve_relative_to_the_spec_file(tmp_path, m
     monkeypatch.chdir(elsewhere)
     (cell,) = load_sweep(spec).cells
     assert cell.config.env.kwargs["map"] == str(tmp_path / "specs" / "maps" / "line.txt")
-    assert cell.values == {"env.id": "GridNav-v0", "env.kwargs.map": "maps/line.txt"}  # the table shows what was written
+    # The table shows what the spec says.
+    assert cell.values == {"env.id": "GridNav-v0", "env.kwargs.map": "maps/line.txt"}
 
 
 # --- item 11: bounds --------------------------------------------------------------------------------------------
@@ -163,7 +165,8 @@ def test_map_larger_than_the_cell_limit_is_refused_by_check(tmp_path, capsys):
 
 
 def test_random_map_larger_than_the_cell_limit_is_refused_before_it_is_drawn(tmp_path, capsys):
-    line = _train_refuses(capsys, tmp_path, _with(env={"id": "GridNav-v0", "kwargs": {"map": "random:100000x100000:0.2:1"}}))
+    huge = {"id": "GridNav-v0", "kwargs": {"map": "random:100000x100000:0.2:1"}}
+    line = _train_refuses(capsys, tmp_path, _with(env=huge))
     assert "env.kwargs.map: random:100000x100000:0.2:1: 100000x100000 = 10000000000 cells; at most 100000" in line
 
 
