@@ -3,7 +3,7 @@
 On a static map the observation is a function of the agent's cell (and, with ``observe_heading``, its heading)
 alone, so the greedy action of every state comes from a single forward pass; the rollout then only follows a
 lookup table. Every state's observation holds the whole grid, so all of them together take states x cells values:
-up to `CACHE_VALUES` they are built once and kept (M1, M2 and maps up to about 60x60); beyond, they are built
+up to `CACHE_VALUES` they are built once and kept (M1, M2, obstacle-free maps up to 45x45); beyond, they are built
 in chunks of that size for each evaluation, so memory grows with the map, not with the map squared.
 """
 
