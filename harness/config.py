@@ -166,15 +166,7 @@ class ExperimentConfig(_Strict):
     budget: BudgetConfig = Field(default_factory=BudgetConfig)
     convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
     early_stop: bool = False
-    torch_threads: int = Field(1, ge=1)
-
-    @field_validator("torch_threads")
-    @classmethod
-    def _at_most_cores(cls, value: int) -> int:
-        cores = limits.cpu_cores()
-        if value > cores:  # more threads than cores only slows torch down, and 10**5 of them crash it
-            raise ValueError(f"is {value} but this machine has {cores} CPU cores for this process")
-        return value
+    torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.environment.check_resources`
 
     @property
     def gamma(self) -> float:

@@ -84,6 +84,16 @@ def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:
     return env
 
 
+def check_threads(config: ExperimentConfig, source: str) -> None:
+    """Refuse more torch threads than this process has CPU cores: they only slow torch down, and 10**5 of them
+    crash it. A check of the machine, not of the config, so that a run folder made on a larger machine still
+    loads (``harness report``) on a smaller one."""
+    cores = limits.cpu_cores()
+    if config.torch_threads > cores:
+        raise ConfigError(source, "torch_threads", f"is {config.torch_threads} but this machine has {cores} CPU "
+                          "cores for this process.")
+
+
 def check_memory(config: ExperimentConfig, observation_shape: Sequence[int], source: str) -> None:
     """Refuse a DQN run whose replay buffer and networks (`limits.dqn_memory_bytes`) would take more than
     `limits.MEMORY_FRACTION` of this machine's memory, before anything is allocated."""
@@ -105,8 +115,9 @@ def _short(values: Sequence[Any]) -> str:
 
 
 def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
-    """Build the environment once and close it, so that a bad option, map or memory estimate fails before any
-    run folder exists."""
+    """Build the environment once and close it, so that a bad option, map, thread count or memory estimate fails
+    before any run folder exists."""
+    check_threads(config, source)
     env = make_env(config, source)
     try:
         check_memory(config, env.observation_space.shape, source)

@@ -233,7 +233,15 @@ def test_dqn_memory_estimate_counts_two_observations_per_transition_and_five_net
 def test_more_torch_threads_than_cores_are_refused(tmp_path, capsys):
     line = _train_refuses(capsys, tmp_path, _with(torch_threads=100_000))
     assert line.endswith(f"torch_threads: is 100000 but this machine has {limits.cpu_cores()} CPU cores for this "
-                         "process")
+                         "process.")
+
+
+def test_a_saved_config_with_more_threads_than_cores_still_loads(tmp_path):
+    # A run folder made on a larger machine: `harness report` reads its config.yaml here.
+    from harness.config import load_config
+
+    config = _write(tmp_path / "exp.yaml", _with(torch_threads=100_000))
+    assert load_config(config).torch_threads == 100_000
 
 
 def _finishes(target, *args) -> None:
