@@ -333,7 +333,7 @@ def _resolve_map_path(data: dict[str, Any], base_dir: Path) -> None:
     kwargs["map"] = resolved_map(kwargs["map"], base_dir)
 
 
-def _names_override(key: str, overrides: Collection[str]) -> bool:
+def names_override(key: str, overrides: Collection[str]) -> bool:
     """True when the problem at dotted ``key`` comes from an override: the key one sets, lies under or above."""
     return any(key == k or key.startswith(f"{k}.") or k.startswith(f"{key}.") for k in overrides)
 
@@ -345,7 +345,7 @@ def validate_overridden(data: dict[str, Any], overrides: Collection[str], source
     try:
         return validate(data, source)
     except ConfigError as exc:
-        if exc.key and _names_override(exc.key, overrides):
+        if exc.key and names_override(exc.key, overrides):
             raise ConfigError(override_source, exc.key, exc.problem) from None
         raise
 

@@ -417,3 +417,14 @@ def test_symlink_loop_config_is_one_line(tmp_path, capsys):
     loop.symlink_to(tmp_path / "loop.yaml")
     line = _refused(capsys, [str(loop)], tmp_path)
     assert line == f"error: {loop}: cannot read the file (OSError)."
+
+
+def test_a_bad_value_in_a_sweep_specs_set_names_the_spec_and_one_from_the_command_line_names_set(tmp_path):
+    spec = _write(tmp_path / "s.yaml", f"name: s\nbase: {M1_BASE}\nparams: {{dqn.gamma: [0.5]}}\n"
+                                       "set: {dqn.batch_size: 0}\n")
+    with pytest.raises(ConfigError) as caught:
+        load_sweep(spec)
+    assert (caught.value.source, caught.value.key) == (str(spec), "set.dqn.batch_size")
+    with pytest.raises(ConfigError) as caught:
+        load_sweep(spec, {"dqn.batch_size": 8, "dqn.train_freq": 0})
+    assert (caught.value.source, caught.value.key) == ("--set", "dqn.train_freq")

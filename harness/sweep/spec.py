@@ -29,6 +29,7 @@ from harness.config import (
     apply_overrides,
     first_error,
     load_config,
+    names_override,
     read_yaml,
     resolved_map,
     validate,
@@ -187,18 +188,19 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     spec_set = dict(spec.set)
     if isinstance(spec_set.get(MAP_KEY), str):  # written in the spec, so relative to it
         spec_set[MAP_KEY] = resolved_map(spec_set[MAP_KEY], path.parent)
+    command_line = list(overrides or {})
     overrides = {**spec_set, **(overrides or {})}  # the command line's --set wins over the spec's set
     base: dict[str, Any] | None = None
     rows: list[tuple[dict[str, Any], ExperimentConfig]] = []
     if spec.mode == "configs":
         for name in spec.configs:
-            config = load_config(path.parent / name, overrides)
+            config = _load_with_set(path.parent / name, overrides, command_line, path)
             rows.append(({"config": config.name}, config))
     else:
         base_path = path.parent / str(spec.base)
         if not base_path.exists():
             raise ConfigError(str(path), "base", f"experiment config {base_path} not found.")
-        base = load_config(base_path, overrides).model_dump(mode="json")
+        base = _load_with_set(base_path, overrides, command_line, path).model_dump(mode="json")
         rows = [(values, cell_config(base, values, f"{spec.name}-cell{i}", str(path)))
                 for i, values in enumerate(_rows(spec))]
     for key, given in (("paper", spec.paper), ("labels", spec.labels)):
@@ -209,6 +211,18 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     cells = [Cell(i, values, config, papers[i] if papers else None, spec.labels[i] if spec.labels else None)
              for i, (values, config) in enumerate(rows)]
     return Sweep(spec, path, cells, base)
+
+
+def _load_with_set(config_path: Path, overrides: dict[str, Any], command_line: list[str],
+                   spec_path: Path) -> ExperimentConfig:
+    """`load_config` with the spec's ``set`` and the command line's overrides; a problem at a key that the
+    command line does not give names the spec (``set.KEY``), not ``--set``."""
+    try:
+        return load_config(config_path, overrides)
+    except ConfigError as exc:
+        if exc.source == "--set" and not names_override(exc.key, command_line):
+            raise ConfigError(str(spec_path), f"set.{exc.key}", exc.problem) from None
+        raise
 
 
 def check_cell_environments(rows: list[tuple[dict[str, Any], ExperimentConfig]], spec: SweepSpec,
