@@ -44,7 +44,10 @@ def hparams_of(events: EventAccumulator) -> dict[str, object]:
     return {k: v.string_value if v.HasField("string_value") else v.number_value for k, v in start.hparams.items()}
 
 
-def test_every_event_carries_the_wall_time_of_its_episode(dqn_run: RunResult) -> None:
+def test_every_event_carries_the_wall_time_of_its_episode(tmp_path: Path) -> None:
+    # Episodes of 25 steps each (collisions keep the robot in place), so the run spans a measurable time.
+    config = tiny_dqn(**{"env.kwargs.on_collision": "stay", "env.max_episode_steps": 25})
+    dqn_run = train(validate(config, "test"), out=tmp_path / "run", progress=False)
     scalars = accumulator(dqn_run.run_dir / "tb").Scalars("episode/length")
     wall = np.array([s.wall_time for s in scalars])
     assert np.all(np.diff(wall) > 0), "wall times are not strictly increasing"

@@ -19,6 +19,7 @@ from stable_baselines3.dqn.policies import DQNPolicy
 from harness.algos.masking import action_masks
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator
+from harness.interrupt import stop_requested
 from harness.recorder import EpisodeRecorder
 from harness.registry import ACTIVATIONS, LOSSES
 from harness.schedules import EpisodeSchedule
@@ -148,14 +149,14 @@ class RecorderCallback(BaseCallback):
         self._reward += float(info.get("paper_reward", self.locals["rewards"][0]))
         self.model.exploration_rate = self.schedule.step()
         if not self.locals["dones"][0]:
-            return True
+            return not stop_requested()  # SIGINT: end after this step; the unfinished episode is not recorded
         stop = self.recorder.end_episode(
             timesteps=self.num_timesteps, steps=info["steps"], reward=self._reward,
             success=info["is_success"], collision=info["collision"], turns=info["turns"],
         )
         self._reward = 0.0
         self.model.exploration_rate = self.schedule.advance()
-        return not stop
+        return not (stop or stop_requested())
 
 
 def build_model(config: ExperimentConfig, env: gym.Env, schedule: EpisodeSchedule) -> PaperDQN:
@@ -205,14 +206,17 @@ class DQNLearner:
 
     STATS = ("train/loss", "train/learning_rate")
 
-    def __init__(self, model: PaperDQN, schedule: EpisodeSchedule, observations: np.ndarray) -> None:
+    def __init__(self, model: PaperDQN, schedule: EpisodeSchedule, evaluator: GreedyEvaluator) -> None:
         self.model = model
         self.schedule = schedule
-        self.observations = torch.as_tensor(observations)
+        self.evaluator = evaluator
+
+    def _q(self, observations: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.model.q_net(torch.as_tensor(observations)).numpy()
 
     def q_values(self) -> np.ndarray:
-        with torch.no_grad():
-            return self.model.q_net(self.observations).numpy()
+        return self.evaluator.q_values(self._q)  # chunk by chunk: a large map's observations do not fit at once
 
     def epsilon(self) -> float:
         return self.schedule.value
@@ -227,7 +231,7 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
     """Train DQN until the recorder stops it; save ``model.zip``; return the parameter count."""
     schedule = EpisodeSchedule(config.exploration)
     model = build_model(config, env, schedule)
-    recorder = record(DQNLearner(model, schedule, evaluator.observations))
+    recorder = record(DQNLearner(model, schedule, evaluator))
     # SB3's default logger makes an empty /tmp/SB3-<time> folder per run; the recorder does the logging.
     model.set_logger(Logger(folder=None, output_formats=[]))
     # The recorder stops training at the end of an episode, as for Q-learning; SB3's own total_timesteps cap

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,22 +26,29 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from harness import limits
 from harness.config import (
     ExperimentConfig,
     apply_overrides,
     first_error,
     flat_config,
     load_config,
+    names_override,
     read_yaml,
+    resolved_map,
     validate,
 )
+from harness.environment import check_env_config
 from harness.errors import ConfigError
+
+#: The dotted key of a map; a relative file path under it in a spec is relative to the spec file.
+MAP_KEY = "env.kwargs.map"
 
 
 class Range(BaseModel):
     """A search range for ``harness tune``: a float in [low, high], sampled on a log scale when ``log``."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
     low: float
     high: float
     log: bool = False
@@ -54,10 +62,21 @@ class Range(BaseModel):
         return self
 
 
+class PaperRow(BaseModel):
+    """What the paper reports for one cell (its "No convergence" as null)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    convergence_episode: int | None = Field(None, ge=1)
+    max_steps: int | None = Field(None, ge=0)
+    min_steps: int | None = Field(None, ge=0)
+    turns: int | None = Field(None, ge=0)
+
+
 class SweepSpec(BaseModel):
     """A validated sweep spec (see the module docstring and the README, "Sweep spec")."""
 
-    model_config = ConfigDict(extra="forbid")
+    # strict: ``seeds: '5'`` or ``true`` is not a number
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     base: str | None = None
     mode: Literal["zip", "grid", "configs", "cells"] = "zip"
@@ -67,7 +86,7 @@ class SweepSpec(BaseModel):
     seeds: int = Field(5, ge=1)
     set: dict[str, Any] = Field(default_factory=dict)
     labels: list[str] | None = None
-    paper: list[dict[str, Any] | None] | None = None
+    paper: list[PaperRow | None] | None = None
 
     @model_validator(mode="after")
     def _consistent(self) -> SweepSpec:
@@ -158,6 +177,18 @@ class Sweep:
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def cell_count(spec: SweepSpec) -> int:
+    """How many cells ``spec`` expands to, counted without expanding it."""
+    if spec.mode == "configs":
+        return len(spec.configs)
+    if spec.mode == "cells":
+        return len(spec.cells)
+    lengths = [len(v) for v in spec.params.values() if isinstance(v, list)]
+    if not lengths:
+        return 1
+    return lengths[0] if spec.mode == "zip" else math.prod(lengths)
+
+
 def _rows(spec: SweepSpec) -> list[dict[str, Any]]:
     if spec.mode == "cells":
         return [dict(cell) for cell in spec.cells]
@@ -170,7 +201,10 @@ def _rows(spec: SweepSpec) -> list[dict[str, Any]]:
 
 
 def cell_config(data: dict[str, Any], values: dict[str, Any], name: str, source: str) -> ExperimentConfig:
-    """The validated config of one cell: the base ``data`` with the cell's dotted ``values`` and ``name``."""
+    """The validated config of one cell: the base ``data`` with the cell's dotted ``values`` and ``name``; a
+    relative map file path among ``values`` is relative to the spec file ``source``."""
+    if isinstance(values.get(MAP_KEY), str):
+        values = {**values, MAP_KEY: resolved_map(values[MAP_KEY], Path(source).parent)}
     merged = apply_overrides(data, {**values, "name": name}, source)
     try:
         return validate(merged, source)
@@ -193,24 +227,66 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     except ValidationError as exc:
         key, message = first_error(exc)
         raise ConfigError(str(path), key, message) from None
-    overrides = {**spec.set, **(overrides or {})}  # the command line's --set wins over the spec's set
+    cells = cell_count(spec)
+    if cells > limits.MAX_SWEEP_CELLS:
+        raise ConfigError(str(path), "params" if spec.mode != "configs" else "configs", f"expands to {cells} "
+                          f"cells; at most {limits.MAX_SWEEP_CELLS} are allowed.")
+    spec_set = dict(spec.set)
+    if isinstance(spec_set.get(MAP_KEY), str):  # written in the spec, so relative to it
+        spec_set[MAP_KEY] = resolved_map(spec_set[MAP_KEY], path.parent)
+    command_line = list(overrides or {})
+    overrides = {**spec_set, **(overrides or {})}  # the command line's --set wins over the spec's set
     base: dict[str, Any] | None = None
     rows: list[tuple[dict[str, Any], ExperimentConfig]] = []
     if spec.mode == "configs":
         for name in spec.configs:
-            config = load_config(path.parent / name, overrides)
+            config = _load_with_set(path.parent / name, overrides, command_line, path)
             rows.append(({"config": config.name}, config))
     else:
         base_path = path.parent / str(spec.base)
         if not base_path.exists():
             raise ConfigError(str(path), "base", f"experiment config {base_path} not found.")
-        base = load_config(base_path, overrides).model_dump(mode="json")
+        base = _load_with_set(base_path, overrides, command_line, path).model_dump(mode="json")
         rows = [(values, cell_config(base, values, f"{spec.name}-cell{i}", str(path)))
                 for i, values in enumerate(_rows(spec))]
     for key, given in (("paper", spec.paper), ("labels", spec.labels)):
         if given is not None and len(given) != len(rows):
             raise ConfigError(str(path), key, f"has {len(given)} rows but the sweep has {len(rows)} cells.")
+    check_cell_environments(rows, spec, str(path))
+    papers = [row.model_dump(exclude_unset=True) if row is not None else None for row in spec.paper or []]
     labels = spec.labels or ([_cell_label(values) for values, _ in rows] if spec.mode == "cells" else None)
-    cells = [Cell(i, values, config, spec.paper[i] if spec.paper else None, labels[i] if labels else None)
+    cells = [Cell(i, values, config, papers[i] if papers else None, labels[i] if labels else None)
              for i, (values, config) in enumerate(rows)]
     return Sweep(spec, path, cells, base)
+
+
+def _load_with_set(config_path: Path, overrides: dict[str, Any], command_line: list[str],
+                   spec_path: Path) -> ExperimentConfig:
+    """`load_config` with the spec's ``set`` and the command line's overrides; a problem at a key that the
+    command line does not give names the spec (``set.KEY``), not ``--set``."""
+    try:
+        return load_config(config_path, overrides)
+    except ConfigError as exc:
+        if exc.source == "--set" and not names_override(exc.key, command_line):
+            raise ConfigError(str(spec_path), f"set.{exc.key}", exc.problem) from None
+        raise
+
+
+def check_cell_environments(rows: list[tuple[dict[str, Any], ExperimentConfig]], spec: SweepSpec,
+                            source: str) -> None:
+    """Build each distinct environment of the cells once (`harness.environment.check_env_config`), so that an
+    option the environment does not take, a bad map or a run too large for memory fails before any sweep
+    folder exists; a problem at a swept key is named ``params.KEY``."""
+    checked: set[str] = set()
+    for values, config in rows:
+        what = json.dumps([config.env.model_dump(mode="json"), config.algo, config.aids.model_dump(mode="json"),
+                           config.dqn.buffer_size, config.policy.net_arch], sort_keys=True, default=str)
+        if what in checked:
+            continue
+        checked.add(what)
+        try:
+            check_env_config(config, source)
+        except ConfigError as exc:
+            swept = [k for k in values if exc.key == k or exc.key.startswith(f"{k}.") or k.startswith(f"{exc.key}.")]
+            key = f"params.{swept[0]}" if swept and spec.mode != "configs" else exc.key
+            raise ConfigError(exc.source, key, exc.problem) from None

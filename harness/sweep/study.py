@@ -42,7 +42,7 @@ from optuna.storages import BaseStorage, JournalStorage, RDBStorage
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 from optuna.trial import FrozenTrial, TrialState
 
-from harness.errors import ConfigError
+from harness.errors import ConfigError, storage_problem
 
 JOURNAL_FILE = "study.journal"
 PENDING_DIR = "pending-results"
@@ -370,8 +370,7 @@ def open_storage(url: str | None, sweep_dir: Path, *, timing: Timing | None = No
     except StorageUnavailableError:
         raise
     except Exception as exc:  # SQLAlchemy raises many kinds; the user needs one line
-        raise ConfigError("--storage", mask_url(url), scrub(
-            f"cannot open the study storage ({_first_line(exc)}).", url)) from None
+        raise ConfigError("--storage", mask_url(url), scrub(storage_problem(exc), url)) from None
 
 
 # --- the trials -----------------------------------------------------------------------------------------------
