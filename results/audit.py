@@ -81,8 +81,9 @@ def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellRes
     results = []
     for cell in cells_meta:
         result = CellResult(label_of(cell["values"]), cell["values"], cell["config"]["env"]["id"], cell.get("paper"))
-        for seed in range(meta["seeds"]):
-            run = sweep_dir / f"cell-{cell['cell']}" / f"seed-{seed}"
+        # Every finished seed folder: a sweep resumed with fewer --seeds keeps the runs it had.
+        runs = sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*"), key=lambda d: int(d.name[5:]))
+        for run in runs:
             if not (run / "summary.json").exists():
                 continue
             rows = pd.read_csv(run / "episodes.csv")
@@ -146,7 +147,8 @@ def claim_verdict(cells: list[CellResult], claim: dict[str, Any]) -> list[str]:
     lines = []
     if hits:
         where = "; ".join(f"{c.label} and {d} ({cell_text(c, d)})" for c, d in hits)
-        lines.append(f"- {claim['map']} converges at episode {target}: **reproduced** under {where}.")
+        lines.append(f"- {claim['map']} converges at episode {target}: **reproduced** (at least half of the seeds "
+                     f"converge and {target} lies in the 95% interval of their median) under {where}.")
     else:
         ranked = sorted((c for c in combos if c[0].converged(c[1])),
                         key=lambda c: (not c[0].majority(c[1]), abs(c[0].median(c[1]) - target)))
@@ -155,6 +157,10 @@ def claim_verdict(cells: list[CellResult], claim: dict[str, Any]) -> list[str]:
         lines.append(f"- {claim['map']} converges at episode {target}: **not reproduced** under any of "
                      f"{len(combos)} combinations tried ({len(cells)} choices x {len(DEFINITIONS)} definitions); "
                      f"{closest}.")
+    never = [d for d in DEFINITIONS if not any(c.majority(d) for c in cells)]
+    if never:
+        lines.append(f"- {claim['map']}: under {', '.join(never)}, no choice converges in at least half of its "
+                     "seeds, so the claim stands or falls with the looser definitions above.")
     turns = claim["turns"]
     with_turns = [c for c in cells if c.seeds and 2 * sum(t == turns for t in c.turns) >= c.seeds]
     if with_turns:
