@@ -258,7 +258,11 @@ ConfigLoader.add_implicit_resolver(
 
 def load_yaml_text(text: str) -> Any:
     """``text`` as YAML data, by `ConfigLoader` (safe: plain data only, never an object built from a tag)."""
-    return yaml.load(text, Loader=ConfigLoader)  # ConfigLoader is a SafeLoader
+    loader = ConfigLoader(text)  # what yaml.load(text, Loader=ConfigLoader) does, with the SafeLoader subclass
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
 
 
 def _yaml_problem(exc: yaml.YAMLError) -> str:

@@ -45,6 +45,7 @@ class CellResult:
     episodes: dict[str, list[int | None]] = field(default_factory=lambda: {d: [] for d in DEFINITIONS})
     greedy_success: list[bool] = field(default_factory=list)
     turns: list[int | None] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)  # each run's training wall time (summary.json)
 
     @property
     def seeds(self) -> int:
@@ -91,7 +92,9 @@ def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellRes
                        for key in ("steps", "success", "greedy_success")}
             for definition, episode in convergence_episodes(columns, params).items():
                 result.episodes[definition].append(episode)
-            final = json.loads((run / "summary.json").read_text(encoding="utf-8"))["final_greedy"]
+            summary = json.loads((run / "summary.json").read_text(encoding="utf-8"))
+            final = summary["final_greedy"]
+            result.seconds.append(float(summary["wall_seconds"]))
             result.greedy_success.append(bool(final["success"]))
             result.turns.append(final["turns"] if final["success"] else None)
         results.append(result)
@@ -198,11 +201,12 @@ def trend_rows(cells: list[CellResult], definition: str) -> list[str]:
 def section(sweep_dir: Path, cells: list[CellResult], meta: dict[str, Any]) -> list[str]:
     runs = sum(c.seeds for c in cells)
     wall = meta.get("wall_seconds")
-    command = f"harness sweep {Path(meta['spec']).name} --workers {meta.get('workers', '?')}"
+    training = sum(sum(c.seconds) for c in cells)
+    command = f"harness sweep sweeps/{Path(meta['spec']).name} --workers {meta.get('workers', 2)}"
     return [f"### {sweep_dir.name}", "",
-            f"Command: `{command}` (spec `sweeps/{Path(meta['spec']).name}`), {runs} runs, "
-            f"wall time {_num(wall)} s ({_num(wall / 60 if wall else None)} min) on this machine's 2 cores "
-            f"(from `{sweep_dir}/timing.json`, finished {meta.get('finished', '?')}).", "",
+            f"Command: `{command}`; {runs} runs finished; their training time adds up to {training:.0f} s "
+            f"({training / 3600:.1f} h of one core, from each run's `summary.json`); the last invocation's wall "
+            f"time {_num(wall)} s (`timing.json`, finished {meta.get('finished', '?')}).", "",
             definitions_table(cells)]
 
 
@@ -213,6 +217,7 @@ def main() -> None:
     parser.add_argument("--tables", nargs="*", type=Path, default=[], help="Tables 3/4 re-run, closest choices")
     parser.add_argument("--definition", default=None, help="definition for --tables (default: the closest one)")
     parser.add_argument("--out", type=Path, default=Path("results/audit.md"))
+    parser.add_argument("--note", default=None, help="a paragraph on how this run was made, printed under the title")
     args = parser.parse_args()
     params = ConvergenceConfig()
     out = ["# Reproduction audit (issue 9)", "",
@@ -225,6 +230,8 @@ def main() -> None:
            "Each cell reads `k/n: median [95% bootstrap interval]`: k of n seeds converged by that definition; the "
            "median and interval are over those k seeds. A claim counts as reproduced where at least half of the "
            "seeds converge and the paper's episode lies in the interval.", ""]
+    if args.note:
+        out += [args.note, ""]
     verdicts: list[str] = []
     for sweep_dir in [*args.audits, *args.grid]:
         cells, meta = read_sweep(sweep_dir, params)
