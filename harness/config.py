@@ -258,7 +258,7 @@ ConfigLoader.add_implicit_resolver(
 
 def load_yaml_text(text: str) -> Any:
     """``text`` as YAML data, by `ConfigLoader` (safe: plain data only, never an object built from a tag)."""
-    loader = ConfigLoader(text)  # what yaml.load(text, Loader=ConfigLoader) does, with the SafeLoader subclass
+    loader = ConfigLoader(text)  # PyYAML's own loading steps, with the SafeLoader subclass
     try:
         return loader.get_single_data()
     finally:
