@@ -25,7 +25,8 @@ import yaml
 
 from harness.config import ConvergenceConfig
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
-from harness.sweep.table import bootstrap_interval
+from harness.sweep.spec import cell_label
+from harness.sweep.table import median_interval
 
 DEFINITIONS = tuple(CONVERGENCE_DEFINITIONS)
 #: The paper's claims for its final setting (Table 2): convergence episode (abstract, sections 4.3-4.4, 5) and the
@@ -63,14 +64,7 @@ class CellResult:
         return float(np.median(found)) if found else None
 
     def interval(self, definition: str) -> tuple[float, float] | None:
-        found = self.converged(definition)
-        if len(found) == 1:
-            return float(found[0]), float(found[0])
-        return bootstrap_interval(found)
-
-
-def label_of(values: dict[str, Any]) -> str:
-    return ", ".join(f"{k}={v}" for k, v in values.items()) or "literal (Table 2)"
+        return median_interval(self.converged(definition))
 
 
 def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellResult], dict[str, Any]]:
@@ -81,7 +75,8 @@ def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellRes
     timing = json.loads(timing_path.read_text(encoding="utf-8")) if timing_path.exists() else {}
     results = []
     for cell in cells_meta:
-        result = CellResult(label_of(cell["values"]), cell["values"], cell["config"]["env"]["id"], cell.get("paper"))
+        label = cell_label(cell["values"], base="literal (Table 2)")
+        result = CellResult(label, cell["values"], cell["config"]["env"]["id"], cell.get("paper"))
         # Every finished seed folder: a sweep resumed with fewer --seeds keeps the runs it had.
         runs = sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*"), key=lambda d: int(d.name[5:]))
         for run in runs:

@@ -213,9 +213,9 @@ def cell_config(data: dict[str, Any], values: dict[str, Any], name: str, source:
         raise ConfigError(source, key, exc.problem) from None
 
 
-def _cell_label(values: dict[str, Any]) -> str:
+def cell_label(values: dict[str, Any], base: str = "base") -> str:
     """A ``cells`` row's default label: its overrides as ``key=value`` pairs, or ``base`` for ``{}``."""
-    return ", ".join(f"{k}={v}" for k, v in values.items()) or "base"
+    return ", ".join(f"{k}={v}" for k, v in values.items()) or base
 
 
 def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Sweep:
@@ -254,7 +254,7 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
             raise ConfigError(str(path), key, f"has {len(given)} rows but the sweep has {len(rows)} cells.")
     check_cell_environments(rows, spec, str(path))
     papers = [row.model_dump(exclude_unset=True) if row is not None else None for row in spec.paper or []]
-    labels = spec.labels or ([_cell_label(values) for values, _ in rows] if spec.mode == "cells" else None)
+    labels = spec.labels or ([cell_label(values) for values, _ in rows] if spec.mode == "cells" else None)
     cells = [Cell(i, values, config, papers[i] if papers else None, labels[i] if labels else None)
              for i, (values, config) in enumerate(rows)]
     return Sweep(spec, path, cells, base)

@@ -26,6 +26,14 @@ def _median(values: Sequence[float | None]) -> float | None:
     return float(np.median(present)) if present else None
 
 
+def median_interval(values: Sequence[float]) -> tuple[float, float] | None:
+    """The interval the tables give a median of converged episodes: `bootstrap_interval`, or the one value itself
+    when there is only one (no bootstrap then); None for none."""
+    if len(values) == 1:
+        return float(values[0]), float(values[0])
+    return bootstrap_interval(values)
+
+
 def bootstrap_interval(values: Sequence[float], level: float = 0.95, resamples: int = 2000,
                        seed: int = 0) -> tuple[float, float] | None:
     """Percentile bootstrap interval of the median of ``values`` at confidence ``level`` (None for fewer than 2
@@ -117,8 +125,7 @@ def verdict(row: pd.Series) -> str:
         return "differs: we converge, the paper does not"
     if not ours_converged:
         return f"differs: the paper converges at {_fmt(paper)}, we do not"
-    # One converged seed has no bootstrap interval; its episode alone is the interval then.
-    interval = bootstrap_interval(row["_conv_values"]) or (row["convergence_episode"],) * 2
+    interval = median_interval(row["_conv_values"])
     if interval[0] <= paper <= interval[1]:
         return "consistent: the paper's episode lies in our interval"
     faster = "earlier" if row["convergence_episode"] < paper else "later"
