@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report clean
 
 install: $(STAMP)
 
@@ -69,10 +69,31 @@ ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 see
 	$(SWEEP_CMD) sweeps/robust.yaml && $(HARNESS) report runs/robust
 	$(PY) results/assemble.py
 
-audit: install  ## issue 9: every unstated choice one at a time on M1 and M2, 10 seeds x 1000 episodes -> results/audit.md
+# Tables 3 and 4 re-run under the choice and definition that come closest to the paper's final-setting episode
+# (results/audit.md, "Verdicts", from the two stages): M1 exploration floor 0.1 judged by first_success, M2
+# one-hot planes judged by first_greedy_success.
+CLOSEST_M1 := --set exploration.final=0.1 --set convergence.definition=first_success
+CLOSEST_M2 := --set env.kwargs.encoding=onehot --set convergence.definition=first_greedy_success
+
+audit-m1: install  ## issue 9, stage 1 on M1: 16 choices x 10 seeds x 1000 episodes -> runs/audit-m1 (~70 min on 2 cores)
 	-$(SWEEP_CMD) sweeps/audit-m1.yaml
+
+audit-m2: install  ## issue 9, stage 1 on M2 -> runs/audit-m2 (~70 min on 2 cores)
 	-$(SWEEP_CMD) sweeps/audit-m2.yaml
-	$(PY) results/audit.py runs/audit-m1 runs/audit-m2
+
+audit-grid: install  ## issue 9, stage 2: the two choices that moved convergence most, together, both maps (~25 min)
+	-$(SWEEP_CMD) sweeps/audit-grid-m1.yaml
+	-$(SWEEP_CMD) sweeps/audit-grid-m2.yaml
+
+audit-tables: install  ## issue 9: Tables 3 and 4 under the closest choice and definition (~20 min)
+	-$(SWEEP_CMD) sweeps/m1.yaml $(CLOSEST_M1) --out runs/tables-m1-closest
+	-$(SWEEP_CMD) sweeps/m2.yaml $(CLOSEST_M2) --out runs/tables-m2-closest
+
+audit-report: install  ## issue 9: results/audit.md from the run folders of the four targets above
+	$(PY) results/audit.py runs/audit-m1 runs/audit-m2 --grid runs/audit-grid-m1 runs/audit-grid-m2 \
+	  --tables runs/tables-m1-closest runs/tables-m2-closest
+
+audit: audit-m1 audit-m2 audit-grid audit-tables audit-report  ## issue 9, all of it (~3 h on 2 cores)
 
 bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
 	$(PY) bench/run_all.py

@@ -43,6 +43,7 @@ class CellResult:
     values: dict[str, Any]
     env_id: str
     paper: dict[str, Any] | None
+    definition: str = "greedy_window"  # the definition the cell's own config names (its trend table's)
     episodes: dict[str, list[int | None]] = field(default_factory=lambda: {d: [] for d in DEFINITIONS})
     greedy_success: list[bool] = field(default_factory=list)
     turns: list[int | None] = field(default_factory=list)
@@ -76,7 +77,8 @@ def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellRes
     results = []
     for cell in cells_meta:
         label = cell_label(cell["values"], base="literal (Table 2)")
-        result = CellResult(label, cell["values"], cell["config"]["env"]["id"], cell.get("paper"))
+        result = CellResult(label, cell["values"], cell["config"]["env"]["id"], cell.get("paper"),
+                            cell["config"].get("convergence", {}).get("definition", "greedy_window"))
         # Every finished seed folder: a sweep resumed with fewer --seeds keeps the runs it had.
         runs = sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*"), key=lambda d: int(d.name[5:]))
         for run in runs:
@@ -134,6 +136,24 @@ def effects(cells: list[CellResult]) -> list[tuple[str, int]]:
     moved = [(cell.label, sum(abs(len(cell.converged(d)) - len(base.converged(d))) for d in DEFINITIONS))
              for cell in cells[1:] if cell.seeds]
     return sorted(moved, key=lambda item: -item[1])
+
+
+def closest(cells: list[CellResult], claim: dict[str, Any]) -> tuple[CellResult, str] | None:
+    """The (choice, definition) that comes closest to the paper's episode: among those where at least half of
+    the seeds converge, a reproduced one (the paper's episode in the interval) first, then the nearest median;
+    None when no combination has a majority."""
+    target = claim["convergence_episode"]
+    combos = [(c, d) for c in cells if c.seeds for d in DEFINITIONS if c.majority(d)]
+    if not combos:
+        return None
+
+    def key(combo: tuple[CellResult, str]) -> tuple[bool, float]:
+        cell, definition = combo
+        interval = cell.interval(definition)
+        inside = interval is not None and interval[0] <= target <= interval[1]
+        return not inside, abs(cell.median(definition) - target)
+
+    return min(combos, key=key)
 
 
 def claim_verdict(cells: list[CellResult], claim: dict[str, Any]) -> list[str]:
@@ -210,7 +230,8 @@ def main() -> None:
     parser.add_argument("audits", nargs="+", type=Path, help="stage-1 audit sweep folders (one per map)")
     parser.add_argument("--grid", nargs="*", type=Path, default=[], help="stage-2 grid sweep folders")
     parser.add_argument("--tables", nargs="*", type=Path, default=[], help="Tables 3/4 re-run, closest choices")
-    parser.add_argument("--definition", default=None, help="definition for --tables (default: the closest one)")
+    parser.add_argument("--definition", default=None,
+                        help="definition for --tables (default: the one each re-run's config names)")
     parser.add_argument("--out", type=Path, default=Path("results/audit.md"))
     parser.add_argument("--note", default=None, help="a paragraph on how this run was made, printed under the title")
     args = parser.parse_args()
@@ -227,7 +248,7 @@ def main() -> None:
            "seeds converge and the paper's episode lies in the interval.", ""]
     if args.note:
         out += [args.note, ""]
-    verdicts: list[str] = []
+    by_map: dict[str, list[CellResult]] = {}  # both stages of a map, pooled for its verdict
     for sweep_dir in [*args.audits, *args.grid]:
         cells, meta = read_sweep(sweep_dir, params)
         out += section(sweep_dir, cells, meta)
@@ -235,15 +256,24 @@ def main() -> None:
             ranked = effects(cells)
             out += ["Choices that moved convergence most (change in converged seeds, summed over the five "
                     "definitions): " + ", ".join(f"{label} ({moved})" for label, moved in ranked[:4]) + ".", ""]
-        claim = PAPER.get(cells[0].env_id)
+        by_map.setdefault(cells[0].env_id, []).extend(cells)
+    verdicts: list[str] = []
+    for env_id, cells in by_map.items():
+        claim = PAPER.get(env_id)
         if claim:
             verdicts += claim_verdict(cells, claim)
+            best = closest(cells, claim)
+            if best:
+                verdicts.append(f"- {claim['map']}: closest to the paper's {claim['convergence_episode']}: "
+                                f"{best[0].label} under {best[1]} ({cell_text(*best)}); Tables 3/4 below are "
+                                "re-run under it.")
     out += ["## Verdicts", "", *verdicts, ""]
     for sweep_dir in args.tables:
         cells, meta = read_sweep(sweep_dir, params)
-        definition = args.definition or "first_success"
+        definition = args.definition or cells[0].definition
         out += section(sweep_dir, cells, meta)
-        out += [f"Row by row under `{definition}`:", "", *trend_rows(cells, definition), ""]
+        out += [f"Row by row under `{definition}` (the definition this re-run's config names):", "",
+                *trend_rows(cells, definition), ""]
     args.out.write_text("\n".join(out), encoding="utf-8")
     print(f"wrote {args.out}")
 
