@@ -25,7 +25,8 @@ from pydantic import (
     model_validator,
 )
 
-from harness import limits
+from harness import limits, sections
+from harness.sections import SB3_ALGORITHMS
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, DECIDED_AT_END
 from harness.registry import ACTIVATIONS, ALGORITHMS, LOSSES
@@ -48,12 +49,16 @@ class _Strict(BaseModel):
 
 
 class EnvConfig(_Strict):
-    """``env``: a registered Gymnasium id, the keyword arguments of its environment class, and the episode time
-    limit in steps (``max_episode_steps``; None keeps the registered limit, 1000 for the GridNav ids)."""
+    """``env``: a registered Gymnasium id, the keyword arguments of its environment class, the episode time
+    limit in steps (``max_episode_steps``; None keeps the registered limit, 1000 for the GridNav ids), and the
+    number of environments an SB3 learner steps at once (``n_envs``)."""
 
     id: str = "GridNav-M1-v0"
     kwargs: dict[str, Any] = Field(default_factory=dict)
     max_episode_steps: int | None = Field(None, ge=1)
+    #: Environments stepped side by side (SB3's ``n_envs``, a ``DummyVecEnv``) for the SB3 learners; episodes
+    #: and timesteps count across all of them. ``dqn`` and ``qlearning`` step one (Algorithm 1).
+    n_envs: int = Field(1, ge=1, le=limits.MAX_N_ENVS)
 
 
 class DQNConfig(_Strict):
@@ -183,7 +188,12 @@ class ConvergenceConfig(_Strict):
 
 
 class ExperimentConfig(_Strict):
-    """One training run: what to train, on what, for how long, and how to judge it."""
+    """One training run: what to train, on what, for how long, and how to judge it.
+
+    ``algo`` names the learner: ``dqn`` (the paper's, section ``dqn``), ``qlearning``, or one of
+    `harness.sections.SB3_ALGORITHMS`, whose section holds that class's own constructor keywords (checked
+    against its signature; the library's defaults for the keys not given).
+    """
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     seed: int = Field(0, ge=0, le=2**32 - 1)  # numpy.random.seed takes 0 .. 2**32 - 1
@@ -191,6 +201,13 @@ class ExperimentConfig(_Strict):
     algo: Annotated[str, _registered(ALGORITHMS, "algorithm")] = "dqn"
     dqn: DQNConfig = Field(default_factory=DQNConfig)
     qlearning: QLearningConfig = Field(default_factory=QLearningConfig)
+    ppo: dict[str, Any] = Field(default_factory=dict)
+    a2c: dict[str, Any] = Field(default_factory=dict)
+    dqn_sb3: dict[str, Any] = Field(default_factory=dict)
+    qrdqn: dict[str, Any] = Field(default_factory=dict)
+    maskable_ppo: dict[str, Any] = Field(default_factory=dict)
+    trpo: dict[str, Any] = Field(default_factory=dict)
+    ars: dict[str, Any] = Field(default_factory=dict)
     policy: PolicyConfig = Field(default_factory=PolicyConfig)
     exploration: ExplorationConfig = Field(default_factory=ExplorationConfig)
     aids: AidsConfig = Field(default_factory=AidsConfig)
@@ -209,10 +226,16 @@ class ExperimentConfig(_Strict):
         return value
 
     @property
-    def gamma(self) -> float:
-        """The discount factor of the configured algorithm."""
-        return self.dqn.gamma if self.algo == "dqn" else self.qlearning.gamma
+    def section(self) -> dict[str, Any]:
+        """The configured SB3 algorithm's section (empty for ``dqn`` and ``qlearning``)."""
+        return getattr(self, self.algo) if self.algo in SB3_ALGORITHMS else {}
 
+    @property
+    def gamma(self) -> float:
+        """The discount factor of the configured algorithm (1 for ARS, which does not discount)."""
+        if self.algo in ("dqn", "qlearning"):
+            return self.dqn.gamma if self.algo == "dqn" else self.qlearning.gamma
+        return float(sections.default(self.algo, "gamma", self.section, fallback=1.0))
 
     def to_yaml(self) -> str:
         """The config as YAML; loading it back gives an equal config."""
@@ -355,10 +378,56 @@ def first_error(exc: ValidationError) -> tuple[str, str]:
 def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
     """Validate a config mapping; the first problem is raised as a `ConfigError` naming ``source`` and the key."""
     try:
-        return ExperimentConfig.model_validate(data)
+        config = ExperimentConfig.model_validate(data)
     except ValidationError as exc:
         key, message = first_error(exc)
         raise ConfigError(source, key, message) from None
+    problem = algorithm_problem(config)
+    if problem is not None:
+        raise ConfigError(source, *problem)
+    return config
+
+
+#: What each learning aid and option is for, where an SB3 learner refuses it.
+_VALUE_AIDS = "exploration masking is for the value-based learners dqn and qlearning (maskable_ppo masks by " \
+              "the environment's action_masks() by itself)"
+
+
+def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
+    """The first key that does not fit the configured algorithm, as (key, one sentence), or None.
+
+    Every non-empty SB3 section is checked against its class's signature (`harness.sections.checked_section`),
+    whichever algorithm runs; options that only the paper's learners implement are refused for the others.
+    """
+    for name in SB3_ALGORITHMS:
+        section = getattr(config, name)
+        if section:
+            try:
+                sections.checked_section(name, section)
+            except sections.SectionProblem as exc:
+                return f"{name}.{exc.key}", exc.problem
+    algo = config.algo
+    if algo in ("dqn", "qlearning"):
+        if config.env.n_envs > 1:
+            return "env.n_envs", f"{algo} steps one environment (Algorithm 1); n_envs > 1 is for the SB3 learners."
+        return None
+    if config.aids.action_masking and algo != "maskable_ppo":
+        return "aids.action_masking", f"does not apply to {algo}: {_VALUE_AIDS}; choose maskable_ppo for masks."
+    if config.aids.mask_target:
+        return "aids.mask_target", f"does not apply to {algo}: the masked TD target is the paper's DQN and " \
+            "Q-learning option."
+    if config.exploration != ExplorationConfig():
+        own = " (its own exploration_fraction, exploration_initial_eps, exploration_final_eps)" \
+            if algo in sections.VALUE_BASED else ""
+        how = f"explores by its own section's keys{own}" if own else "does not explore by epsilon"
+        return "exploration", f"is the epsilon schedule of dqn and qlearning; {algo} {how}, so leave exploration " \
+            "at its defaults."
+    if config.policy.init != "torch":
+        return "policy.init", f"{config.policy.init} is an option of the paper's DQN; {algo} initialises its " \
+            "network by its library's own scheme."
+    if config.budget.timesteps is None:
+        return "budget.timesteps", f"{algo} needs a budget in environment steps (its schedules run over it)."
+    return None
 
 
 def resolved_map(spec: str, base_dir: Path) -> str:

@@ -18,7 +18,7 @@ from gymnasium.envs.registration import EnvSpec, load_env_creator
 import envs  # noqa: F401 - registers the GridNav environments
 from envs import GridNavEnv, MapError
 from envs.wrappers import PotentialShaping
-from harness import limits
+from harness import limits, sections
 from harness.config import ExperimentConfig
 from harness.errors import ConfigError
 
@@ -98,15 +98,18 @@ def check_threads(config: ExperimentConfig, source: str) -> None:
 def check_memory(config: ExperimentConfig, observation_shape: Sequence[int], source: str) -> None:
     """Refuse a DQN run whose replay buffer and networks (`limits.dqn_memory_bytes`) would take more than
     `limits.MEMORY_FRACTION` of this machine's memory, before anything is allocated."""
-    if config.algo != "dqn":
-        return  # a Q-table is 4 values per state, bounded by the map's size
-    need = limits.dqn_memory_bytes(observation_shape, config.dqn.buffer_size, config.policy.net_arch)
+    if config.algo not in ("dqn", *sections.VALUE_BASED):
+        return  # a Q-table is 4 values per state, bounded by the map's size; on-policy buffers are n_steps long
+    buffer_size = config.dqn.buffer_size if config.algo == "dqn" else \
+        int(sections.default(config.algo, "buffer_size", config.section))
+    need = limits.dqn_memory_bytes(observation_shape, buffer_size, config.policy.net_arch)
     have = limits.memory_bytes()
     if need > limits.MEMORY_FRACTION * have:
         network = limits.dqn_memory_bytes(observation_shape, 0, config.policy.net_arch)
-        key = "policy.net_arch" if network > need / 2 else "dqn.buffer_size"  # blame the larger part
+        section = "dqn" if config.algo == "dqn" else config.algo
+        key = "policy.net_arch" if network > need / 2 else f"{section}.buffer_size"  # blame the larger part
         raise ConfigError(source, key, f"the replay buffer and network would take about "
-                          f"{limits.human_bytes(need)} (buffer_size {config.dqn.buffer_size}, net_arch "
+                          f"{limits.human_bytes(need)} (buffer_size {buffer_size}, net_arch "
                           f"{_short(config.policy.net_arch)}, observation {tuple(observation_shape)}); at most "
                           f"{limits.MEMORY_FRACTION:.0%} of this machine's {limits.human_bytes(have)} is allowed.")
 
@@ -116,11 +119,15 @@ def _short(values: Sequence[Any]) -> str:
 
 
 def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
-    """Build the environment once and close it, so that a bad option, map, thread count or memory estimate fails
-    before any run folder exists."""
+    """Build the environment once and close it (and an SB3 learner's model on it), so that a bad option, map,
+    thread count, memory estimate or constructor value fails before any run folder exists."""
     check_threads(config, source)
     env = make_env(config, source)
     try:
         check_memory(config, env.observation_space.shape, source)
+        if config.algo in sections.SB3_ALGORITHMS:
+            from harness.algos.sb3 import check_build  # the algorithms build on this module
+
+            check_build(config, env, source)
     finally:
         env.close()

@@ -24,6 +24,8 @@ MAX_CONFIG_VALUES = 100_000
 MAX_SWEEP_CELLS = 1_000
 #: Most hidden layers of ``policy.net_arch`` (the paper's network has two).
 MAX_HIDDEN_LAYERS = 100
+#: Most environments an SB3 learner may step side by side (``env.n_envs``; rl-zoo's configs use at most 64).
+MAX_N_ENVS = 64
 #: Largest float32: a learning rate above it is infinite in the network's precision.
 FLOAT32_MAX = 3.4028234663852886e38
 #: Share of the machine's memory that a run's replay buffer and networks may take, estimated before allocation.

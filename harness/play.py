@@ -8,6 +8,7 @@ the same RGB arrays.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,7 @@ from harness.config import ExperimentConfig, load_config, validate
 from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
+from harness.sections import SB3_ALGORITHMS, algorithm_class
 
 #: Frames per second of an animation; its last frame is held for `HOLD_LAST_MS`.
 FPS = 6
@@ -87,8 +89,9 @@ def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
     (env id and keyword arguments, the heading channel, the shaping wrapper).
 
     The model is a `harness.algos.dqn.PaperDQN` (SB3's ``DQN``, masking its greedy choice where the run used
-    action masking) from ``model.zip``, or a `QTablePolicy` from ``qtable.npy``. Both answer
-    ``model.predict(obs, deterministic=True)``.
+    action masking) from ``model.zip``, the library's own class for an SB3 learner (``PPO``, ``MaskablePPO``...;
+    MaskablePPO's ``predict`` takes ``action_masks=env.unwrapped.action_masks()``), or a `QTablePolicy` from
+    ``qtable.npy``. All answer ``model.predict(obs, deterministic=True)``.
 
     Raises:
         ConfigError: when the folder holds no config or no model.
@@ -100,10 +103,12 @@ def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
         data["env"]["kwargs"] = {**data["env"]["kwargs"], "render_mode": render_mode}
         config = validate(data, str(run_dir / "config.yaml"))
     env = make_env(config, str(run_dir / "config.yaml"))
-    if (run_dir / "model.zip").exists():
+    if (run_dir / "model.zip").exists() and config.algo in SB3_ALGORITHMS:
+        model: Any = algorithm_class(config.algo).load(run_dir / "model.zip", device="cpu")
+    elif (run_dir / "model.zip").exists():
         from harness.algos.dqn import PaperDQN
 
-        model: Any = PaperDQN.load(run_dir / "model.zip", device="cpu")
+        model = PaperDQN.load(run_dir / "model.zip", device="cpu")
     elif (run_dir / "qtable.npy").exists():
         table = np.load(run_dir / "qtable.npy")
         model = QTablePolicy(table, GreedyEvaluator(env.unwrapped), config.aids.action_masking)
@@ -133,8 +138,10 @@ def greedy_episode(model: Any, env: gym.Env, record: bool = False) -> Episode:
     path: list[Cell] = [info["position"]]
     seen = {(info["position"], info["heading"])}
     frames = [draw(canvas, path)] if record else []
+    masked = "action_masks" in inspect.signature(model.predict).parameters  # MaskablePPO: moves into free cells
     while True:
-        action, _ = model.predict(obs, deterministic=True)
+        masks = {"action_masks": env.unwrapped.action_masks()} if masked else {}
+        action, _ = model.predict(obs, deterministic=True, **masks)
         obs, _, terminated, truncated, info = env.step(int(action))
         if info["position"] != path[-1]:
             path.append(info["position"])

@@ -34,8 +34,10 @@ Row = dict[str, Any]
 class Learner(Protocol):
     """What the recorder reads from an algorithm while it trains."""
 
-    def q_values(self) -> np.ndarray:
-        """(states, 4) current Q-values of every state, in `GreedyEvaluator.states` order."""
+    def greedy_actions(self) -> np.ndarray | None:
+        """The greedy (deterministic) action of every state, in `GreedyEvaluator.states` order: the argmax of the
+        Q-values for a value-based learner, the policy's deterministic action for a policy-gradient one; None when
+        the learner's values or weights are no longer finite (the run diverged)."""
         ...
 
     def epsilon(self) -> float:
@@ -48,13 +50,26 @@ class Learner(Protocol):
         ...
 
 
+def argmax_actions(q: np.ndarray, blocked: np.ndarray | None = None) -> np.ndarray | None:
+    """The greedy action of every row of Q-values ``q`` (states, 4), among the moves not ``blocked`` (action
+    masking) when given; None when ``q`` is not finite."""
+    if not np.all(np.isfinite(q)):
+        return None
+    return (q if blocked is None else np.where(blocked, -np.inf, q)).argmax(axis=1)
+
+
 @dataclass(frozen=True)
 class FunctionLearner:
-    """A `Learner` made of three functions (the algorithms and the tests build theirs this way)."""
+    """A `Learner` of Q-values given by functions (Q-learning and the tests build theirs this way); with
+    ``blocked`` (`GreedyEvaluator.blocked`), the greedy choice is among the moves into free cells."""
 
     q_values: Callable[[], np.ndarray]
     epsilon: Callable[[], float]
     train_stats: Callable[[], dict[str, float]] = dict
+    blocked: np.ndarray | None = None
+
+    def greedy_actions(self) -> np.ndarray | None:
+        return argmax_actions(self.q_values(), self.blocked)
 
 
 class EpisodeWriter(Protocol):
@@ -76,11 +91,10 @@ class EpisodeRecorder:
     Attributes:
         config: the run's config.
         evaluator: greedy rollouts on the run's map.
-        learner: the algorithm's Q-values, epsilon and training scalars.
+        learner: the algorithm's greedy actions, epsilon and training scalars.
         writers: the run's outputs, each handed every row as it is recorded (`harness.writers`).
         on_episode: called with every ``episodes.csv`` row as it is recorded (``harness tune`` prunes from it;
             an exception it raises ends the run).
-        mask_blocked: greedy choice ignores moves into sensed obstacles (action masking).
     """
 
     config: ExperimentConfig
@@ -88,7 +102,6 @@ class EpisodeRecorder:
     learner: Learner
     writers: Sequence[EpisodeWriter] = ()
     on_episode: Callable[[Row], None] | None = None
-    mask_blocked: bool = False
     rows: list[Row] = field(default_factory=list)
     diverged: bool = False
     last_greedy: GreedyPath | None = None
@@ -109,14 +122,12 @@ class EpisodeRecorder:
         return self._watch is not None and self._watch.converged
 
     def greedy(self) -> GreedyPath | None:
-        """The greedy rollout of the current Q-values; None (and `diverged` set) if they are not finite."""
-        q = self.learner.q_values()
-        if not np.all(np.isfinite(q)):
+        """The greedy rollout of the learner's current policy; None (and `diverged` set) if it is not finite."""
+        actions = self.learner.greedy_actions()
+        if actions is None:
             self.diverged = True
             return None
-        if self.mask_blocked:
-            q = np.where(self.evaluator.blocked, -np.inf, q)
-        return self.evaluator.rollout(q.argmax(axis=1))
+        return self.evaluator.rollout(actions)
 
     def end_episode(self, *, timesteps: int, steps: int, reward: float, success: bool, collision: bool,
                     turns: int) -> bool:

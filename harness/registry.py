@@ -22,5 +22,7 @@ LOSSES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
     "huber": F.smooth_l1_loss,  # Stable-Baselines3's DQN default
 }
 
-#: ``algo`` values. The training functions live in `harness.algos`; this is the name list the config checks.
-ALGORITHMS: tuple[str, ...] = ("dqn", "qlearning")
+#: ``algo`` values: the paper's DQN, tabular Q-learning, and the SB3 / sb3-contrib learners
+#: (`harness.sections.SB3_ALGORITHMS`). The training functions live in `harness.algos`; this is the name list
+#: the config checks.
+ALGORITHMS: tuple[str, ...] = ("dqn", "qlearning", "ppo", "a2c", "dqn_sb3", "qrdqn", "maskable_ppo", "trpo", "ars")

@@ -31,6 +31,7 @@ from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_on_sigint, stop_requested
 from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder, EpisodeWriter, Learner
+from harness.registry import ALGORITHMS
 from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
 
 #: Files a run folder holds; an earlier run's copies are removed before a new run writes them.
@@ -133,14 +134,14 @@ def _prepare_run_dir(run_dir: Path, config: ExperimentConfig, overwrite: bool, s
 def run_hparams(config: ExperimentConfig, keys: Sequence[str] | None = None) -> dict[str, Any]:
     """The hyper-parameters a run shows in TensorBoard's HPARAMS tab, by dotted config key (`flat_config`).
 
-    ``keys`` None (a single run): every key of the config, less the other algorithm's section (``qlearning.*``
-    for DQN; ``dqn.*`` and ``policy.*`` for Q-learning). Given (a sweep, `Sweep.hparam_keys`): those keys and
-    ``seed``, so that every run of a sweep has the same columns there.
+    ``keys`` None (a single run): every key of the config, less the other algorithms' sections (and
+    ``policy.*`` for Q-learning). Given (a sweep, `Sweep.hparam_keys`): those keys and ``seed``, so that every
+    run of a sweep has the same columns there.
     """
     flat = flat_config(config)
     if keys is None:
-        unused = ("qlearning.",) if config.algo == "dqn" else ("dqn.", "policy.")
-        return {k: v for k, v in flat.items() if not k.startswith(unused)}
+        others = [name for name in ALGORITHMS if name != config.algo] + (["policy"] if config.algo == "qlearning" else [])
+        return {k: v for k, v in flat.items() if k.split(".")[0] not in others}
     return {k: flat[k] for k in ("seed", *keys) if k in flat}
 
 
@@ -190,8 +191,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     recorders: list[EpisodeRecorder] = []
 
     def record(learner: Learner) -> EpisodeRecorder:
-        recorders.append(EpisodeRecorder(config, evaluator, learner, writers, on_episode=on_episode,
-                                         mask_blocked=config.aids.action_masking))
+        recorders.append(EpisodeRecorder(config, evaluator, learner, writers, on_episode=on_episode))
         return recorders[-1]
 
     with stop_on_sigint():

@@ -20,7 +20,7 @@ from harness.algos.masking import action_masks
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_requested
-from harness.recorder import EpisodeRecorder
+from harness.recorder import EpisodeRecorder, argmax_actions
 from harness.registry import ACTIVATIONS, LOSSES
 from harness.schedules import EpisodeSchedule
 
@@ -210,6 +210,7 @@ class DQNLearner:
         self.model = model
         self.schedule = schedule
         self.evaluator = evaluator
+        self.blocked = evaluator.blocked if model.action_masking else None
 
     def _q(self, observations: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -217,6 +218,9 @@ class DQNLearner:
 
     def q_values(self) -> np.ndarray:
         return self.evaluator.q_values(self._q)  # chunk by chunk: a large map's observations do not fit at once
+
+    def greedy_actions(self) -> np.ndarray | None:
+        return argmax_actions(self.q_values(), self.blocked)
 
     def epsilon(self) -> float:
         return self.schedule.value

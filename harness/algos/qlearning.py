@@ -36,7 +36,7 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
     rng = np.random.default_rng(config.seed)
     stats = {"train/learning_rate": params.alpha}
     recorder = record(FunctionLearner(q_values=lambda: table, epsilon=lambda: schedule.value,
-                                      train_stats=lambda: stats))
+                                      train_stats=lambda: stats, blocked=evaluator.blocked if masked else None))
     timesteps, first = 0, True
     while True:
         _, info = env.reset(seed=config.seed if first else None)

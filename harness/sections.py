@@ -1,0 +1,127 @@
+"""The Stable-Baselines3 and sb3-contrib algorithms a config may name, and their config sections.
+
+Each algorithm's section (``ppo:``, ``a2c:`` ...) holds keywords of that class's own constructor, forwarded as
+they are; every key is checked against the class's signature (`inspect.signature`) and its value against the
+parameter's annotation (pydantic, strict: ``'5'`` is not a number, ``true`` is not one either), so a misspelt
+key or a wrong type is one line before anything runs. The keywords the harness sets itself (the policy, the
+environment, the seed, the device, logging) are not taken from a section; ``policy:`` gives every learner its
+network (`harness.config.PolicyConfig`).
+
+The classes are imported when a section is checked or a run built, not when a config is read, so that reading
+a Q-learning or DQN config does not import sb3-contrib.
+"""
+
+from __future__ import annotations
+
+import inspect
+import sys
+import typing
+from functools import cache
+from typing import Any
+
+from pydantic import ConfigDict, TypeAdapter, ValidationError
+
+#: ``algo`` name -> (library, class): the zoo's names, with ``dqn_sb3`` for plain SB3 DQN (``dqn`` is the paper's).
+SB3_ALGORITHMS: dict[str, tuple[str, str]] = {
+    "ppo": ("stable_baselines3", "PPO"),
+    "a2c": ("stable_baselines3", "A2C"),
+    "dqn_sb3": ("stable_baselines3", "DQN"),
+    "qrdqn": ("sb3_contrib", "QRDQN"),
+    "maskable_ppo": ("sb3_contrib", "MaskablePPO"),
+    "trpo": ("sb3_contrib", "TRPO"),
+    "ars": ("sb3_contrib", "ARS"),
+}
+#: Learners that act greedily on values and explore by their own epsilon schedule (their section's
+#: ``exploration_*`` keys); the others are policy-gradient or evolution-strategy learners.
+VALUE_BASED = frozenset({"dqn_sb3", "qrdqn"})
+#: On-policy learners whose defaults assume several environments stepping at once (``env.n_envs``).
+ON_POLICY = frozenset({"ppo", "a2c", "maskable_ppo", "trpo"})
+#: Constructor keywords the harness sets itself; a section may not hold them.
+HARNESS_KEYWORDS: dict[str, str] = {
+    "policy": "the harness builds the MLP policy; set its network under policy:",
+    "policy_kwargs": "set the network under policy: (net_arch, activation), which applies to every learner",
+    "env": "the environment comes from env:",
+    "seed": "the seed is the config's seed:",
+    "device": "runs train on the CPU",
+    "verbose": "the harness does the logging",
+    "tensorboard_log": "the harness writes the TensorBoard events (tb/)",
+    "_init_setup_model": "the harness builds the model",
+    "stats_window_size": "the harness computes every statistic from episodes.csv",
+}
+
+
+def algorithm_class(name: str) -> type[Any]:
+    """The class of an SB3 algorithm name (`SB3_ALGORITHMS`), imported from its library's public API."""
+    if name in ("ppo", "a2c", "dqn_sb3"):
+        import stable_baselines3 as library
+    else:
+        import sb3_contrib as library
+    return getattr(library, SB3_ALGORITHMS[name][1])
+
+
+@cache
+def parameters(name: str) -> dict[str, tuple[Any, Any]]:
+    """The constructor keywords a section of algorithm ``name`` may hold: keyword -> (annotation, default)."""
+    cls = algorithm_class(name)
+    from stable_baselines3.common.vec_env import VecEnv  # annotated under TYPE_CHECKING in SB3's modules
+
+    hints = typing.get_type_hints(cls.__init__, globalns=dict(vars(sys.modules[cls.__module__])),
+                                  localns={"VecEnv": VecEnv})
+    return {key: (hints.get(key, Any), p.default) for key, p in inspect.signature(cls.__init__).parameters.items()
+            if key != "self" and key not in HARNESS_KEYWORDS}
+
+
+def default(name: str, key: str, section: dict[str, Any], fallback: Any = None) -> Any:
+    """The value of ``key`` for algorithm ``name``: the section's, else the class's default, else ``fallback``
+    (for a keyword the class does not take, such as ARS's ``gamma``)."""
+    if key in section:
+        return section[key]
+    params = parameters(name)
+    return params[key][1] if key in params else fallback
+
+
+def _as_tuples(value: Any) -> Any:
+    """YAML has no tuples: lists become tuples (SB3's ``train_freq: (4, "step")``)."""
+    return tuple(_as_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def _describe(annotation: Any) -> str:
+    text = getattr(annotation, "__name__", None) if isinstance(annotation, type) else None
+    return text or str(annotation).replace("collections.abc.", "").replace("typing.", "")
+
+
+class SectionProblem(ValueError):
+    """A section key that its class does not take, or a value not of the keyword's annotated type."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(f"{key}: {problem}")
+        self.key = key
+        self.problem = problem
+
+
+def checked_section(name: str, section: dict[str, Any]) -> dict[str, Any]:
+    """Algorithm ``name``'s section as the keywords its constructor gets (YAML lists become tuples where the
+    annotation asks for a tuple); `SectionProblem` for the first key the class does not take or whose value is
+    not of the annotated type."""
+    params = parameters(name)
+    cls_name = SB3_ALGORITHMS[name][1]
+    checked: dict[str, Any] = {}
+    for key, value in section.items():
+        if key in HARNESS_KEYWORDS:
+            raise SectionProblem(key, f"is set by the harness, not by a section: {HARNESS_KEYWORDS[key]}.")
+        if key not in params:
+            raise SectionProblem(key, f"unknown key: {cls_name} takes no keyword {key!r} (it takes "
+                                 f"{', '.join(sorted(params))}).")
+        annotation = params[key][0]
+        adapter = TypeAdapter(annotation, config=ConfigDict(allow_inf_nan=False, arbitrary_types_allowed=True))
+        for candidate in (value, _as_tuples(value)):
+            try:
+                adapter.validate_python(candidate, strict=True)
+            except ValidationError:
+                continue
+            checked[key] = candidate
+            break
+        else:
+            raise SectionProblem(key, f"must be of type {_describe(annotation)} ({cls_name}'s annotation), got "
+                                 f"{value!r}.")
+    return checked
