@@ -1,0 +1,336 @@
+"""Issue 12's comparison report: the paper's learner against SB3 and sb3-contrib baselines -> results/sota.md.
+
+Usage (``make sota`` runs it after the two sweeps)::
+
+    python results/sota.py runs/sota-m1 runs/sota-m2 [--definition greedy_window] [--out results/sota.md]
+
+Each DIR is a sweep folder of ``sweeps/sota-m*.yaml`` (``mode: configs``, one cell per learner, every learner
+under the same budget of environment steps). Per run:
+
+- steps to converge: the environment steps (``timesteps``, across all of a learner's environments) at the end
+  of the convergence episode, by ``--definition`` (`harness.metrics`), recomputed from ``episodes.csv``;
+  a run that never converged counts as the whole budget. Normalised by the budget, so 0 is best and 1 is never.
+- final success: whether the greedy policy at the end reaches the goal; the final path's length and turns
+  beside the planner's optimum (`envs.planning.optimum`).
+
+Aggregates follow Agarwal et al. (NeurIPS 2021), computed with scipy rather than by hand: the interquartile
+mean (``scipy.stats.trim_mean``, 25% cut at each end) with a 95% stratified bootstrap interval
+(``scipy.stats.bootstrap`` with one sample per map, each resampled on its own: the stratified bootstrap), the
+probability of improvement P(X < Y) of each learner over the paper's literal setting (the Mann-Whitney U
+statistic over n*m, ``scipy.stats.mannwhitneyu``, averaged over maps), and performance profiles (the fraction
+of runs that converged within a fraction tau of the budget). rliable itself is not used: rliable 1.2.0 needs
+``arch < 8``, and arch 7.2.0 fails to import with pandas 3 (``TypeError: deprecate_kwarg() missing 1 required
+positional argument``), the pandas this project installs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import scipy.stats  # noqa: E402
+import yaml  # noqa: E402
+
+from harness.config import ConvergenceConfig, validate  # noqa: E402
+from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes  # noqa: E402
+from harness.report import _map_of, plot_paths  # noqa: E402
+
+#: Resamples of every bootstrap, and its generator's seed (the report is reproducible).
+RESAMPLES = 2000
+SEED = 0
+#: Points of the success-vs-steps curves.
+CURVE_POINTS = 60
+#: The learner every probability of improvement is taken against.
+BASELINE = "paper literal"
+#: Display names of the experiment configs' names (``m1-ppo`` -> ``PPO``), in the tables' order.
+NAMES = {"paper": "paper literal", "best": "paper best variant", "dqn-sb3": "SB3 DQN (defaults)",
+         "qrdqn": "QR-DQN", "ppo": "PPO", "maskable-ppo": "MaskablePPO", "a2c": "A2C", "qlearning": "Q-learning",
+         "qlearning-masked": "Q-learning (masked)"}
+
+
+@dataclass
+class Learner:
+    """One learner on one map: per seed the normalised steps to converge, the final path, the greedy curve."""
+
+    name: str
+    env_id: str
+    budget: int
+    steps: list[float] = field(default_factory=list)  # steps to converge / budget; 1.0 = never
+    converged: list[bool] = field(default_factory=list)
+    success: list[bool] = field(default_factory=list)
+    path_length: list[int | None] = field(default_factory=list)
+    turns: list[int | None] = field(default_factory=list)
+    paths: list[list[list[int]] | None] = field(default_factory=list)
+    curves: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (timesteps, greedy_success)
+    seconds: list[float] = field(default_factory=list)
+    timesteps: list[int] = field(default_factory=list)
+
+
+def display_name(config_name: str) -> str:
+    """``m2-maskable-ppo`` -> ``MaskablePPO``."""
+    key = config_name.split("-", 1)[1] if "-" in config_name else config_name
+    return NAMES.get(key, config_name)
+
+
+def read_sweep(sweep_dir: Path, definition: str) -> tuple[list[Learner], Any, dict[str, Any]]:
+    """Every learner (cell) of a sweep folder, the map, and the sweep's timing."""
+    cells = yaml.safe_load((sweep_dir / "cells.yaml").read_text(encoding="utf-8"))
+    timing_path = sweep_dir / "timing.json"
+    timing = json.loads(timing_path.read_text(encoding="utf-8")) if timing_path.exists() else {}
+    learners, grid = [], None
+    for cell in cells:
+        config = validate(cell["config"], str(sweep_dir / "cells.yaml"))
+        grid = grid or _map_of(config)
+        params = config.convergence.model_copy(update={"definition": definition})
+        source = cell["values"].get("config")  # configs mode: the experiment file of the cell
+        name = display_name(Path(source).stem if source else config.name)
+        learner = Learner(name, config.env.id, int(config.budget.timesteps))
+        for seed_dir in sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*")):
+            if (seed_dir / "summary.json").exists():
+                read_run(seed_dir, learner, params)
+        learners.append(learner)
+    return learners, grid, timing
+
+
+def read_run(seed_dir: Path, learner: Learner, params: ConvergenceConfig) -> None:
+    summary = json.loads((seed_dir / "summary.json").read_text(encoding="utf-8"))
+    rows = pd.read_csv(seed_dir / "episodes.csv")
+    episode = convergence_episodes(rows, params)[params.definition] if len(rows) else None
+    at = int(rows["timesteps"].iloc[episode - 1]) if episode else None
+    learner.converged.append(at is not None)
+    learner.steps.append(min(at, learner.budget) / learner.budget if at is not None else 1.0)
+    final = summary["final_greedy"]
+    learner.success.append(bool(final["success"]))
+    learner.path_length.append(final["path_length"] if final["success"] else None)
+    learner.turns.append(final["turns"] if final["success"] else None)
+    learner.paths.append(final["path"] if final["success"] else None)
+    learner.curves.append((rows["timesteps"].to_numpy(), rows["greedy_success"].to_numpy(dtype=float)))
+    learner.seconds.append(float(summary["wall_seconds"]))
+    learner.timesteps.append(int(summary["timesteps"]))
+
+
+# --- statistics (scipy) --------------------------------------------------------------------------------------
+
+
+def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Interquartile mean: the mean of the middle 50% of the values (25% trimmed from each end)."""
+    return scipy.stats.trim_mean(values, 0.25, axis=axis)
+
+
+def stratified_interval(samples: Sequence[Sequence[float]], statistic: Callable[..., Any]) -> tuple[float, float]:
+    """95% percentile interval of ``statistic`` over the pooled runs, resampling the runs of each map (stratum)
+    on their own: scipy's multi-sample bootstrap is the stratified bootstrap."""
+    data = tuple(np.asarray(s, dtype=float) for s in samples)
+    if sum(len(s) for s in data) < 2 or all(np.ptp(s) == 0 for s in data if len(s)):
+        value = float(statistic(*data, axis=-1))
+        return value, value
+
+    def pooled(*groups: np.ndarray, axis: int = -1) -> np.ndarray:
+        return statistic(*groups, axis=axis)
+
+    result = scipy.stats.bootstrap(data, pooled, n_resamples=RESAMPLES, confidence_level=0.95,
+                                   method="percentile", vectorized=True, rng=np.random.default_rng(SEED))
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def pooled_iqm(*groups: np.ndarray, axis: int = -1) -> np.ndarray:
+    return iqm(np.concatenate(groups, axis=axis), axis=axis)
+
+
+def pooled_mean(*groups: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(np.concatenate(groups, axis=axis), axis=axis)
+
+
+def improvement(x: Sequence[float], y: Sequence[float]) -> float:
+    """P(X < Y) + P(X = Y) / 2 for steps to converge (lower is better): U / (n m) of the Mann-Whitney test."""
+    if not len(x) or not len(y):
+        return float("nan")
+    result = scipy.stats.mannwhitneyu(np.asarray(y, dtype=float), np.asarray(x, dtype=float))
+    return float(result.statistic / (len(x) * len(y)))
+
+
+def improvement_interval(pairs: Sequence[tuple[Sequence[float], Sequence[float]]]) -> tuple[float, float, float]:
+    """The probability of improvement averaged over maps, with a 95% stratified bootstrap interval (each map's
+    runs of each learner resampled on their own)."""
+    rng = np.random.default_rng(SEED)
+    point = float(np.mean([improvement(x, y) for x, y in pairs]))
+    draws = []
+    for _ in range(RESAMPLES // 4):  # U statistics do not vectorise over resamples; 500 draws suffice here
+        draws.append(np.mean([improvement(rng.choice(x, len(x)), rng.choice(y, len(y))) for x, y in pairs]))
+    low, high = np.percentile(draws, [2.5, 97.5])
+    return point, float(low), float(high)
+
+
+def success_curve(curves: Sequence[tuple[np.ndarray, np.ndarray]], grid: np.ndarray) -> np.ndarray:
+    """(seeds, points): whether each seed's greedy policy reaches the goal at each step of ``grid`` (the last
+    recorded episode at or before that step; 0 before the first)."""
+    out = np.zeros((len(curves), len(grid)))
+    for i, (steps, success) in enumerate(curves):
+        if not len(steps):  # no episode finished within the budget
+            continue
+        index = np.searchsorted(steps, grid, side="right") - 1
+        out[i] = np.where(index >= 0, success[np.clip(index, 0, None)], 0.0)
+    return out
+
+
+# --- output --------------------------------------------------------------------------------------------------
+
+
+def fmt(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def learner_table(learners: list[Learner], optimum: dict[str, int]) -> list[str]:
+    lines = ["| learner | seeds converged | IQM steps to converge (share of budget) [95% CI] | median steps to "
+             "converge | final greedy reaches G | final path length (median) | turns (median) | s per run |",
+             "|---|---|---|---|---|---|---|---|"]
+    for learner in learners:
+        if not learner.steps:
+            lines.append(f"| {learner.name} | 0 runs | - | - | - | - | - | - |")
+            continue
+        low, high = stratified_interval([learner.steps], pooled_iqm)
+        reached = [s * learner.budget for s, c in zip(learner.steps, learner.converged, strict=True) if c]
+        lengths = [v for v in learner.path_length if v is not None]
+        turns = [v for v in learner.turns if v is not None]
+        lines.append(
+            f"| {learner.name} | {sum(learner.converged)}/{len(learner.steps)} | {fmt(float(iqm(np.array(learner.steps))))} "
+            f"[{fmt(low)}, {fmt(high)}] | {fmt(float(np.median(reached)), 0) if reached else 'never'} | "
+            f"{sum(learner.success)}/{len(learner.success)} | {fmt(float(np.median(lengths)), 0) if lengths else '-'} | "
+            f"{fmt(float(np.median(turns)), 0) if turns else '-'} | {fmt(float(np.mean(learner.seconds)), 1)} |")
+    lines.append(f"| planner optimum | - | - | - | yes | {optimum['path_length']} | {optimum['turns']} | - |")
+    return lines
+
+
+def aggregate_table(maps: list[list[Learner]]) -> list[str]:
+    names = [learner.name for learner in maps[0]]
+    by_name = [{learner.name: learner for learner in learners} for learners in maps]
+    baseline = [m[BASELINE].steps for m in by_name if BASELINE in m]
+    lines = ["| learner | IQM steps to converge [95% CI] | final success [95% CI] | P(improvement over paper "
+             "literal) [95% CI] |", "|---|---|---|---|"]
+    for name in names:
+        steps = [m[name].steps for m in by_name if name in m and m[name].steps]
+        success = [np.asarray(m[name].success, dtype=float) for m in by_name if name in m and m[name].success]
+        if not steps:
+            continue
+        s_low, s_high = stratified_interval(steps, pooled_iqm)
+        f_low, f_high = stratified_interval(success, pooled_mean)
+        point = float(pooled_iqm(*[np.asarray(s) for s in steps]))
+        rate = float(pooled_mean(*success))
+        if name == BASELINE or len(baseline) != len(steps):
+            poi = "-"
+        else:
+            p, p_low, p_high = improvement_interval(list(zip(steps, baseline, strict=True)))
+            poi = f"{fmt(p)} [{fmt(p_low)}, {fmt(p_high)}]"
+        lines.append(f"| {name} | {fmt(point)} [{fmt(s_low)}, {fmt(s_high)}] | {fmt(rate)} [{fmt(f_low)}, "
+                     f"{fmt(f_high)}] | {poi} |")
+    return lines
+
+
+def figure(learners: list[Learner], grid_map: Any, title: str, out: Path) -> None:
+    """Greedy success vs environment steps (fraction of seeds, with a 95% bootstrap band), and each learner's
+    final greedy paths over the map beside the planner's."""
+    panels = len(learners)
+    cols = 5
+    rows = 1 + -(-panels // cols)
+    fig = plt.figure(figsize=(3.3 * cols, 3.2 * rows))
+    spec = fig.add_gridspec(rows, cols)
+    ax = fig.add_subplot(spec[0, :])
+    budget = max(learner.budget for learner in learners)
+    steps = np.linspace(0, budget, CURVE_POINTS)
+    for learner in learners:
+        if not learner.curves:
+            continue
+        data = success_curve(learner.curves, steps)
+        mean = data.mean(axis=0)
+        if len(data) > 1:
+            result = scipy.stats.bootstrap((data,), np.mean, axis=0, n_resamples=RESAMPLES // 4,
+                                           method="percentile", rng=np.random.default_rng(SEED))
+            low, high = result.confidence_interval
+            ax.fill_between(steps, np.nan_to_num(low, nan=mean), np.nan_to_num(high, nan=mean), alpha=0.12)
+        ax.plot(steps, mean, lw=1.4, label=learner.name)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("greedy policy reaches G (fraction of seeds)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, ncol=3)
+    for i, learner in enumerate(learners):
+        plot_paths(fig.add_subplot(spec[1 + i // cols, i % cols]), grid_map, learner.paths,
+                   f"{learner.name}: {sum(learner.success)}/{len(learner.success)} reach G")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def profile_figure(maps: list[list[Learner]], out: Path) -> None:
+    """Performance profiles: the fraction of all runs (both maps) that converged within tau of the budget."""
+    taus = np.linspace(0, 1, 101)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in [learner.name for learner in maps[0]]:
+        values = np.concatenate([np.asarray(next(lr.steps for lr in m if lr.name == name), dtype=float)
+                                 for m in maps if any(lr.name == name and lr.steps for lr in m)] or [np.array([])])
+        converged = np.concatenate([np.asarray(next(lr.converged for lr in m if lr.name == name))
+                                    for m in maps if any(lr.name == name and lr.steps for lr in m)] or [np.array([])])
+        if len(values):
+            ax.plot(taus, [(converged & (values <= t)).mean() for t in taus], label=name)
+    ax.set_xlabel("tau (share of the step budget)")
+    ax.set_ylabel("fraction of runs converged within tau")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("sweeps", nargs="+", type=Path, help="sweep folders of sweeps/sota-m*.yaml")
+    parser.add_argument("--definition", default="greedy_window", choices=sorted(CONVERGENCE_DEFINITIONS))
+    parser.add_argument("--out", type=Path, default=Path("results/sota.md"))
+    parser.add_argument("--note", default="", help="a sentence on how the runs were made")
+    args = parser.parse_args(argv)
+    from envs.planning import optimum
+
+    maps, sections = [], []
+    for sweep_dir in args.sweeps:
+        if not (sweep_dir / "cells.yaml").exists():
+            print(f"error: {sweep_dir}: not a sweep folder (no cells.yaml).", file=sys.stderr)
+            return 2
+        learners, grid_map, timing = read_sweep(sweep_dir, args.definition)
+        maps.append(learners)
+        env_id = learners[0].env_id
+        png = args.out.with_name(f"{args.out.stem}-{sweep_dir.name}.png")
+        figure(learners, grid_map, f"{env_id}: {len(learners)} learners, {learners[0].budget} steps each", png)
+        total = sum(sum(learner.seconds) for learner in learners)
+        wall = timing.get("wall_seconds")
+        sections += [f"### {sweep_dir.name} ({env_id})", "",
+                     f"Command: `harness sweep sweeps/{sweep_dir.name}.yaml --workers 2`; "
+                     f"{sum(len(lr.steps) for lr in learners)} runs; their training time adds up to {total:.0f} s "
+                     f"(from each run's summary.json)" + (f"; the sweep's wall time {wall:.0f} s (timing.json)."
+                                                            if wall else "."), "",
+                     *learner_table(learners, optimum(grid_map)), "", f"![{sweep_dir.name}]({png.name})", ""]
+    profile = args.out.with_name(f"{args.out.stem}-profiles.png")
+    profile_figure(maps, profile)
+    text = ["# The paper's learner against the state of the art (issue 12)", "",
+            f"Every learner trains under the same budget of environment steps; convergence is `{args.definition}` "
+            "(README, \"The measures, defined once\"), recomputed from each run's episodes.csv. Steps to converge "
+            "are a share of the budget (1.00: never converged). Intervals: 95% percentile bootstrap (scipy; "
+            "stratified by map where maps are pooled), 2000 resamples.", "",
+            *([args.note, ""] if args.note else []),
+            "## Both maps", "", *aggregate_table(maps), "",
+            f"![performance profiles]({profile.name})", "", "## Per map", "", *sections]
+    args.out.write_text("\n".join(text) + "\n", encoding="utf-8")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
