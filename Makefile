@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit sota sota-m1 sota-m2 clean
 
 install: $(STAMP)
 
@@ -73,6 +73,15 @@ audit: install  ## issue 9: every unstated choice one at a time on M1 and M2, 10
 	-$(SWEEP_CMD) sweeps/audit-m1.yaml
 	-$(SWEEP_CMD) sweeps/audit-m2.yaml
 	$(PY) results/audit.py runs/audit-m1 runs/audit-m2
+
+sota-m1: install  ## issue 12: 9 learners x 10 seeds x 20,000 environment steps on M1 -> runs/sota-m1
+	-$(SWEEP_CMD) sweeps/sota-m1.yaml
+
+sota-m2: install  ## issue 12: the same on M2 -> runs/sota-m2
+	-$(SWEEP_CMD) sweeps/sota-m2.yaml
+
+sota: sota-m1 sota-m2  ## issue 12: both maps, then results/sota.md and its figures
+	$(PY) results/sota.py runs/sota-m1 runs/sota-m2
 
 bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
 	$(PY) bench/run_all.py
