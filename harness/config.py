@@ -26,10 +26,10 @@ from pydantic import (
 )
 
 from harness import limits, sections
-from harness.sections import SB3_ALGORITHMS
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, DECIDED_AT_END
 from harness.registry import ACTIVATIONS, ALGORITHMS, LOSSES
+from harness.sections import SB3_ALGORITHMS
 
 
 def _registered(names: Collection[str], what: str) -> AfterValidator:
@@ -404,7 +404,7 @@ def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
         if section:
             try:
                 sections.checked_section(name, section)
-            except sections.SectionProblem as exc:
+            except sections.SectionError as exc:
                 return f"{name}.{exc.key}", exc.problem
     algo = config.algo
     if algo in ("dqn", "qlearning"):

@@ -90,7 +90,7 @@ def _describe(annotation: Any) -> str:
     return text or str(annotation).replace("collections.abc.", "").replace("typing.", "")
 
 
-class SectionProblem(ValueError):
+class SectionError(ValueError):
     """A section key that its class does not take, or a value not of the keyword's annotated type."""
 
     def __init__(self, key: str, problem: str) -> None:
@@ -101,16 +101,16 @@ class SectionProblem(ValueError):
 
 def checked_section(name: str, section: dict[str, Any]) -> dict[str, Any]:
     """Algorithm ``name``'s section as the keywords its constructor gets (YAML lists become tuples where the
-    annotation asks for a tuple); `SectionProblem` for the first key the class does not take or whose value is
+    annotation asks for a tuple); `SectionError` for the first key the class does not take or whose value is
     not of the annotated type."""
     params = parameters(name)
     cls_name = SB3_ALGORITHMS[name][1]
     checked: dict[str, Any] = {}
     for key, value in section.items():
         if key in HARNESS_KEYWORDS:
-            raise SectionProblem(key, f"is set by the harness, not by a section: {HARNESS_KEYWORDS[key]}.")
+            raise SectionError(key, f"is set by the harness, not by a section: {HARNESS_KEYWORDS[key]}.")
         if key not in params:
-            raise SectionProblem(key, f"unknown key: {cls_name} takes no keyword {key!r} (it takes "
+            raise SectionError(key, f"unknown key: {cls_name} takes no keyword {key!r} (it takes "
                                  f"{', '.join(sorted(params))}).")
         annotation = params[key][0]
         adapter = TypeAdapter(annotation, config=ConfigDict(allow_inf_nan=False, arbitrary_types_allowed=True))
@@ -122,6 +122,6 @@ def checked_section(name: str, section: dict[str, Any]) -> dict[str, Any]:
             checked[key] = candidate
             break
         else:
-            raise SectionProblem(key, f"must be of type {_describe(annotation)} ({cls_name}'s annotation), got "
+            raise SectionError(key, f"must be of type {_describe(annotation)} ({cls_name}'s annotation), got "
                                  f"{value!r}.")
     return checked

@@ -140,7 +140,8 @@ def run_hparams(config: ExperimentConfig, keys: Sequence[str] | None = None) -> 
     """
     flat = flat_config(config)
     if keys is None:
-        others = [name for name in ALGORITHMS if name != config.algo] + (["policy"] if config.algo == "qlearning" else [])
+        others = [name for name in ALGORITHMS if name != config.algo]
+        others += ["policy"] if config.algo == "qlearning" else []
         return {k: v for k, v in flat.items() if k.split(".")[0] not in others}
     return {k: flat[k] for k in ("seed", *keys) if k in flat}
 

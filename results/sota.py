@@ -36,15 +36,15 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import scipy.stats  # noqa: E402
-import yaml  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import scipy.stats
+import yaml
 
-from harness.config import ConvergenceConfig, validate  # noqa: E402
-from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes  # noqa: E402
-from harness.report import _map_of, plot_paths  # noqa: E402
+from harness.config import ConvergenceConfig, validate
+from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
+from harness.report import _map_of, plot_paths
 
 #: Resamples of every bootstrap, and its generator's seed (the report is reproducible).
 RESAMPLES = 2000
@@ -203,11 +203,14 @@ def learner_table(learners: list[Learner], optimum: dict[str, int]) -> list[str]
         reached = [s * learner.budget for s, c in zip(learner.steps, learner.converged, strict=True) if c]
         lengths = [v for v in learner.path_length if v is not None]
         turns = [v for v in learner.turns if v is not None]
+        point = fmt(float(iqm(np.array(learner.steps))))
+        median_steps = fmt(float(np.median(reached)), 0) if reached else "never"
+        length = fmt(float(np.median(lengths)), 0) if lengths else "-"
+        turn = fmt(float(np.median(turns)), 0) if turns else "-"
         lines.append(
-            f"| {learner.name} | {sum(learner.converged)}/{len(learner.steps)} | {fmt(float(iqm(np.array(learner.steps))))} "
-            f"[{fmt(low)}, {fmt(high)}] | {fmt(float(np.median(reached)), 0) if reached else 'never'} | "
-            f"{sum(learner.success)}/{len(learner.success)} | {fmt(float(np.median(lengths)), 0) if lengths else '-'} | "
-            f"{fmt(float(np.median(turns)), 0) if turns else '-'} | {fmt(float(np.mean(learner.seconds)), 1)} |")
+            f"| {learner.name} | {sum(learner.converged)}/{len(learner.steps)} | {point} [{fmt(low)}, {fmt(high)}] | "
+            f"{median_steps} | {sum(learner.success)}/{len(learner.success)} | {length} | {turn} | "
+            f"{fmt(float(np.mean(learner.seconds)), 1)} |")
     lines.append(f"| planner optimum | - | - | - | yes | {optimum['path_length']} | {optimum['turns']} | - |")
     return lines
 

@@ -107,7 +107,8 @@ class PolicyLearner:
             return None
         actions, start = [], 0
         for observations in self.evaluator.observation_chunks():
-            masks = {"action_masks": ~self.evaluator.blocked[start:start + len(observations)]} if self.masked else {}
+            blocked = self.evaluator.blocked[start:start + len(observations)]
+            masks = {"action_masks": ~blocked} if self.masked else {}
             actions.append(np.asarray(self.model.predict(observations, deterministic=True, **masks)[0]))
             start += len(observations)
         return np.concatenate(actions).astype(np.int64)
