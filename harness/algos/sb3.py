@@ -86,7 +86,8 @@ class PolicyLearner:
     chunk by chunk (with ``action_masks``, the moves into free cells, when ``masked``); None once a weight is not
     finite. The weights change only in the library's ``train``, which counts its updates in ``_n_updates``
     (every SB3 and sb3-contrib learner), so the actions are evaluated again only after an update: an on-policy
-    learner updates once per rollout, and its early episodes last a few steps each. ``epsilon``: the model's ``exploration_rate`` for the value-based learners, NaN for the others (they
+    learner updates once per rollout, and its early episodes last a few steps each. ``epsilon``: the model's
+    ``exploration_rate`` for the value-based learners, NaN for the others (they
     do not explore by epsilon). ``train_stats``: every ``train/*`` value SB3 logged since its last dump.
     """
 
