@@ -61,6 +61,8 @@ def test_learner_trains_through_harness_train_and_writes_a_full_run_folder(tmp_p
 
     # The library's own load reads the model, and its deterministic actions give the recorded final path.
     model = algorithm_class(algo).load(out / "model.zip", device="cpu")
+    # PolicyLearner re-evaluates the greedy policy when _n_updates changes: upstream must still count there
+    assert model._n_updates > 0
     loaded = load_run(out)
     evaluator = GreedyEvaluator(loaded.env.unwrapped)
     masks = {"action_masks": ~evaluator.blocked} if algo == "maskable_ppo" else {}
@@ -149,3 +151,14 @@ def test_hparams_of_a_run_leave_out_the_other_learners_sections() -> None:
     hparams = run_hparams(validate({"name": "x", "algo": "ppo", "ppo": {"n_steps": 64}}, "c.yaml"))
     assert hparams["ppo.n_steps"] == 64
     assert not [k for k in hparams if k.startswith(("dqn.", "qlearning.", "a2c.", "ars."))]
+
+
+def test_a_sweep_cell_the_library_refuses_fails_before_the_sweep_folder(tmp_path: Path,
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    base = write_config(tmp_path, "ppo")
+    spec = tmp_path / "sweep.yaml"
+    spec.write_text(yaml.safe_dump({"name": "s", "base": base.name, "mode": "grid",
+                                    "params": {"ppo.batch_size": [32, 1]}, "seeds": 1}))
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "sweep")]) == 2
+    assert "PPO refused these keywords" in capsys.readouterr().err
+    assert not (tmp_path / "sweep").exists()

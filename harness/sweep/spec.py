@@ -274,13 +274,15 @@ def _load_with_set(config_path: Path, overrides: dict[str, Any], command_line: l
 
 def check_cell_environments(rows: list[tuple[dict[str, Any], ExperimentConfig]], spec: SweepSpec,
                             source: str) -> None:
-    """Build each distinct environment of the cells once (`harness.environment.check_env_config`), so that an
-    option the environment does not take, a bad map or a run too large for memory fails before any sweep
-    folder exists; a problem at a swept key is named ``params.KEY``."""
+    """Build each distinct environment of the cells once (`harness.environment.check_env_config`; with an SB3
+    learner's section, its model too), so that an option the environment does not take, a bad map, a run too
+    large for memory or a value the learner's class refuses fails before any sweep folder exists; a problem at a
+    swept key is named ``params.KEY``."""
     checked: set[str] = set()
     for values, config in rows:
         what = json.dumps([config.env.model_dump(mode="json"), config.algo, config.aids.model_dump(mode="json"),
-                           config.dqn.buffer_size, config.policy.net_arch], sort_keys=True, default=str)
+                           config.dqn.buffer_size, config.policy.net_arch, config.section], sort_keys=True,
+                          default=str)
         if what in checked:
             continue
         checked.add(what)
