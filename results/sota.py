@@ -108,8 +108,10 @@ def read_run(seed_dir: Path, learner: Learner, params: ConvergenceConfig) -> Non
     rows = pd.read_csv(seed_dir / "episodes.csv")
     episode = convergence_episodes(rows, params)[params.definition] if len(rows) else None
     at = int(rows["timesteps"].iloc[episode - 1]) if episode else None
+    if at is not None and at > learner.budget:  # dqn and qlearning finish the episode that crosses the budget
+        at = None
     learner.converged.append(at is not None)
-    learner.steps.append(min(at, learner.budget) / learner.budget if at is not None else 1.0)
+    learner.steps.append(at / learner.budget if at is not None else 1.0)
     final = summary["final_greedy"]
     learner.success.append(bool(final["success"]))
     learner.path_length.append(final["path_length"] if final["success"] else None)
