@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report sota sota-m1 sota-m2 clean
 
 install: $(STAMP)
 
@@ -94,6 +94,15 @@ audit-report: install  ## issue 9: results/audit.md from the run folders of the 
 	  --tables runs/tables-m1-closest runs/tables-m2-closest
 
 audit: audit-m1 audit-m2 audit-grid audit-tables audit-report  ## issue 9, all of it (~3 h on 2 cores)
+
+sota-m1: install  ## issue 12: 9 learners x 10 seeds x 20,000 environment steps on M1 -> runs/sota-m1
+	-$(SWEEP_CMD) sweeps/sota-m1.yaml
+
+sota-m2: install  ## issue 12: the same on M2 -> runs/sota-m2
+	-$(SWEEP_CMD) sweeps/sota-m2.yaml
+
+sota: sota-m1 sota-m2  ## issue 12: both maps, then results/sota.md and its figures
+	$(PY) results/sota.py runs/sota-m1 runs/sota-m2
 
 bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
 	$(PY) bench/run_all.py
