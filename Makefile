@@ -95,7 +95,7 @@ audit-report: install  ## issue 9: results/audit.md from the run folders of the 
 
 audit: audit-m1 audit-m2 audit-grid audit-tables audit-report  ## issue 9, all of it (~3 h on 2 cores)
 
-sota-m1: install  ## issue 12: 9 learners x 10 seeds x 20,000 environment steps on M1 -> runs/sota-m1
+sota-m1: install  ## issue 12: 9 learners x 10 seeds x 15,000 environment steps on M1 -> runs/sota-m1
 	-$(SWEEP_CMD) sweeps/sota-m1.yaml
 
 sota-m2: install  ## issue 12: the same on M2 -> runs/sota-m2

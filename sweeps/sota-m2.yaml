@@ -1,5 +1,6 @@
 # Issue 12: the paper's learner against SB3 and sb3-contrib baselines on M2, every learner under one budget of
-# 20,000 environment steps (about the paper's 1000 episodes of the literal setting on M1: 22,225 steps), 10 seeds.
+# 15,000 environment steps (about two thirds of the 22,225 steps the literal setting takes for the paper's 1000
+# episodes on M1), 10 seeds.
 # `make sota` runs it; results/sota.py reads the runs and writes results/sota.md and results/sota-m2.png.
 name: sota-m2
 mode: configs
@@ -16,5 +17,5 @@ configs:
 seeds: 10
 set:
   budget.episodes: null
-  budget.timesteps: 20000
+  budget.timesteps: 15000
   early_stop: false

@@ -3,4 +3,4 @@
 name: m2-a2c
 env: {id: GridNav-M2-v0, kwargs: {on_collision: terminate}, n_envs: 8}
 algo: a2c
-budget: {episodes: null, timesteps: 20000}
+budget: {episodes: null, timesteps: 15000}

@@ -4,4 +4,4 @@
 name: m2-dqn-sb3
 env: {id: GridNav-M2-v0, kwargs: {on_collision: terminate}}
 algo: dqn_sb3
-budget: {episodes: null, timesteps: 20000}
+budget: {episodes: null, timesteps: 15000}

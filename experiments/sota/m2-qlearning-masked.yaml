@@ -6,4 +6,4 @@ algo: qlearning
 qlearning: {alpha: 0.1, gamma: 0.95, initial_q: 0.0}
 exploration: {schedule: exponential, initial: 0.9, final: 0.01, decay: 0.99}
 aids: {action_masking: true}
-budget: {episodes: null, timesteps: 20000}
+budget: {episodes: null, timesteps: 15000}
