@@ -31,8 +31,8 @@ from harness.sweep.table import median_interval
 DEFINITIONS = tuple(CONVERGENCE_DEFINITIONS)
 #: The paper's claims for its final setting (Table 2): convergence episode (abstract, sections 4.3-4.4, 5) and the
 #: turns of the final path (section 4.4).
-PAPER = {"GridNav-M1-v0": {"map": "M1", "convergence_episode": 640, "turns": 2},
-         "GridNav-M2-v0": {"map": "M2", "convergence_episode": 690, "turns": 6}}
+PAPER = {"GridNav-M1-v0": {"map": "M1", "convergence_episode": 640, "turns": 2, "table": 3},
+         "GridNav-M2-v0": {"map": "M2", "convergence_episode": 690, "turns": 6, "table": 4}}
 
 
 @dataclass
@@ -265,8 +265,8 @@ def main() -> None:
             best = closest(cells, claim)
             if best:
                 verdicts.append(f"- {claim['map']}: closest to the paper's {claim['convergence_episode']}: "
-                                f"{best[0].label} under {best[1]} ({cell_text(*best)}); Tables 3/4 below are "
-                                "re-run under it.")
+                                f"{best[0].label} under {best[1]} ({cell_text(*best)}); Table {claim['table']} "
+                                "below is re-run under it.")
     out += ["## Verdicts", "", *verdicts, ""]
     for sweep_dir in args.tables:
         cells, meta = read_sweep(sweep_dir, params)
