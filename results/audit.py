@@ -206,7 +206,13 @@ def trend_rows(cells: list[CellResult], definition: str) -> list[str]:
             paper_order.append((paper, i))
             ours_order.append((ours, i))
     same = [i for _, i in sorted(paper_order)] == [i for _, i in sorted(ours_order)]
+    agreeing = sum(line.endswith("| yes |") for line in lines)
+    paper_rows = [i + 1 for i, c in enumerate(cells) if (c.paper or {}).get("convergence_episode") is not None]
+    ours_rows = [i + 1 for i, c in enumerate(cells) if c.majority(definition)]
     lines.append("")
+    lines.append(f"Rows that agree with the paper on whether they converge: {agreeing}/{len(cells)}. The paper's "
+                 f"converging rows: {paper_rows or 'none'}; ours (at least half of the seeds): {ours_rows or 'none'}; "
+                 f"the paper's trend {'is' if paper_rows == ours_rows and same else 'is not'} reproduced.")
     lines.append(f"Rows that converge in both: {len(paper_order)}; their order by episode "
                  f"{'is' if same else 'is not'} the paper's." if paper_order else
                  "No row converges in both, so the ordering of episodes cannot be compared.")
@@ -217,7 +223,12 @@ def section(sweep_dir: Path, cells: list[CellResult], meta: dict[str, Any]) -> l
     runs = sum(c.seeds for c in cells)
     wall = meta.get("wall_seconds")
     training = sum(sum(c.seconds) for c in cells)
-    command = f"harness sweep sweeps/{Path(meta['spec']).name} --workers {meta.get('workers', 2)}"
+    overrides = "".join(f" --set {key}={value}" for key, value in (meta.get("overrides") or {}).items())
+    out = f" --out runs/{sweep_dir.name}" if sweep_dir.name != meta.get("name") else ""
+    spec = Path(meta["spec"])
+    spec_seeds = yaml.safe_load(spec.read_text(encoding="utf-8")).get("seeds") if spec.exists() else None
+    seeds = f" --seeds {meta['seeds']}" if spec_seeds is not None and meta.get("seeds") != spec_seeds else ""
+    command = f"harness sweep sweeps/{spec.name} --workers {meta.get('workers', 2)}{seeds}{overrides}{out}"
     return [f"### {sweep_dir.name}", "",
             f"Command: `{command}`; {runs} runs finished; their training time adds up to {training:.0f} s "
             f"({training / 3600:.1f} h of one core, from each run's `summary.json`); the last invocation's wall "
@@ -268,6 +279,8 @@ def main() -> None:
                                 f"{best[0].label} under {best[1]} ({cell_text(*best)}); Table {claim['table']} "
                                 "below is re-run under it.")
     out += ["## Verdicts", "", *verdicts, ""]
+    if args.tables:
+        out += ["## Tables 3 and 4 under the closest choices", ""]
     for sweep_dir in args.tables:
         cells, meta = read_sweep(sweep_dir, params)
         definition = args.definition or cells[0].definition

@@ -14,6 +14,7 @@ from tensorboard.backend.event_processing.plugin_event_multiplexer import EventM
 from tensorboard.plugins.hparams import plugin_data_pb2
 
 from harness.config import apply_overrides, flat_config, validate
+from harness.registry import ALGORITHMS
 from harness.sweep import run_sweep
 from harness.train import RunResult, run_hparams, train
 
@@ -96,7 +97,8 @@ def test_single_run_hparams_hold_every_scalar_key_of_its_config(dqn_run: RunResu
     config = validate(yaml.safe_load((dqn_run.run_dir / "config.yaml").read_text()), "config.yaml")
     shown = hparams_of(accumulator(dqn_run.run_dir / "tb"))
     flat = flat_config(config)
-    assert set(shown) == {k for k in flat if not k.startswith("qlearning.")} == set(run_hparams(config))
+    others = set(ALGORITHMS) - {"dqn"}  # qlearning's section and the (empty) SB3 learners' sections
+    assert set(shown) == {k for k in flat if k.split(".")[0] not in others} == set(run_hparams(config))
     assert shown["dqn.target_update_interval"] == 200
     assert shown["aids.action_masking"] == "false"
     assert shown["policy.net_arch"] == "[128, 128]"
