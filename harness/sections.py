@@ -5,7 +5,8 @@ they are; every key is checked against the class's signature (`inspect.signature
 parameter's annotation (pydantic, strict: ``'5'`` is not a number, ``true`` is not one either), so a misspelt
 key or a wrong type is one line before anything runs. The keywords the harness sets itself (the policy, the
 environment, the seed, the device, logging) are not taken from a section; ``policy:`` gives every learner its
-network (`harness.config.PolicyConfig`).
+network (`harness.config.PolicyConfig`); a section's ``policy_kwargs`` may add the policy class's other
+keywords (``n_quantiles`` for QR-DQN), checked against that class's signature the same way.
 
 The classes are imported when a section is checked or a run built, not when a config is read, so that reading
 a Q-learning or DQN config does not import sb3-contrib.
@@ -39,7 +40,6 @@ ON_POLICY = frozenset({"ppo", "a2c", "maskable_ppo", "trpo"})
 #: Constructor keywords the harness sets itself; a section may not hold them.
 HARNESS_KEYWORDS: dict[str, str] = {
     "policy": "the harness builds the MLP policy; set its network under policy:",
-    "policy_kwargs": "set the network under policy: (net_arch, activation), which applies to every learner",
     "env": "the environment comes from env:",
     "seed": "the seed is the config's seed:",
     "device": "runs train on the CPU",
@@ -90,6 +90,49 @@ def _describe(annotation: Any) -> str:
     return text or str(annotation).replace("collections.abc.", "").replace("typing.", "")
 
 
+#: Policy keywords that ``policy:`` gives every learner; a section's ``policy_kwargs`` may not set them.
+POLICY_KEYWORDS = {"net_arch": "policy.net_arch", "activation_fn": "policy.activation"}
+#: Policy keywords that would name classes, which a config cannot do.
+POLICY_CLASSES = ("features_extractor_class", "optimizer_class")
+
+
+def checked_policy_kwargs(name: str, value: Any) -> dict[str, Any]:
+    """A section's ``policy_kwargs``: keywords of the algorithm's ``MlpPolicy`` class besides the network of
+    ``policy:`` (``n_quantiles`` for QR-DQN, ``ortho_init`` for PPO...), checked against that class's signature
+    and annotations as the section's own keys are."""
+    if not isinstance(value, dict):
+        raise SectionError("policy_kwargs", f"must be a mapping of the policy's keywords, got {value!r}.")
+    policy = algorithm_class(name).policy_aliases["MlpPolicy"]
+    from stable_baselines3.common.vec_env import VecEnv
+
+    hints = typing.get_type_hints(policy.__init__, globalns=dict(vars(sys.modules[policy.__module__])),
+                                  localns={"VecEnv": VecEnv})
+    accepted = [k for k in inspect.signature(policy.__init__).parameters
+                if k not in ("self", "observation_space", "action_space", "lr_schedule")]
+    for key, item in value.items():
+        if key in POLICY_KEYWORDS:
+            raise SectionError(f"policy_kwargs.{key}", f"is set by {POLICY_KEYWORDS[key]}, which applies to "
+                               "every learner.")
+        if key not in accepted or key in POLICY_CLASSES:
+            allowed = sorted(set(accepted) - set(POLICY_KEYWORDS) - set(POLICY_CLASSES))
+            raise SectionError(f"policy_kwargs.{key}", f"unknown key: {policy.__name__} takes no keyword {key!r} "
+                               f"(it takes {', '.join(allowed)}).")
+        _check_type(hints.get(key, Any), item, f"policy_kwargs.{key}", policy.__name__)
+    return dict(value)
+
+
+def _check_type(annotation: Any, value: Any, key: str, owner: str) -> Any:
+    """``value`` (or its lists as tuples) when it is of type ``annotation``; `SectionError` otherwise."""
+    adapter = TypeAdapter(annotation, config=ConfigDict(allow_inf_nan=False, arbitrary_types_allowed=True))
+    for candidate in (value, _as_tuples(value)):
+        try:
+            adapter.validate_python(candidate, strict=True)
+        except ValidationError:
+            continue
+        return candidate
+    raise SectionError(key, f"must be of type {_describe(annotation)} ({owner}'s annotation), got {value!r}.")
+
+
 class SectionError(ValueError):
     """A section key that its class does not take, or a value not of the keyword's annotated type."""
 
@@ -107,21 +150,13 @@ def checked_section(name: str, section: dict[str, Any]) -> dict[str, Any]:
     cls_name = SB3_ALGORITHMS[name][1]
     checked: dict[str, Any] = {}
     for key, value in section.items():
+        if key == "policy_kwargs":
+            checked[key] = checked_policy_kwargs(name, value)
+            continue
         if key in HARNESS_KEYWORDS:
             raise SectionError(key, f"is set by the harness, not by a section: {HARNESS_KEYWORDS[key]}.")
         if key not in params:
             raise SectionError(key, f"unknown key: {cls_name} takes no keyword {key!r} (it takes "
                                  f"{', '.join(sorted(params))}).")
-        annotation = params[key][0]
-        adapter = TypeAdapter(annotation, config=ConfigDict(allow_inf_nan=False, arbitrary_types_allowed=True))
-        for candidate in (value, _as_tuples(value)):
-            try:
-                adapter.validate_python(candidate, strict=True)
-            except ValidationError:
-                continue
-            checked[key] = candidate
-            break
-        else:
-            raise SectionError(key, f"must be of type {_describe(annotation)} ({cls_name}'s annotation), got "
-                                 f"{value!r}.")
+        checked[key] = _check_type(params[key][0], value, key, cls_name)
     return checked

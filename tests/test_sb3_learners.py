@@ -107,12 +107,14 @@ def test_section_rejects_an_unknown_key_and_a_wrong_type_with_exit_2(
     ({"aids": {"action_masking": True}}, "aids.action_masking"),
     ({"exploration": {"initial": 0.5}}, "exploration"),
     ({"policy": {"init": "glorot_uniform"}}, "policy.init"),
-    ({"ppo": {"policy_kwargs": {"net_arch": [8]}}}, "ppo.policy_kwargs"),
+    ({"ppo": {"policy_kwargs": {"net_arch": [8]}}}, "ppo.policy_kwargs.net_arch"),
+    ({"ppo": {"policy_kwargs": {"features_extractor_class": "x"}}}, "ppo.policy_kwargs.features_extractor_class"),
+    ({"qrdqn": {"policy_kwargs": {"n_quantiles": "ten"}}, "algo": "qrdqn"}, "qrdqn.policy_kwargs.n_quantiles"),
     ({"ppo": {"seed": 3}}, "ppo.seed"),
 ])
 def test_options_the_learner_does_not_have_are_refused(overrides: dict[str, object], key: str) -> None:
     with pytest.raises(ConfigError) as info:
-        validate({"name": "x", "algo": "ppo", **overrides}, "c.yaml")
+        validate({"name": "x", "algo": "ppo", **overrides}, "c.yaml")  # overrides may name another algo
     assert info.value.key == key
 
 
@@ -145,6 +147,18 @@ def test_sections_forward_their_values_and_tuples(tmp_path: Path) -> None:
     model = build_model(config, make_env(config))
     assert (model.train_freq.frequency, model.train_freq.unit.value) == (2, "episode")
     assert model.gamma == 0.5
+
+
+def test_a_sections_policy_kwargs_reach_the_policy_beside_the_harness_network() -> None:
+    from harness.algos.sb3 import build_model, param_count
+    from harness.environment import make_env
+
+    config = validate({"name": "x", "algo": "qrdqn", "env": {"id": "GridNav-M2-v0"},
+                       "qrdqn": {"policy_kwargs": {"n_quantiles": 10}}}, "c.yaml")
+    model = build_model(config, make_env(config))
+    assert model.policy.n_quantiles == 10
+    # Flatten(121) -> 128 -> 128 -> 4 actions x 10 quantiles
+    assert param_count(model) == 121 * 128 + 128 + 128 * 128 + 128 + 128 * 40 + 40
 
 
 def test_hparams_of_a_run_leave_out_the_other_learners_sections() -> None:

@@ -127,7 +127,8 @@ def build_model(config: ExperimentConfig, env: gym.Env | DummyVecEnv) -> BaseAlg
     refuses the section's values is a `ConfigError` naming the section."""
     cls = algorithm_class(config.algo)
     kwargs = checked_section(config.algo, config.section)
-    policy_kwargs = {"net_arch": list(config.policy.net_arch), "activation_fn": ACTIVATIONS[config.policy.activation]}
+    policy_kwargs = {**kwargs.pop("policy_kwargs", {}), "net_arch": list(config.policy.net_arch),
+                     "activation_fn": ACTIVATIONS[config.policy.activation]}
     try:
         return cls("MlpPolicy", env, policy_kwargs=policy_kwargs, seed=config.seed, device="cpu", verbose=0,
                    **kwargs)
