@@ -312,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         learners, grid_map, timing = read_sweep(sweep_dir, args.definition)
         maps.append(learners)
         env_id = learners[0].env_id
-        png = args.out.with_name(f"{args.out.stem}-{sweep_dir.name}.png")
+        png = args.out.with_name(f"{sweep_dir.name}.png")
         figure(learners, grid_map, f"{env_id}: {len(learners)} learners, {learners[0].budget} steps each", png)
         total = sum(sum(learner.seconds) for learner in learners)
         wall = timing.get("wall_seconds")
