@@ -138,8 +138,11 @@ def test_sigint_stops_train_at_a_step_writes_the_run_and_exits_130(tmp_path):
         "dqn": {"buffer_size": 500, "learning_starts": 16, "batch_size": 8}})
     out = tmp_path / "run"
     env = {k: v for k, v in os.environ.items() if k != "CI"}
+    # The child gets SIGINT's default disposition, as from a terminal: a test suite started in the background of a
+    # non-interactive shell inherits SIGINT ignored, which `harness train` rightly leaves ignored.
     process = subprocess.Popen([sys.executable, "-m", "harness", "train", str(config), "--out", str(out)],
-                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         # Episode events reach the event file in batches, through an 8 KiB file buffer: once 4 KiB are on disk,
         # dozens of episodes have finished, however loaded the machine is.
