@@ -62,13 +62,18 @@ def algorithm_class(name: str) -> type[Any]:
 @cache
 def parameters(name: str) -> dict[str, tuple[Any, Any]]:
     """The constructor keywords a section of algorithm ``name`` may hold: keyword -> (annotation, default)."""
-    cls = algorithm_class(name)
+    return {key: value for key, value in keywords(algorithm_class(name)).items() if key not in HARNESS_KEYWORDS}
+
+
+@cache
+def keywords(cls: type[Any]) -> dict[str, tuple[Any, Any]]:
+    """Every constructor keyword of an SB3 class (an algorithm or a policy): keyword -> (annotation, default)."""
     from stable_baselines3.common.vec_env import VecEnv  # annotated under TYPE_CHECKING in SB3's modules
 
     hints = typing.get_type_hints(cls.__init__, globalns=dict(vars(sys.modules[cls.__module__])),
                                   localns={"VecEnv": VecEnv})
     return {key: (hints.get(key, Any), p.default) for key, p in inspect.signature(cls.__init__).parameters.items()
-            if key != "self" and key not in HARNESS_KEYWORDS}
+            if key != "self"}
 
 
 def default(name: str, key: str, section: dict[str, Any], fallback: Any = None) -> Any:
@@ -103,12 +108,8 @@ def checked_policy_kwargs(name: str, value: Any) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise SectionError("policy_kwargs", f"must be a mapping of the policy's keywords, got {value!r}.")
     policy = algorithm_class(name).policy_aliases["MlpPolicy"]
-    from stable_baselines3.common.vec_env import VecEnv
-
-    hints = typing.get_type_hints(policy.__init__, globalns=dict(vars(sys.modules[policy.__module__])),
-                                  localns={"VecEnv": VecEnv})
-    accepted = [k for k in inspect.signature(policy.__init__).parameters
-                if k not in ("self", "observation_space", "action_space", "lr_schedule")]
+    params = keywords(policy)
+    accepted = [k for k in params if k not in ("observation_space", "action_space", "lr_schedule")]
     for key, item in value.items():
         if key in POLICY_KEYWORDS:
             raise SectionError(f"policy_kwargs.{key}", f"is set by {POLICY_KEYWORDS[key]}, which applies to "
@@ -117,7 +118,7 @@ def checked_policy_kwargs(name: str, value: Any) -> dict[str, Any]:
             allowed = sorted(set(accepted) - set(POLICY_KEYWORDS) - set(POLICY_CLASSES))
             raise SectionError(f"policy_kwargs.{key}", f"unknown key: {policy.__name__} takes no keyword {key!r} "
                                f"(it takes {', '.join(allowed)}).")
-        _check_type(hints.get(key, Any), item, f"policy_kwargs.{key}", policy.__name__)
+        _check_type(params[key][0], item, f"policy_kwargs.{key}", policy.__name__)
     return dict(value)
 
 
