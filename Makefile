@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report sota sota-m1 sota-m2 clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 tune-sota clean
 
 install: $(STAMP)
 
@@ -101,8 +101,21 @@ sota-m1: install  ## issue 12: 9 learners x 10 seeds x 15,000 environment steps 
 sota-m2: install  ## issue 12: the same on M2 -> runs/sota-m2
 	-$(SWEEP_CMD) sweeps/sota-m2.yaml
 
-sota: sota-m1 sota-m2  ## issue 12: both maps, then results/sota.md and its figures
-	$(PY) results/sota.py runs/sota-m1 runs/sota-m2
+sota-tuned-m1: install  ## issue 12: the 8 tuned learners (experiments/sota/tuned/) x 10 seeds on M1 -> runs/sota-tuned-m1
+	-$(SWEEP_CMD) sweeps/sota-tuned-m1.yaml
+
+sota-tuned-m2: install  ## issue 12: the same on M2 -> runs/sota-tuned-m2
+	-$(SWEEP_CMD) sweeps/sota-tuned-m2.yaml
+
+sota: sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2  ## issue 12: all four, then results/sota.md and its figures
+	$(PY) results/sota.py runs/sota-m1 runs/sota-m2 --tuned runs/sota-tuned-m1 runs/sota-tuned-m2
+
+TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
+
+tune-sota: install  ## issue 12: one equal TPE search (16 trials x 2 seeds on M2) per learner -> experiments/sota/tuned/
+	for learner in $(TUNE_SOTA); do \
+	  $(HARNESS) tune sweeps/tune-sota/m2-$$learner.yaml --trials 16 --workers 2 || exit $$?; done
+	$(PY) results/tuned_configs.py $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)
 
 bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
 	$(PY) bench/run_all.py

@@ -203,6 +203,7 @@ def run_summary(rows: Sequence[Row], config: ExperimentConfig, *, final_greedy: 
         "env_id": config.env.id,
         "convergence_definition": convergence["definition"],
         "convergence_episode": conv,
+        "convergence_timesteps": int(rows[conv - 1]["timesteps"]) if conv else None,
         "convergence_wall_seconds": rows[conv - 1]["wall_seconds"] if conv else None,
         "convergence": convergence,
         "max_steps": max_steps(steps),

@@ -11,7 +11,8 @@ import yaml
 
 from harness.config import ExperimentConfig
 from harness.errors import ConfigError
-from harness.sweep.tune import REPORT_EVERY, pruning_hook, tune
+from harness.sweep import run_sweep
+from harness.sweep.tune import REPORT_EVERY, REPORT_EVERY_STEPS, pruning_hook, trial_score, tune
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -62,3 +63,87 @@ def test_tune_without_params_is_a_config_error(tmp_path: Path) -> None:
     path.write_text(yaml.safe_dump({"name": "e", "base": str(REPO / "experiments" / "m1.yaml")}))
     with pytest.raises(ConfigError, match="params"):
         tune(path, trials=1)
+
+
+def test_pruning_hook_under_a_step_budget_reports_at_each_multiple_of_the_step_interval() -> None:
+    study = optuna.create_study()
+    trial = study.ask()
+    hook = pruning_hook(trial, window=2, steps=True)
+    hook({"episode": 1, "timesteps": REPORT_EVERY_STEPS - 1, "greedy_success": False})  # no multiple passed yet
+    hook({"episode": 2, "timesteps": REPORT_EVERY_STEPS + 3, "greedy_success": True})   # passes 1x: reported
+    hook({"episode": 3, "timesteps": REPORT_EVERY_STEPS + 9, "greedy_success": True})   # same multiple: not again
+    hook({"episode": 4, "timesteps": 3 * REPORT_EVERY_STEPS, "greedy_success": False})  # a long episode: 3x
+    values = trial.storage.get_trial(trial._trial_id).intermediate_values
+    assert values == {REPORT_EVERY_STEPS: 0.5, 3 * REPORT_EVERY_STEPS: 0.5}
+
+
+def test_trial_score_is_in_the_budget_s_unit() -> None:
+    summary = {"convergence_episode": 7, "convergence_timesteps": 1234, "episodes": 40, "timesteps": 5000}
+    never = {**summary, "convergence_episode": None, "convergence_timesteps": None}
+    episodes = ExperimentConfig.model_validate({"name": "e", "budget": {"episodes": 40, "timesteps": 9000}})
+    steps = ExperimentConfig.model_validate({"name": "s", "budget": {"episodes": None, "timesteps": 5000}})
+    assert (trial_score(summary, episodes), trial_score(never, episodes)) == (7.0, 80.0)
+    assert (trial_score(summary, steps), trial_score(never, steps)) == (1234.0, 10000.0)
+
+
+def test_tune_under_a_step_budget_scores_in_steps_on_the_seeds_from_first_seed(tmp_path: Path) -> None:
+    spec = {"name": "step-tune", "base": str(REPO / "experiments" / "sota" / "m2-qlearning-masked.yaml"),
+            "params": {"qlearning.alpha": {"low": 0.05, "high": 0.5}}, "seeds": 2, "first_seed": 100,
+            "set": {"budget.timesteps": 3000}}
+    path = tmp_path / "tune.yaml"
+    path.write_text(yaml.safe_dump(spec), encoding="utf-8")
+    out = tmp_path / "out"
+    _, study = tune(path, trials=2, out=out)
+    assert study.metric_names == ["median_convergence_timesteps"]
+    assert sorted(p.name for p in (out / "trial-0").iterdir()) == ["seed-100", "seed-101"]
+    for trial in study.trials:
+        scores = []
+        for seed in (100, 101):
+            summary = json.loads((out / f"trial-{trial.number}" / f"seed-{seed}" / "summary.json").read_text())
+            assert summary["seed"] == seed
+            conv = summary["convergence_timesteps"]
+            scores.append(conv if conv is not None else 6000)
+            if conv is not None:  # the step at the end of the convergence episode, from episodes.csv
+                rows = (out / f"trial-{trial.number}" / f"seed-{seed}" / "episodes.csv").read_text().splitlines()
+                assert int(rows[summary["convergence_episode"]].split(",")[1]) == conv
+        assert trial.value == sum(scores) / 2
+
+
+def test_a_sweep_refuses_first_seed(tmp_path: Path) -> None:
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump({"name": "s", "base": str(REPO / "experiments" / "m1.yaml"),
+                                    "params": {"dqn.gamma": [0.9]}, "first_seed": 3}))
+    with pytest.raises(ConfigError, match="first_seed"):
+        run_sweep(path, out=tmp_path / "out")
+
+
+@pytest.mark.parametrize("spec", sorted(p.name for p in (REPO / "sweeps" / "tune-sota").glob("*.yaml")))
+def test_every_shipped_tuning_spec_builds_at_both_ends_of_its_space(spec: str) -> None:
+    """Each learner's search (issue 12) is 4 keys on the comparison's step budget, on seeds away from it; the
+    config at the low end and at the high end of every key (a list's first and last value) validates and builds
+    its model."""
+    from harness.environment import check_env_config
+    from harness.sweep.spec import Range, cell_config, load_sweep
+
+    path = REPO / "sweeps" / "tune-sota" / spec
+    sweep = load_sweep(path)
+    assert sweep.spec.tuning and len(sweep.spec.params) == 4
+    assert sweep.spec.first_seed >= 10 and sweep.spec.seeds == 2
+    for end in (0, -1):
+        values = {key: (space.low, space.high)[end] if isinstance(space, Range) else space[end]
+                  for key, space in sweep.spec.params.items()}
+        config = cell_config(sweep.base, values, "end", str(path))
+        assert (config.budget.episodes, config.budget.timesteps) == (None, 15000)
+        check_env_config(config, str(path))
+
+
+def test_a_tuning_spec_s_lists_are_categories_of_any_length(tmp_path: Path) -> None:
+    path = tmp_path / "tune.yaml"
+    path.write_text(yaml.safe_dump({"name": "t", "base": str(REPO / "experiments" / "m1.yaml"),
+                                    "params": {"dqn.learning_rate": {"low": 0.001, "high": 0.1},
+                                               "dqn.gamma": [0.9, 0.95], "dqn.batch_size": [16, 32, 64]}}))
+    from harness.sweep.spec import load_sweep
+
+    assert len(load_sweep(path).cells) == 1  # the base: the search samples the rest
+    with pytest.raises(ConfigError, match="range"):
+        run_sweep(path, out=tmp_path / "out")  # a sweep needs lists of values

@@ -66,6 +66,9 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
     if ranges:
         raise ConfigError(str(spec_path), f"params.{ranges[0]}", "is a range {low, high}, which only a tuning "
                           "search takes; a sweep needs a list of values.")
+    if loaded.spec.first_seed:
+        raise ConfigError(str(spec_path), "first_seed", "only moves harness tune's seeds; a sweep runs seeds "
+                          "0 .. seeds-1.")
     sweep_dir = Path(out) if out is not None else Path("runs") / loaded.spec.name
     run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage,
                    seeds if seeds is not None else loaded.spec.seeds)

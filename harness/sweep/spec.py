@@ -10,7 +10,9 @@ A spec is YAML data validated like an experiment config. ``mode``:
 
 ``labels`` optionally names the cells (one per cell) in tables and figures. ``set`` holds dotted-key overrides
 applied to every cell's base config, as ``--set`` does (which wins).
-For ``harness tune``, ``params`` values are ranges ``{low, high, log}`` instead of lists.
+For ``harness tune``, ``params`` values are ranges ``{low, high, log}`` instead of lists, and ``first_seed``
+moves the trials' seeds to first_seed .. first_seed+seeds-1 (so that a search keeps off the seeds a comparison
+reports; ``harness sweep`` always runs seeds 0 .. seeds-1 and refuses a non-zero ``first_seed``).
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ class SweepSpec(BaseModel):
     configs: list[str] = Field(default_factory=list)
     cells: list[dict[str, Any]] = Field(default_factory=list)
     seeds: int = Field(5, ge=1)
+    first_seed: int = Field(0, ge=0, le=2**31 - 1)
     set: dict[str, Any] = Field(default_factory=dict)
     labels: list[str] | None = None
     paper: list[PaperRow | None] | None = None
@@ -104,12 +107,18 @@ class SweepSpec(BaseModel):
             if self.base is None:
                 raise ValueError(f"mode {self.mode!r} needs 'base', the experiment config every cell starts from")
             lists = {k: v for k, v in self.params.items() if isinstance(v, list)}
-            if self.mode == "zip" and len({len(v) for v in lists.values()}) > 1:
+            if self.mode == "zip" and not self.tuning and len({len(v) for v in lists.values()}) > 1:
                 lengths = ", ".join(f"{k}: {len(v)}" for k, v in lists.items())
                 raise ValueError(f"in mode 'zip' every params list must have the same length ({lengths})")
             if any(len(v) == 0 for v in lists.values()):
                 raise ValueError("every params list needs at least one value")
         return self
+
+    @property
+    def tuning(self) -> bool:
+        """Whether this is a ``harness tune`` search: some ``params`` value is a range. Its lists are then
+        categories to search, not cells to zip, and it expands to the base alone (``harness sweep`` refuses it)."""
+        return any(isinstance(v, Range) for v in self.params.values())
 
 
 @dataclass(frozen=True)
@@ -183,6 +192,8 @@ def cell_count(spec: SweepSpec) -> int:
         return len(spec.configs)
     if spec.mode == "cells":
         return len(spec.cells)
+    if spec.tuning:
+        return 1
     lengths = [len(v) for v in spec.params.values() if isinstance(v, list)]
     if not lengths:
         return 1
@@ -193,7 +204,7 @@ def _rows(spec: SweepSpec) -> list[dict[str, Any]]:
     if spec.mode == "cells":
         return [dict(cell) for cell in spec.cells]
     lists = {k: v for k, v in spec.params.items() if isinstance(v, list)}
-    if not lists:
+    if not lists or spec.tuning:
         return [{}]
     if spec.mode == "zip":
         return [dict(zip(lists, values, strict=True)) for values in zip(*lists.values(), strict=True)]

@@ -1,11 +1,18 @@
 """``harness tune``: an Optuna TPE search over a sweep spec's ``params`` ranges.
 
 Each trial samples one value per key (a float from ``{low, high, log}``, or one of a list's values), trains the
-resulting config on seeds 0 .. seeds-1, and scores it by the median over seeds of `objective_value` (the
-convergence episode, or twice the episode budget for a run that never converged): lower is better. The first
-seed's greedy success curve is reported every `REPORT_EVERY` episodes (as 1 - the success rate of the last
-``convergence.window`` greedy rollouts), so that Optuna's median pruner stops trials that learn worse than the
-median trial so far.
+resulting config on seeds first_seed .. first_seed+seeds-1, and scores it by the median over seeds of
+`trial_score`: lower is better. The score's unit follows the budget. Under an episode budget it is the
+convergence episode, or twice the episode budget for a run that never converged (`objective_value`); under a
+budget of environment steps alone (``budget.episodes: null``, how learners with different episode lengths and
+vectorized environments compare fairly) it is the environment step at which the run converged (its
+``convergence_timesteps``), or twice the step budget.
+
+The first seed's greedy success curve is reported as 1 - the success rate of the last ``convergence.window``
+greedy rollouts: every `REPORT_EVERY` episodes under an episode budget, or at every multiple of
+`REPORT_EVERY_STEPS` environment steps under a step budget, so that Optuna's median pruner stops trials that learn
+worse than the median trial so far at the same point. The pruner waits `REPORT_EVERY` episodes, or the first fifth
+of a step budget, before it prunes anything.
 """
 
 from __future__ import annotations
@@ -27,7 +34,10 @@ from harness.sweep import study as st
 from harness.sweep.run import objective_value
 from harness.sweep.spec import Range, Sweep, cell_config, load_sweep
 
+#: Episodes between two reports of the pruning curve under an episode budget.
 REPORT_EVERY = 10
+#: Environment steps between two reports of the pruning curve under a budget of steps alone.
+REPORT_EVERY_STEPS = 500
 
 
 @dataclass(frozen=True)
@@ -40,6 +50,7 @@ class TuneRun:
     storage_url: str | None
     seeds: int
     trials: int
+    first_seed: int = 0
 
 
 def _base(sweep: Sweep) -> dict[str, Any]:
@@ -54,15 +65,42 @@ def _suggest(trial: optuna.Trial, key: str, space: list[Any] | Range) -> Any:
     return trial.suggest_categorical(key, space)
 
 
-def pruning_hook(trial: optuna.Trial, window: int) -> Callable[[dict[str, Any]], None]:
-    """Report 1 - (greedy success rate of the last ``window`` episodes) every `REPORT_EVERY` episodes; raise
-    `optuna.TrialPruned` when the pruner says so."""
+def in_steps(budget: dict[str, Any]) -> bool:
+    """Whether a trial's budget (the config's ``budget`` section as data) counts environment steps alone, so that
+    its score and pruning curve are in environment steps rather than episodes."""
+    return budget.get("episodes") is None
+
+
+def trial_score(summary: dict[str, Any], config: ExperimentConfig) -> float:
+    """One run's score (lower is better): under an episode budget `objective_value` (the convergence episode, or
+    twice the episode budget); under a step budget alone the run's ``convergence_timesteps`` (environment steps),
+    or twice ``budget.timesteps`` when it never converged."""
+    if not in_steps(config.budget.model_dump()):
+        return objective_value(summary, config.budget.episodes)
+    if summary["convergence_timesteps"] is not None:
+        return float(summary["convergence_timesteps"])
+    return 2.0 * float(config.budget.timesteps or summary["timesteps"])
+
+
+def pruning_hook(trial: optuna.Trial, window: int, *, steps: bool = False) -> Callable[[dict[str, Any]], None]:
+    """Report 1 - (greedy success rate of the last ``window`` episodes) every `REPORT_EVERY` episodes, or (with
+    ``steps``) at each multiple of `REPORT_EVERY_STEPS` environment steps the run has passed, as that multiple;
+    raise `optuna.TrialPruned` when the pruner says so."""
     recent: deque[bool] = deque(maxlen=window)
+    reported = [0]  # the last multiple of REPORT_EVERY_STEPS reported
+
+    def point(row: dict[str, Any]) -> int | None:
+        if not steps:
+            return int(row["episode"]) if row["episode"] % REPORT_EVERY == 0 else None
+        mark = int(row["timesteps"]) // REPORT_EVERY_STEPS * REPORT_EVERY_STEPS
+        return mark if mark > reported[0] else None
 
     def hook(row: dict[str, Any]) -> None:
         recent.append(bool(row["greedy_success"]))
-        if row["episode"] % REPORT_EVERY == 0:
-            trial.report(1.0 - sum(recent) / len(recent), step=row["episode"])
+        step = point(row)
+        if step is not None:
+            reported[0] = step
+            trial.report(1.0 - sum(recent) / len(recent), step=step)
             if trial.should_prune():
                 raise optuna.TrialPruned()
 
@@ -80,29 +118,35 @@ def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float
         config: ExperimentConfig = cell_config(base, values, f"{sweep.spec.name}-trial{trial.number}",
                                                 str(sweep.source))
         scores = []
-        for seed in range(run.seeds):
-            hook = pruning_hook(trial, config.convergence.window) if seed == 0 else None
+        steps = in_steps(config.budget.model_dump())
+        for seed in range(run.first_seed, run.first_seed + run.seeds):
+            hook = pruning_hook(trial, config.convergence.window, steps=steps) if seed == run.first_seed else None
             out = Path(run.tune_dir) / f"trial-{trial.number}" / f"seed-{seed}"
             result = train(config, seed=seed, out=out, progress=False, on_episode=hook)
-            scores.append(objective_value(result.summary, config.budget.episodes))
+            scores.append(trial_score(result.summary, config))
         trial.set_user_attr("scores", scores)
         return float(np.median(scores))
 
     return objective
 
 
-#: The objective's name in the study (optuna-dashboard shows it): the median over seeds of `objective_value`.
+#: The objective's name in the study (optuna-dashboard shows it): the median over seeds of `trial_score`, under
+#: an episode budget and under a budget of environment steps alone.
 METRIC_NAME = "median_convergence_episode"
+METRIC_NAME_STEPS = "median_convergence_timesteps"
 
 
 def _open(run: TuneRun, sweep: Sweep) -> optuna.Study:
+    budget = _base(sweep)["budget"]
+    steps = in_steps(budget)
+    warmup = budget["timesteps"] // 5 if steps else REPORT_EVERY
     storage = st.open_storage(run.storage_url, Path(run.tune_dir))
     study = optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
                                 sampler=optuna.samplers.TPESampler(seed=0),
-                                pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=REPORT_EVERY),
+                                pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=warmup),
                                 load_if_exists=True)
     if study.metric_names is None:
-        st.name_metric(study, METRIC_NAME)
+        st.name_metric(study, METRIC_NAME_STEPS if steps else METRIC_NAME)
     return study
 
 
@@ -129,7 +173,8 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
         raise ConfigError(str(spec_path), "params", "tuning needs at least one key to search.")
     tune_dir = Path(out) if out is not None else Path("runs") / f"{sweep.spec.name}-tune"
     tune_dir.mkdir(parents=True, exist_ok=True)
-    run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, seeds or sweep.spec.seeds, trials)
+    run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, seeds or sweep.spec.seeds, trials,
+                  sweep.spec.first_seed)
     _open(run, sweep)  # create the study once, before the workers race to
     procs = [multiprocessing.get_context("spawn").Process(target=_work, args=(run,)) for _ in range(workers)]
     for proc in procs:

@@ -1,0 +1,18 @@
+# Issue 12: maskable_ppo from its comparison config (experiments/sota/m2-maskable-ppo.yaml, 8 environments) tuned
+# for the state-of-the-art comparison, under the same search as every other learner (sweeps/tune-sota/*.yaml: 4
+# keys, `harness tune SPEC --trials 16 --workers 2`, 2 seeds, the comparison's budget of 15,000 environment steps
+# on M2; `make tune-sota` runs them all). The score is the median environment step at which the greedy policy
+# converged (greedy_window), twice the budget for never.
+name: tune-sota-m2-maskable-ppo
+base: ../../experiments/sota/m2-maskable-ppo.yaml
+params:
+  maskable_ppo.learning_rate: {low: 0.00001, high: 0.01, log: true}
+  maskable_ppo.ent_coef: {low: 0.0001, high: 0.1, log: true}
+  maskable_ppo.n_steps: [16, 32, 64, 128]
+  maskable_ppo.gamma: {low: 0.9, high: 0.999}
+seeds: 2
+first_seed: 100      # seeds 100-101: away from the comparison's seeds 0-9
+set:
+  budget.episodes: null
+  budget.timesteps: 15000
+  early_stop: true     # the score is the convergence step, which stopping after it does not change
