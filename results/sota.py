@@ -2,10 +2,13 @@
 
 Usage (``make sota`` runs it after the two sweeps)::
 
-    python results/sota.py runs/sota-m1 runs/sota-m2 [--definition greedy_window] [--out results/sota.md]
+    python results/sota.py runs/sota-m1 runs/sota-m2 [--tuned runs/sota-tuned-m1 runs/sota-tuned-m2]
+        [--definition greedy_window] [--out results/sota.md]
 
 Each DIR is a sweep folder of ``sweeps/sota-m*.yaml`` (``mode: configs``, one cell per learner, every learner
-under the same budget of environment steps). Per run:
+under the same budget of environment steps); ``--tuned`` gives, map by map in the same order, the sweep folders
+of ``sweeps/sota-tuned-m*.yaml``, whose learners (``experiments/sota/tuned/``, from one equal ``harness tune``
+search each) join the map's learners as "<learner> (tuned)". Per run:
 
 - steps to converge: the environment steps (``timesteps``, across all of a learner's environments) at the end
   of the convergence episode, by ``--definition`` (`harness.metrics`), recomputed from ``episodes.csv``;
@@ -77,13 +80,21 @@ class Learner:
     timesteps: list[int] = field(default_factory=list)
 
 
-def display_name(config_name: str) -> str:
-    """``m2-maskable-ppo`` -> ``MaskablePPO``."""
+#: Display names of the tuned learners where "<name> (tuned)" reads wrong.
+TUNED_NAMES = {"paper": "paper's DQN (tuned)", "dqn-sb3": "SB3 DQN (tuned)"}
+
+
+def display_name(config_name: str, tuned: bool = False) -> str:
+    """``m2-maskable-ppo`` -> ``MaskablePPO``; with ``tuned`` (a config of experiments/sota/tuned/, named
+    ``m2-maskable-ppo-tuned``) ``MaskablePPO (tuned)``."""
     key = config_name.split("-", 1)[1] if "-" in config_name else config_name
+    if tuned:
+        key = key.removesuffix("-tuned")
+        return TUNED_NAMES.get(key, f"{NAMES.get(key, key)} (tuned)")
     return NAMES.get(key, config_name)
 
 
-def read_sweep(sweep_dir: Path, definition: str) -> tuple[list[Learner], Any, dict[str, Any]]:
+def read_sweep(sweep_dir: Path, definition: str, tuned: bool = False) -> tuple[list[Learner], Any, dict[str, Any]]:
     """Every learner (cell) of a sweep folder, the map, and the sweep's timing."""
     cells = yaml.safe_load((sweep_dir / "cells.yaml").read_text(encoding="utf-8"))
     timing_path = sweep_dir / "timing.json"
@@ -94,7 +105,7 @@ def read_sweep(sweep_dir: Path, definition: str) -> tuple[list[Learner], Any, di
         grid = grid or _map_of(config)
         params = config.convergence.model_copy(update={"definition": definition})
         source = cell["values"].get("config")  # configs mode: the experiment file of the cell
-        name = display_name(Path(source).stem if source else config.name)
+        name = display_name(Path(source).stem if source else config.name, tuned)
         learner = Learner(name, config.env.id, int(config.budget.timesteps))
         for seed_dir in sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*")):
             if (seed_dir / "summary.json").exists():
@@ -279,17 +290,18 @@ def figure(learners: list[Learner], grid_map: Any, title: str, out: Path) -> Non
 def profile_figure(maps: list[list[Learner]], out: Path) -> None:
     """Performance profiles: the fraction of all runs (both maps) that converged within tau of the budget."""
     taus = np.linspace(0, 1, 101)
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(8, 5))
     for name in [learner.name for learner in maps[0]]:
         values = np.concatenate([np.asarray(next(lr.steps for lr in m if lr.name == name), dtype=float)
                                  for m in maps if any(lr.name == name and lr.steps for lr in m)] or [np.array([])])
         converged = np.concatenate([np.asarray(next(lr.converged for lr in m if lr.name == name))
                                     for m in maps if any(lr.name == name and lr.steps for lr in m)] or [np.array([])])
         if len(values):
-            ax.plot(taus, [(converged & (values <= t)).mean() for t in taus], label=name)
+            ax.plot(taus, [(converged & (values <= t)).mean() for t in taus], label=name,
+                    ls="--" if "tuned" in name else "-")
     ax.set_xlabel("tau (share of the step budget)")
     ax.set_ylabel("fraction of runs converged within tau")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
@@ -298,19 +310,31 @@ def profile_figure(maps: list[list[Learner]], out: Path) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("sweeps", nargs="+", type=Path, help="sweep folders of sweeps/sota-m*.yaml")
+    parser.add_argument("--tuned", nargs="*", type=Path, default=[],
+                        help="sweep folders of sweeps/sota-tuned-m*.yaml, one per map in the same order")
     parser.add_argument("--definition", default="greedy_window", choices=sorted(CONVERGENCE_DEFINITIONS))
     parser.add_argument("--out", type=Path, default=Path("results/sota.md"))
     parser.add_argument("--note", default="", help="a sentence on how the runs were made")
     args = parser.parse_args(argv)
     from envs.planning import optimum
 
-    maps, sections = [], []
-    for sweep_dir in args.sweeps:
+    if args.tuned and len(args.tuned) != len(args.sweeps):
+        print(f"error: --tuned: {len(args.tuned)} folders for {len(args.sweeps)} maps; give one per map.",
+              file=sys.stderr)
+        return 2
+    maps: list[list[Learner]] = [[] for _ in args.sweeps]
+    sections: list[str] = []
+    folders = [(i, d, False) for i, d in enumerate(args.sweeps)] + [(i, d, True) for i, d in enumerate(args.tuned)]
+    for index, sweep_dir, tuned in folders:
         if not (sweep_dir / "cells.yaml").exists():
             print(f"error: {sweep_dir}: not a sweep folder (no cells.yaml).", file=sys.stderr)
             return 2
-        learners, grid_map, timing = read_sweep(sweep_dir, args.definition)
-        maps.append(learners)
+        learners, grid_map, timing = read_sweep(sweep_dir, args.definition, tuned)
+        if maps[index] and maps[index][0].env_id != learners[0].env_id:
+            print(f"error: {sweep_dir}: runs on {learners[0].env_id}, but its map's first folder on "
+                  f"{maps[index][0].env_id}; give --tuned in the maps' order.", file=sys.stderr)
+            return 2
+        maps[index] += learners
         env_id = learners[0].env_id
         png = args.out.with_name(f"{sweep_dir.name}.png")
         figure(learners, grid_map, f"{env_id}: {len(learners)} learners, {learners[0].budget} steps each", png)

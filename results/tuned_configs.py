@@ -1,0 +1,90 @@
+"""Issue 12: the tuned learners' experiment configs, from each learner's ``harness tune`` search.
+
+Usage (``make tune-sota`` runs it after the searches)::
+
+    python results/tuned_configs.py sweeps/tune-sota/*.yaml [--runs runs] [--out experiments/sota/tuned]
+
+For each tuning spec ``sweeps/tune-sota/m2-<learner>.yaml`` it reads the search's ``best.json`` from
+``<runs>/<spec name>-tune/`` and writes ``<out>/m2-<learner>.yaml``: the spec's base experiment file with the
+spec's ``set`` (budget, and any key the search holds fixed; ``early_stop`` left out) and the best trial's values,
+named ``m2-<learner>-tuned``. It also writes ``<out>/m1-<learner>.yaml``, the same values on M1: the searches ran
+on M2 alone, so M1 shows how well each learner's tuning carries to the other map. Each file's header says which
+search, trial and score it came from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from harness.config import apply_overrides, read_yaml, validate
+from harness.sweep.spec import load_sweep
+
+#: The map the searches ran on, and the other map the tuned values are carried to.
+TUNED_ON, CARRIED_TO = ("m2", "GridNav-M2-v0"), ("m1", "GridNav-M1-v0")
+
+
+def tuned_data(spec_path: Path, best: dict[str, Any], prefix: str, env_id: str) -> dict[str, Any]:
+    """The base experiment file's data with the spec's ``set`` (but ``early_stop``) and the best values."""
+    sweep = load_sweep(spec_path)
+    learner = sweep.spec.name.removeprefix(f"tune-sota-{TUNED_ON[0]}-")
+    base = read_yaml(spec_path.parent / str(sweep.spec.base))
+    fixed = {k: v for k, v in sweep.spec.set.items() if k != "early_stop"}
+    data = apply_overrides(base, {**fixed, **best["params"], "name": f"{prefix}-{learner}-tuned",
+                                  "env.id": env_id}, str(spec_path))
+    validate(data, str(spec_path))
+    return data
+
+
+def header(spec_path: Path, tune_dir: Path, best: dict[str, Any], on_map: str) -> str:
+    spec = load_sweep(spec_path).spec
+    seeds = f"{spec.first_seed}-{spec.first_seed + spec.seeds - 1}"
+    states = Counter(row["state"] for row in _trials(tune_dir))
+    counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(states.items()))
+    lines = [f"# Written by results/tuned_configs.py from `harness tune {spec_path} --trials {sum(states.values())} "
+             f"--workers 2` ({counts}): trial #{best['trial']}, median convergence step {best['value']:.0f} over "
+             f"its {spec.seeds} seeds (twice the {spec.set['budget.timesteps']:,}-step budget counts as never).",
+             f"# {'Tuned on M2.' if on_map == TUNED_ON[0] else 'The values tuned on M2, run on M1 (not tuned on M1).'}"
+             f" The comparison (sweeps/sota-tuned-m*.yaml) runs it on seeds 0-9, the search ran on seeds {seeds}."]
+    return "\n".join(lines) + "\n"
+
+
+def _trials(tune_dir: Path) -> list[dict[str, str]]:
+    import csv
+
+    with open(tune_dir / "tune.csv", encoding="utf-8", newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("specs", nargs="+", type=Path, help="tuning specs (sweeps/tune-sota/*.yaml)")
+    parser.add_argument("--runs", type=Path, default=Path("runs"), help="where the tuning folders are")
+    parser.add_argument("--out", type=Path, default=Path("experiments/sota/tuned"))
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for spec_path in args.specs:
+        name = load_sweep(spec_path).spec.name
+        tune_dir = args.runs / f"{name}-tune"
+        if not (tune_dir / "best.json").exists():
+            print(f"error: {tune_dir}: no best.json (run `harness tune {spec_path}` first).", file=sys.stderr)
+            return 2
+        best = json.loads((tune_dir / "best.json").read_text(encoding="utf-8"))
+        for prefix, env_id in (TUNED_ON, CARRIED_TO):
+            data = tuned_data(spec_path, best, prefix, env_id)
+            out = args.out / f"{data['name'].removesuffix('-tuned')}.yaml"
+            out.write_text(header(spec_path, tune_dir, best, prefix) + yaml.safe_dump(data, sort_keys=False),
+                           encoding="utf-8")
+            print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""results/sota.py (issue 12): the statistics on known values, and the report from real (tiny) sweeps, with the
+tuned learners beside the untuned ones."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+import yaml
+
+from harness.sweep import run_sweep
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def load_script(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, REPO / "results" / f"{name}.py")
+    assert spec and spec.loader
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def sota() -> ModuleType:
+    return load_script("sota")
+
+
+def test_iqm_is_the_mean_of_the_middle_half(sota: ModuleType) -> None:
+    assert float(sota.iqm(np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 100.0]))) == pytest.approx(3.5)
+
+
+def test_probability_of_improvement_counts_pairs_where_fewer_steps_win(sota: ModuleType) -> None:
+    assert sota.improvement([0.1, 0.2], [0.5, 0.6]) == 1.0  # every x below every y
+    assert sota.improvement([1.0, 1.0], [1.0, 1.0]) == 0.5  # ties count half
+    assert sota.improvement([0.1, 0.9], [0.5, 0.5]) == 0.5
+
+
+def test_stratified_interval_brackets_the_pooled_iqm(sota: ModuleType) -> None:
+    rng = np.random.default_rng(1)
+    maps = [rng.uniform(0.0, 0.4, 10), rng.uniform(0.5, 1.0, 10)]
+    low, high = sota.stratified_interval(maps, sota.pooled_iqm)
+    point = float(sota.pooled_iqm(*maps))
+    assert 0.0 <= low < point < high <= 1.0
+
+
+def test_tuned_learners_are_named_apart(sota: ModuleType) -> None:
+    assert sota.display_name("m2-maskable-ppo") == "MaskablePPO"
+    assert sota.display_name("m2-maskable-ppo", tuned=True) == "MaskablePPO (tuned)"
+    assert sota.display_name("m2-maskable-ppo-tuned", tuned=True) == "MaskablePPO (tuned)"
+    assert sota.display_name("m1-paper-tuned", tuned=True) == "paper's DQN (tuned)"
+
+
+def tiny_sweep(folder: Path, name: str, configs: list[Path]) -> Path:
+    spec = folder / f"{name}.yaml"
+    spec.write_text(yaml.safe_dump({"name": name, "mode": "configs", "configs": [str(c) for c in configs],
+                                    "seeds": 2, "set": {"budget.episodes": None, "budget.timesteps": 1500}}))
+    out = folder / "runs" / name
+    run_sweep(spec, out=out, progress=False)
+    return out
+
+
+def test_the_report_puts_tuned_learners_beside_the_map_s_others(tmp_path: Path, sota: ModuleType) -> None:
+    plain = REPO / "experiments" / "m1-qlearning.yaml"
+    tuned_dir = tmp_path / "tuned"
+    tuned_dir.mkdir()
+    tuned = tuned_dir / "m1-qlearning.yaml"  # optimistic initial values: explores every cell systematically
+    data = yaml.safe_load(plain.read_text())
+    data["qlearning"]["initial_q"] = 1.0
+    tuned.write_text(yaml.safe_dump({**data, "name": "m1-qlearning-tuned"}))
+    base = tiny_sweep(tmp_path, "sota-m1", [plain])
+    extra = tiny_sweep(tmp_path, "sota-tuned-m1", [tuned])
+    out = tmp_path / "report" / "sota.md"
+    out.parent.mkdir()
+    assert sota.main([str(base), "--tuned", str(extra), "--out", str(out)]) == 0
+    text = out.read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| Q-learning")]
+    assert [r.split(" | ")[0] for r in rows] == ["| Q-learning", "| Q-learning (tuned)"] * 2  # both tables
+    assert "### sota-tuned-m1 (GridNav-M1-v0)" in text
+    for png in ("sota-m1.png", "sota-tuned-m1.png", "sota-profiles.png"):
+        assert (out.parent / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_report_refuses_a_tuned_folder_per_map_mismatch(tmp_path: Path, sota: ModuleType,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    assert sota.main([str(tmp_path / "a"), str(tmp_path / "b"), "--tuned", str(tmp_path / "c")]) == 2
+    assert "one per map" in capsys.readouterr().err
