@@ -173,12 +173,38 @@ def signal_name(signum: int) -> str:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from harness.sweep.tune import describe, tune
+    from harness.sweep.tune import TuneInterrupted, counted, describe, tune
 
-    tune_dir, study = tune(args.spec, trials=args.trials, seeds=args.seeds, workers=args.workers,
-                           storage=args.storage, overrides=_overrides(args.set), out=args.out)
+    try:
+        tune_dir, study = tune(args.spec, trials=args.trials, seeds=args.seeds, workers=args.workers,
+                               storage=args.storage, overrides=_overrides(args.set), out=args.out)
+    except TuneInterrupted as exc:
+        done = counted(exc.study) if exc.study is not None else 0
+        print(f"interrupted by {signal_name(exc.signum)}: {done} of {args.trials} trials finished; the stopped "
+              f"trials are marked failed; resume with: {_tune_command(args, exc.tune_dir)}", file=sys.stderr)
+        return exc.exit_code
     print(f"{tune_dir}: {describe(study)}")
+    done = counted(study)
+    if done < args.trials:
+        print(f"error: {tune_dir}: {done} of {args.trials} trials finished (their workers died); resume with: "
+              f"{_tune_command(args, tune_dir)}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _tune_command(args: argparse.Namespace, tune_dir: Path | None) -> str:
+    """The command that resumes a search (the storage URL with its password masked)."""
+    import shlex
+
+    from harness.sweep.study import mask_url
+
+    words = ["harness", "tune", args.spec, "--trials", str(args.trials), "--workers", str(args.workers)]
+    words += ["--seeds", str(args.seeds)] if args.seeds is not None else []
+    words += ["--out", str(tune_dir or args.out)] if (tune_dir or args.out) else []
+    words += ["--storage", mask_url(args.storage)] if args.storage else []
+    for item in args.set or []:
+        words += ["--set", item]
+    return shlex.join(words)
 
 
 def _cmd_play(args: argparse.Namespace) -> int:

@@ -147,3 +147,27 @@ def test_a_tuning_spec_s_lists_are_categories_of_any_length(tmp_path: Path) -> N
     assert len(load_sweep(path).cells) == 1  # the base: the search samples the rest
     with pytest.raises(ConfigError, match="range"):
         run_sweep(path, out=tmp_path / "out")  # a sweep needs lists of values
+
+
+def quick_spec(tmp_path: Path, timesteps: int = 600) -> Path:
+    """A search over tabular Q-learning on M1 (fractions of a second per run): 3 continuous keys."""
+    spec = {"name": "quick", "base": str(REPO / "experiments" / "m1-qlearning.yaml"),
+            "params": {"qlearning.alpha": {"low": 0.01, "high": 1.0, "log": True},
+                       "qlearning.gamma": {"low": 0.8, "high": 0.999},
+                       "exploration.decay": {"low": 0.9, "high": 0.999}},
+            "seeds": 1, "set": {"budget.episodes": None, "budget.timesteps": timesteps}}
+    path = tmp_path / "quick.yaml"
+    path.write_text(yaml.safe_dump(spec), encoding="utf-8")
+    return path
+
+
+def test_two_workers_run_exactly_the_asked_trials_at_distinct_points(tmp_path: Path) -> None:
+    """Each worker used to seed its sampler alike (TPESampler(seed=0)), so two workers tried every point twice;
+    and both finished a trial past the budget. Two rounds: the resumed search samples new points too."""
+    spec = quick_spec(tmp_path)
+    _, study = tune(spec, trials=6, workers=2, out=tmp_path / "out")
+    assert [t.state for t in study.trials].count(optuna.trial.TrialState.COMPLETE) == len(study.trials) == 6
+    _, study = tune(spec, trials=10, workers=2, out=tmp_path / "out")  # resume: 4 more
+    assert len(study.trials) == 10
+    points = {tuple(sorted(t.params.items())) for t in study.trials}
+    assert len(points) == 10

@@ -124,11 +124,11 @@ def _on_stop_signal(signum: int, _frame: Any) -> None:
         raise Interrupted(signum)
 
 
-def _install_stop_handlers() -> dict[int, Any]:
+def install_stop_handlers() -> dict[int, Any]:
     return {sig: signal.signal(sig, _on_stop_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Ask Linux to send this worker SIGTERM when its parent dies (kill -9 of the sweep), so none is orphaned."""
     with contextlib.suppress(OSError, AttributeError):
         libc = ctypes.CDLL(None, use_errno=True)
@@ -196,8 +196,8 @@ def work(run: SweepRun) -> None:
 
 
 def _worker_main(run: SweepRun, report: multiprocessing.connection.Connection) -> None:
-    _die_with_parent()
-    _install_stop_handlers()
+    die_with_parent()
+    install_stop_handlers()
     try:
         work(run)
     except KeyboardInterrupt:
@@ -245,7 +245,7 @@ def write_file(path: Path, text: str) -> None:
 def stop_signals() -> Iterator[None]:
     """While the block runs, SIGINT and SIGTERM raise `Interrupted` (once) in this process."""
     _stop.signum = None
-    previous = _install_stop_handlers()
+    previous = install_stop_handlers()
     try:
         yield
     finally:
@@ -302,7 +302,7 @@ class _Pool:
         return pids
 
 
-def _describe_exit(code: int | None) -> str:
+def describe_exit(code: int | None) -> str:
     if code is not None and code < 0:
         return f"was killed by {signal.Signals(-code).name}"
     return f"exited with code {code}"
@@ -367,13 +367,13 @@ def _handle_exit(study: st.SweepStudy, pool: _Pool, worker: _Worker, targets: li
     if fault is not None:
         raise fault
     pid = worker.process.pid
-    pairs = study.fail_workers({pid: worker.start}, {"died": f"its worker (pid {pid}) {_describe_exit(code)}"})
+    pairs = study.fail_workers({pid: worker.start}, {"died": f"its worker (pid {pid}) {describe_exit(code)}"})
     runs = ", ".join(f"cell {c} seed {s}" for c, s in pairs) or "no run"
     if restarts <= 0:
-        print(f"warning: sweep worker {pid} {_describe_exit(code)} ({runs} in flight); no restarts left",
+        print(f"warning: sweep worker {pid} {describe_exit(code)} ({runs} in flight); no restarts left",
               file=sys.stderr)
         return 0
-    print(f"warning: sweep worker {pid} {_describe_exit(code)} ({runs} in flight); starting a new worker",
+    print(f"warning: sweep worker {pid} {describe_exit(code)} ({runs} in flight); starting a new worker",
           file=sys.stderr)
     study.enqueue_missing(targets, retry_failed=False)
     pool.start()

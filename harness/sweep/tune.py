@@ -17,21 +17,37 @@ of a step budget, before it prunes anything.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
+import multiprocessing.connection
+import os
+import signal
+import socket
+import sys
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import optuna
+from optuna.storages import BaseStorage
+from optuna.trial import TrialState
 
 from harness.config import ExperimentConfig
 from harness.errors import ConfigError
 from harness.sweep import study as st
-from harness.sweep.run import objective_value
+from harness.sweep.run import (
+    STOP_SECONDS,
+    Interrupted,
+    describe_exit,
+    die_with_parent,
+    install_stop_handlers,
+    objective_value,
+    stop_signals,
+)
 from harness.sweep.spec import Range, Sweep, cell_config, load_sweep
 
 #: Episodes between two reports of the pruning curve under an episode budget.
@@ -107,6 +123,17 @@ def pruning_hook(trial: optuna.Trial, window: int, *, steps: bool = False) -> Ca
     return hook
 
 
+#: The trial's user attribute naming the worker that runs it (``host:pid``), and the one that says why a trial
+#: was stopped from outside (an interrupt, its worker's death): such a trial is failed and does not count.
+WORKER_ATTR = "worker"
+STOPPED_ATTR = "stopped"
+
+
+def worker_name(pid: int | None = None) -> str:
+    """``host:pid`` of this process (or of ``pid`` on this host)."""
+    return f"{socket.gethostname()}:{os.getpid() if pid is None else pid}"
+
+
 def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float]:
     """The objective of one trial: sample, train every seed, return the median score."""
     from harness.train import train
@@ -114,16 +141,21 @@ def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float
     base = _base(sweep)
 
     def objective(trial: optuna.Trial) -> float:
+        trial.set_user_attr(WORKER_ATTR, worker_name())
         values = {key: _suggest(trial, key, space) for key, space in sweep.spec.params.items()}
         config: ExperimentConfig = cell_config(base, values, f"{sweep.spec.name}-trial{trial.number}",
                                                 str(sweep.source))
         scores = []
         steps = in_steps(config.budget.model_dump())
-        for seed in range(run.first_seed, run.first_seed + run.seeds):
-            hook = pruning_hook(trial, config.convergence.window, steps=steps) if seed == run.first_seed else None
-            out = Path(run.tune_dir) / f"trial-{trial.number}" / f"seed-{seed}"
-            result = train(config, seed=seed, out=out, progress=False, on_episode=hook)
-            scores.append(trial_score(result.summary, config))
+        try:
+            for seed in range(run.first_seed, run.first_seed + run.seeds):
+                hook = pruning_hook(trial, config.convergence.window, steps=steps) if seed == run.first_seed else None
+                out = Path(run.tune_dir) / f"trial-{trial.number}" / f"seed-{seed}"
+                result = train(config, seed=seed, out=out, progress=False, on_episode=hook)
+                scores.append(trial_score(result.summary, config))
+        except KeyboardInterrupt as exc:  # Interrupted (SIGINT, SIGTERM) included; Optuna fails the trial
+            trial.set_user_attr(STOPPED_ATTR, f"stopped by {exc}" if str(exc) else "stopped by SIGINT")
+            raise
         trial.set_user_attr("scores", scores)
         return float(np.median(scores))
 
@@ -136,13 +168,16 @@ METRIC_NAME = "median_convergence_episode"
 METRIC_NAME_STEPS = "median_convergence_timesteps"
 
 
-def _open(run: TuneRun, sweep: Sweep) -> optuna.Study:
+def _open(run: TuneRun, sweep: Sweep, seed: int | None = None,
+          storage: BaseStorage | None = None) -> optuna.Study:
+    """Create or load the study (on ``storage``, or the run's); ``seed`` seeds this process's sampler (every
+    worker gets its own)."""
     budget = _base(sweep)["budget"]
     steps = in_steps(budget)
     warmup = budget["timesteps"] // 5 if steps else REPORT_EVERY
-    storage = st.open_storage(run.storage_url, Path(run.tune_dir))
+    storage = storage or st.open_storage(run.storage_url, Path(run.tune_dir))
     study = optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
-                                sampler=optuna.samplers.TPESampler(seed=0),
+                                sampler=optuna.samplers.TPESampler(seed=seed),
                                 pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=warmup),
                                 load_if_exists=True)
     if study.metric_names is None:
@@ -150,22 +185,125 @@ def _open(run: TuneRun, sweep: Sweep) -> optuna.Study:
     return study
 
 
-def _work(run: TuneRun) -> None:
+def counted(study: optuna.Study) -> int:
+    """The trials that count towards ``--trials``: complete, pruned, or failed by their own point (a config the
+    library refuses, a diverging run); not those stopped from outside (`STOPPED_ATTR`)."""
+    return sum(1 for t in study.get_trials(deepcopy=False)
+               if t.state in (TrialState.COMPLETE, TrialState.PRUNED)
+               or (t.state == TrialState.FAIL and STOPPED_ATTR not in t.user_attrs))
+
+
+def _work(run: TuneRun, share: int, seed: int) -> None:
+    """A worker: run up to ``share`` trials, fewer once the study counts ``run.trials``."""
     import torch
 
+    die_with_parent()
+    install_stop_handlers()
     torch.set_num_threads(1)
     sweep = load_sweep(run.spec_path, run.overrides)
-    study = _open(run, sweep)
-    finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
-    study.optimize(make_objective(run, sweep), catch=(Exception,),
-                   callbacks=[optuna.study.MaxTrialsCallback(run.trials, states=finished)])
+    study = _open(run, sweep, seed)
+    objective = make_objective(run, sweep)
+    try:
+        for _ in range(share):
+            if counted(study) >= run.trials:
+                break
+            study.optimize(objective, n_trials=1, catch=(Exception,))
+    except KeyboardInterrupt as exc:
+        sys.exit(exc.exit_code if isinstance(exc, Interrupted) else 128 + signal.SIGINT)
+
+
+def shares(remaining: int, workers: int) -> list[int]:
+    """``remaining`` trials split as evenly as possible over at most ``workers`` workers (none gets 0)."""
+    return [n for n in (remaining // workers + (i < remaining % workers) for i in range(workers)) if n]
+
+
+@dataclass
+class _Searcher:
+    """The parent's view of its workers: each one's process and share of the trials."""
+
+    run: TuneRun
+    study: optuna.Study
+    storage: BaseStorage
+    procs: dict[int, tuple[Any, int]] = field(default_factory=dict)  # sentinel -> (process, share)
+    started: int = 0
+
+    def start(self, share: int) -> None:
+        seed = int(np.random.SeedSequence([len(self.study.trials), self.started]).generate_state(1)[0])
+        self.started += 1
+        proc = multiprocessing.get_context("spawn").Process(target=_work, args=(self.run, share, seed))
+        proc.start()
+        self.procs[proc.sentinel] = (proc, share)
+
+    def done_by(self, pid: int) -> int:
+        name = worker_name(pid)
+        return sum(1 for t in self.study.get_trials(deepcopy=False)
+                   if t.user_attrs.get(WORKER_ATTR) == name and t.state.is_finished()
+                   and STOPPED_ATTR not in t.user_attrs)
+
+    def fail_running(self, pid: int, reason: str) -> None:
+        """Fail the trials that worker ``pid`` left running (killed before Optuna could fail them)."""
+        storage = self.storage
+        name = worker_name(pid)
+        for trial in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            if trial.user_attrs.get(WORKER_ATTR) == name:
+                trial_id = storage.get_trial_id_from_study_id_trial_number(
+                    storage.get_study_id_from_name(self.study.study_name), trial.number)
+                storage.set_trial_user_attr(trial_id, STOPPED_ATTR, reason)
+                storage.set_trial_state_values(trial_id, TrialState.FAIL)
+
+    def wait(self) -> None:
+        """Until every worker has ended: a worker that died has its running trial failed and (once per worker)
+        a replacement for the rest of its share."""
+        restarts = len(self.procs)
+        while self.procs:
+            for sentinel in multiprocessing.connection.wait(list(self.procs)):
+                proc, share = self.procs.pop(sentinel)
+                proc.join()
+                if proc.exitcode == 0:
+                    continue
+                how = describe_exit(proc.exitcode)
+                self.fail_running(proc.pid, f"its worker (pid {proc.pid}) {how}")
+                left = share - self.done_by(proc.pid)
+                if restarts > 0 and left > 0:
+                    restarts -= 1
+                    print(f"warning: tuning worker {proc.pid} {how}; starting a new worker for its {left} "
+                          "trials left", file=sys.stderr)
+                    self.start(left)
+                else:
+                    print(f"warning: tuning worker {proc.pid} {how}; no restarts left", file=sys.stderr)
+
+    def stop(self, reason: str) -> None:
+        """SIGTERM every worker, SIGKILL those alive after `STOP_SECONDS`; fail what they left running."""
+        for proc, _ in self.procs.values():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGTERM)
+        for proc, _ in self.procs.values():
+            proc.join(STOP_SECONDS)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+            with contextlib.suppress(Exception):
+                self.fail_running(proc.pid, reason)
+        self.procs.clear()
+
+
+class TuneInterrupted(Interrupted):
+    """SIGINT or SIGTERM reached ``harness tune``; ``study`` and ``tune_dir`` say where it stopped."""
+
+    study: optuna.Study | None = None
+    tune_dir: Path | None = None
 
 
 def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, workers: int = 1,
          storage: str | None = None, overrides: dict[str, Any] | None = None,
          out: str | Path | None = None) -> tuple[Path, optuna.Study]:
-    """Run (or continue) the search until the study holds ``trials`` finished trials; write ``tune.csv`` (every
-    trial) and ``best.yaml`` (the best trial's config) into the tuning folder."""
+    """Run (or continue) the search until the study counts ``trials`` trials (`counted`), split over the
+    workers; write ``tune.csv`` (every trial) and ``best.yaml`` (the best trial's config) into the tuning folder.
+
+    Raises:
+        ConfigError: a bad spec or option, before any trial.
+        TuneInterrupted: SIGINT or SIGTERM; the workers are stopped and their running trials failed.
+    """
     if trials < 1 or workers < 1:
         raise ConfigError("--trials" if trials < 1 else "--workers", "", "must be at least 1.")
     sweep = load_sweep(spec_path, overrides)
@@ -175,22 +313,36 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     tune_dir.mkdir(parents=True, exist_ok=True)
     run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, seeds or sweep.spec.seeds, trials,
                   sweep.spec.first_seed)
-    _open(run, sweep)  # create the study once, before the workers race to
-    procs = [multiprocessing.get_context("spawn").Process(target=_work, args=(run,)) for _ in range(workers)]
-    for proc in procs:
-        proc.start()
-    for proc in procs:
-        proc.join()
-    study = _open(run, sweep)
-    study.trials_dataframe().to_csv(tune_dir / "tune.csv", index=False)
-    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    if complete:
-        best = study.best_trial
-        config = cell_config(_base(sweep), best.params, f"{sweep.spec.name}-best", str(spec_path))
-        (tune_dir / "best.yaml").write_text(config.to_yaml(), encoding="utf-8")
-        (tune_dir / "best.json").write_text(json.dumps({"trial": best.number, "value": best.value,
-                                                        "params": best.params}, indent=2) + "\n", encoding="utf-8")
+    storage = st.open_storage(run.storage_url, tune_dir)
+    study = _open(run, sweep, storage=storage)  # create the study once, before the workers race to
+    searcher = _Searcher(run, study, storage)
+    with stop_signals():
+        try:
+            for share in shares(trials - counted(study), workers):
+                searcher.start(share)
+            searcher.wait()
+        except Interrupted as exc:
+            searcher.stop(f"stopped by {signal.Signals(exc.signum).name}")
+            error = TuneInterrupted(exc.signum)
+            error.study, error.tune_dir = study, tune_dir
+            raise error from None
+        except BaseException:
+            searcher.stop("stopped: harness tune ended")
+            raise
+    _write_results(study, sweep, tune_dir)
     return tune_dir, study
+
+
+def _write_results(study: optuna.Study, sweep: Sweep, tune_dir: Path) -> None:
+    """``tune.csv`` (every trial), and the best trial's ``best.yaml`` (its config) and ``best.json``."""
+    study.trials_dataframe().to_csv(tune_dir / "tune.csv", index=False)
+    if not any(t.state == TrialState.COMPLETE for t in study.trials):
+        return
+    best = study.best_trial
+    config = cell_config(_base(sweep), best.params, f"{sweep.spec.name}-best", str(sweep.source))
+    (tune_dir / "best.yaml").write_text(config.to_yaml(), encoding="utf-8")
+    (tune_dir / "best.json").write_text(json.dumps({"trial": best.number, "value": best.value,
+                                                    "params": best.params}, indent=2) + "\n", encoding="utf-8")
 
 
 def describe(study: optuna.Study) -> str:
