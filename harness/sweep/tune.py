@@ -13,6 +13,10 @@ greedy rollouts: every `REPORT_EVERY` episodes under an episode budget, or at ev
 `REPORT_EVERY_STEPS` environment steps under a step budget, so that Optuna's median pruner stops trials that learn
 worse than the median trial so far at the same point. The pruner waits `REPORT_EVERY` episodes, or the first fifth
 of a step budget, before it prunes anything.
+
+The ``--trials`` still to run are split over the workers, each with a sampler seed of its own (drawn from the
+study's trial count and the worker's number, so a resumed search samples new points too). A trial stopped from
+outside (an interrupt, its worker killed) is failed, marked `STOPPED_ATTR`, and not counted.
 """
 
 from __future__ import annotations
