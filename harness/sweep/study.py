@@ -779,6 +779,21 @@ def _join_study(storage: BaseStorage, name: str, fingerprint: str) -> optuna.Stu
     return study
 
 
+def fail_running(study: optuna.Study, attr: str, value: str, attrs: dict[str, Any]) -> int:
+    """Fail the RUNNING trials of ``study`` whose user attribute ``attr`` is ``value`` (``harness tune``'s worker
+    name), with the user attributes ``attrs`` saying why; return how many. A trial that finished meanwhile is
+    left as it is."""
+    failed = 0
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        if trial.user_attrs.get(attr) != value:
+            continue
+        with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
+            for key, item in attrs.items():
+                study._storage.set_trial_user_attr(trial._trial_id, key, item)
+            failed += study._storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+    return failed
+
+
 def name_metric(study: optuna.Study, name: str) -> None:
     """Name the study's objective ``name`` (optuna-dashboard and ``trials_dataframe`` show it)."""
     with warnings.catch_warnings():  # set_metric_names is "experimental" in Optuna

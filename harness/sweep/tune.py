@@ -37,7 +37,6 @@ from typing import Any
 
 import numpy as np
 import optuna
-from optuna.storages import BaseStorage
 from optuna.trial import TrialState
 
 from harness.config import ExperimentConfig
@@ -172,14 +171,12 @@ METRIC_NAME = "median_convergence_episode"
 METRIC_NAME_STEPS = "median_convergence_timesteps"
 
 
-def _open(run: TuneRun, sweep: Sweep, seed: int | None = None,
-          storage: BaseStorage | None = None) -> optuna.Study:
-    """Create or load the study (on ``storage``, or the run's); ``seed`` seeds this process's sampler (every
-    worker gets its own)."""
+def _open(run: TuneRun, sweep: Sweep, seed: int | None = None) -> optuna.Study:
+    """Create or load the study; ``seed`` seeds this process's sampler (every worker gets its own)."""
     budget = _base(sweep)["budget"]
     steps = in_steps(budget)
     warmup = budget["timesteps"] // 5 if steps else REPORT_EVERY
-    storage = storage or st.open_storage(run.storage_url, Path(run.tune_dir))
+    storage = st.open_storage(run.storage_url, Path(run.tune_dir))
     study = optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
                                 sampler=optuna.samplers.TPESampler(seed=seed),
                                 pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=warmup),
@@ -227,7 +224,6 @@ class _Searcher:
 
     run: TuneRun
     study: optuna.Study
-    storage: BaseStorage
     procs: dict[int, tuple[Any, int]] = field(default_factory=dict)  # sentinel -> (process, share)
     started: int = 0
 
@@ -246,14 +242,7 @@ class _Searcher:
 
     def fail_running(self, pid: int, reason: str) -> None:
         """Fail the trials that worker ``pid`` left running (killed before Optuna could fail them)."""
-        storage = self.storage
-        name = worker_name(pid)
-        for trial in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-            if trial.user_attrs.get(WORKER_ATTR) == name:
-                trial_id = storage.get_trial_id_from_study_id_trial_number(
-                    storage.get_study_id_from_name(self.study.study_name), trial.number)
-                storage.set_trial_user_attr(trial_id, STOPPED_ATTR, reason)
-                storage.set_trial_state_values(trial_id, TrialState.FAIL)
+        st.fail_running(self.study, WORKER_ATTR, worker_name(pid), {STOPPED_ATTR: reason})
 
     def wait(self) -> None:
         """Until every worker has ended: a worker that died has its running trial failed and (once per worker)
@@ -317,9 +306,8 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     tune_dir.mkdir(parents=True, exist_ok=True)
     run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, seeds or sweep.spec.seeds, trials,
                   sweep.spec.first_seed)
-    storage = st.open_storage(run.storage_url, tune_dir)
-    study = _open(run, sweep, storage=storage)  # create the study once, before the workers race to
-    searcher = _Searcher(run, study, storage)
+    study = _open(run, sweep)  # create the study once, before the workers race to
+    searcher = _Searcher(run, study)
     with stop_signals():
         try:
             for share in shares(trials - counted(study), workers):
