@@ -66,23 +66,18 @@ def tiny_sweep(folder: Path, name: str, configs: list[Path]) -> Path:
 
 
 def test_the_report_puts_tuned_learners_beside_the_map_s_others(tmp_path: Path, sota: ModuleType) -> None:
-    plain = REPO / "experiments" / "m1-qlearning.yaml"
-    tuned_dir = tmp_path / "tuned"
-    tuned_dir.mkdir()
-    tuned = tuned_dir / "m1-qlearning.yaml"  # optimistic initial values: explores every cell systematically
-    data = yaml.safe_load(plain.read_text())
-    data["qlearning"]["initial_q"] = 1.0
-    tuned.write_text(yaml.safe_dump({**data, "name": "m1-qlearning-tuned"}))
-    base = tiny_sweep(tmp_path, "sota-m1", [plain])
-    extra = tiny_sweep(tmp_path, "sota-tuned-m1", [tuned])
+    """One real sweep read twice: as the map's learners and as its tuned ones (named apart by --tuned)."""
+    base = tiny_sweep(tmp_path, "sota-m1", [REPO / "experiments" / "m1-qlearning.yaml",
+                                            REPO / "experiments" / "sota" / "m1-qlearning-masked.yaml"])
     out = tmp_path / "report" / "sota.md"
     out.parent.mkdir()
-    assert sota.main([str(base), "--tuned", str(extra), "--out", str(out)]) == 0
+    assert sota.main([str(base), "--tuned", str(base), "--out", str(out)]) == 0
     text = out.read_text()
-    rows = [line for line in text.splitlines() if line.startswith("| Q-learning")]
-    assert [r.split(" | ")[0] for r in rows] == ["| Q-learning", "| Q-learning (tuned)"] * 2  # both tables
-    assert "### sota-tuned-m1 (GridNav-M1-v0)" in text
-    for png in ("sota-m1.png", "sota-tuned-m1.png", "sota-profiles.png"):
+    rows = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| Q-learning")]
+    both = ["| Q-learning", "| Q-learning (masked)", "| Q-learning (tuned)", "| Q-learning (masked) (tuned)"]
+    assert rows == both + both[:2] + both[2:]  # the pooled table, then one table per folder
+    assert text.count("### sota-m1 (GridNav-M1-v0)") == 2
+    for png in ("sota-m1.png", "sota-profiles.png"):
         assert (out.parent / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
