@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
@@ -48,12 +49,12 @@ def header(spec_path: Path, tune_dir: Path, best: dict[str, Any], on_map: str) -
     seeds = f"{spec.first_seed}-{spec.first_seed + spec.seeds - 1}"
     states = Counter(row["state"] for row in _trials(tune_dir))
     counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(states.items()))
-    lines = [f"# Written by results/tuned_configs.py from `harness tune {spec_path} --trials {sum(states.values())} "
+    lines = [f"Written by results/tuned_configs.py from `harness tune {spec_path} --trials {sum(states.values())} "
              f"--workers 2` ({counts}): trial #{best['trial']}, median convergence step {best['value']:.0f} over "
              f"its {spec.seeds} seeds (twice the {spec.set['budget.timesteps']:,}-step budget counts as never).",
-             f"# {'Tuned on M2.' if on_map == TUNED_ON[0] else 'The values tuned on M2, run on M1 (not tuned on M1).'}"
+             f"{'Tuned on M2.' if on_map == TUNED_ON[0] else 'The values tuned on M2, run on M1 (not tuned on M1).'}"
              f" The comparison (sweeps/sota-tuned-m*.yaml) runs it on seeds 0-9, the search ran on seeds {seeds}."]
-    return "\n".join(lines) + "\n"
+    return "".join(f"# {line}\n" for line in textwrap.wrap(" ".join(lines), 112))
 
 
 def _trials(tune_dir: Path) -> list[dict[str, str]]:
