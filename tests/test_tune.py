@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import optuna
+import pandas as pd
 import pytest
 import yaml
 
@@ -77,13 +78,17 @@ def test_pruning_hook_under_a_step_budget_reports_at_each_multiple_of_the_step_i
     assert values == {REPORT_EVERY_STEPS: 0.5, 3 * REPORT_EVERY_STEPS: 0.5}
 
 
-def test_trial_score_is_in_the_budget_s_unit() -> None:
-    summary = {"convergence_episode": 7, "convergence_timesteps": 1234, "episodes": 40, "timesteps": 5000}
+def test_trial_score_is_in_the_budget_s_unit_with_partial_credit_for_never() -> None:
+    summary = {"convergence_episode": 7, "convergence_timesteps": 1234, "episodes": 4, "timesteps": 5000}
     never = {**summary, "convergence_episode": None, "convergence_timesteps": None}
+    rows = pd.DataFrame({"steps": [100, 100, 300, 500], "greedy_success": [False, True, True, False]})
     episodes = ExperimentConfig.model_validate({"name": "e", "budget": {"episodes": 40, "timesteps": 9000}})
     steps = ExperimentConfig.model_validate({"name": "s", "budget": {"episodes": None, "timesteps": 5000}})
-    assert (trial_score(summary, episodes), trial_score(never, episodes)) == (7.0, 80.0)
-    assert (trial_score(summary, steps), trial_score(never, steps)) == (1234.0, 10000.0)
+    assert trial_score(summary, rows, episodes) == 7.0
+    assert trial_score(never, rows, episodes) == 40 * (2 - 2 / 4)  # greedy success after 2 of 4 episodes
+    assert trial_score(summary, rows, steps) == 1234.0
+    assert trial_score(never, rows, steps) == 5000 * (2 - 400 / 1000)  # after 400 of the 1000 steps
+    assert trial_score(never, rows.assign(greedy_success=False), steps) == 10000.0
 
 
 def test_tune_under_a_step_budget_scores_in_steps_on_the_seeds_from_first_seed(tmp_path: Path) -> None:
@@ -99,14 +104,17 @@ def test_tune_under_a_step_budget_scores_in_steps_on_the_seeds_from_first_seed(t
     for trial in study.trials:
         scores = []
         for seed in (100, 101):
-            summary = json.loads((out / f"trial-{trial.number}" / f"seed-{seed}" / "summary.json").read_text())
+            run = out / f"trial-{trial.number}" / f"seed-{seed}"
+            summary = json.loads((run / "summary.json").read_text())
+            rows = pd.read_csv(run / "episodes.csv")
             assert summary["seed"] == seed
             conv = summary["convergence_timesteps"]
-            scores.append(conv if conv is not None else 6000)
-            if conv is not None:  # the step at the end of the convergence episode, from episodes.csv
-                rows = (out / f"trial-{trial.number}" / f"seed-{seed}" / "episodes.csv").read_text().splitlines()
-                assert int(rows[summary["convergence_episode"]].split(",")[1]) == conv
-        assert trial.value == sum(scores) / 2
+            if conv is not None:  # the step at the end of the convergence episode
+                assert int(rows["timesteps"].iloc[summary["convergence_episode"] - 1]) == conv
+                scores.append(conv)
+            else:
+                scores.append(3000 * (2 - (rows["steps"] * rows["greedy_success"]).sum() / rows["steps"].sum()))
+        assert trial.value == pytest.approx(sum(scores) / 2)
 
 
 def test_a_sweep_refuses_first_seed(tmp_path: Path) -> None:

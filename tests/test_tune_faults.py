@@ -84,6 +84,7 @@ def test_sigterm_stops_the_workers_fails_their_trials_and_says_how_to_resume(tmp
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGTERM
     assert "interrupted by SIGTERM: 0 of 6 trials finished" in err
+    assert "Traceback" not in err
     assert f"resume with: harness tune {tmp_path / 'faulty.yaml'} --trials 6 --workers 2 --out {out}" in err
     assert gone(pids)
     states = [(t.state, t.user_attrs.get(STOPPED_ATTR)) for t in trials(out)]

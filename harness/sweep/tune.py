@@ -3,10 +3,10 @@
 Each trial samples one value per key (a float from ``{low, high, log}``, or one of a list's values), trains the
 resulting config on seeds first_seed .. first_seed+seeds-1, and scores it by the median over seeds of
 `trial_score`: lower is better. The score's unit follows the budget. Under an episode budget it is the
-convergence episode, or twice the episode budget for a run that never converged (`objective_value`); under a
-budget of environment steps alone (``budget.episodes: null``, how learners with different episode lengths and
-vectorized environments compare fairly) it is the environment step at which the run converged (its
-``convergence_timesteps``), or twice the step budget.
+convergence episode; under a budget of environment steps alone (``budget.episodes: null``, how learners with
+different episode lengths and vectorized environments compare fairly) the environment step at which the run
+converged (its ``convergence_timesteps``). A run that never converged scores between one and two budgets, the
+less the more often its greedy policy reached the goal.
 
 The first seed's greedy success curve is reported as 1 - the success rate of the last ``convergence.window``
 greedy rollouts: every `REPORT_EVERY` episodes under an episode budget, or at every multiple of
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -37,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import optuna
+import pandas as pd
 from optuna.trial import TrialState
 
 from harness.config import ExperimentConfig
@@ -48,7 +50,6 @@ from harness.sweep.run import (
     describe_exit,
     die_with_parent,
     install_stop_handlers,
-    objective_value,
     stop_signals,
 )
 from harness.sweep.spec import Range, Sweep, cell_config, load_sweep
@@ -90,15 +91,26 @@ def in_steps(budget: dict[str, Any]) -> bool:
     return budget.get("episodes") is None
 
 
-def trial_score(summary: dict[str, Any], config: ExperimentConfig) -> float:
-    """One run's score (lower is better): under an episode budget `objective_value` (the convergence episode, or
-    twice the episode budget); under a step budget alone the run's ``convergence_timesteps`` (environment steps),
-    or twice ``budget.timesteps`` when it never converged."""
-    if not in_steps(config.budget.model_dump()):
-        return objective_value(summary, config.budget.episodes)
-    if summary["convergence_timesteps"] is not None:
-        return float(summary["convergence_timesteps"])
-    return 2.0 * float(config.budget.timesteps or summary["timesteps"])
+def trial_score(summary: dict[str, Any], episodes: pd.DataFrame, config: ExperimentConfig) -> float:
+    """One run's score (lower is better), in the budget's unit B (episodes, or environment steps under a budget of
+    steps alone): the convergence episode (``convergence_timesteps`` under a step budget) when the run converged,
+    else B * (2 - its greedy success share). That share is the fraction of training episodes (of environment
+    steps, each episode weighted by its ``steps``, under a step budget) after which the greedy policy reached
+    the goal: a run that never converged scores between B and 2 B, worse than any run that did, and better the
+    more often its greedy policy got there (so that a search among learners that rarely converge still has a
+    direction)."""
+    steps = in_steps(config.budget.model_dump())
+    converged = summary["convergence_timesteps" if steps else "convergence_episode"]
+    if converged is not None:
+        return float(converged)
+    budget = float((config.budget.timesteps if steps else config.budget.episodes) or len(episodes))
+    if not len(episodes):
+        return 2.0 * budget
+    weights = episodes["steps"].to_numpy(dtype=float) if steps else None
+    if weights is not None and not weights.sum():
+        weights = None
+    share = float(np.average(episodes["greedy_success"].to_numpy(dtype=float), weights=weights))
+    return budget * (2.0 - share)
 
 
 def pruning_hook(trial: optuna.Trial, window: int, *, steps: bool = False) -> Callable[[dict[str, Any]], None]:
@@ -155,7 +167,7 @@ def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float
                 hook = pruning_hook(trial, config.convergence.window, steps=steps) if seed == run.first_seed else None
                 out = Path(run.tune_dir) / f"trial-{trial.number}" / f"seed-{seed}"
                 result = train(config, seed=seed, out=out, progress=False, on_episode=hook)
-                scores.append(trial_score(result.summary, config))
+                scores.append(trial_score(result.summary, result.episodes, config))
         except KeyboardInterrupt as exc:  # Interrupted (SIGINT, SIGTERM) included; Optuna fails the trial
             trial.set_user_attr(STOPPED_ATTR, f"stopped by {exc}" if str(exc) else "stopped by SIGINT")
             raise
@@ -194,12 +206,22 @@ def counted(study: optuna.Study) -> int:
                or (t.state == TrialState.FAIL and STOPPED_ATTR not in t.user_attrs))
 
 
+class _NoInterruptTraceback(logging.Filter):
+    """Keep Optuna's line on a trial an interrupt failed, without its traceback (the parent says what stopped)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt):
+            record.exc_info = None
+        return True
+
+
 def _work(run: TuneRun, share: int, seed: int) -> None:
     """A worker: run up to ``share`` trials, fewer once the study counts ``run.trials``."""
     import torch
 
     die_with_parent()
     install_stop_handlers()
+    logging.getLogger("optuna.study._optimize").addFilter(_NoInterruptTraceback())
     torch.set_num_threads(1)
     sweep = load_sweep(run.spec_path, run.overrides)
     study = _open(run, sweep, seed)
