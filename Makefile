@@ -107,15 +107,17 @@ sota-tuned-m1: install  ## issue 12: the 8 tuned learners (experiments/sota/tune
 sota-tuned-m2: install  ## issue 12: the same on M2 -> runs/sota-tuned-m2
 	-$(SWEEP_CMD) sweeps/sota-tuned-m2.yaml
 
-sota: sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2  ## issue 12: all four, then results/sota.md and its figures
-	$(PY) results/sota.py runs/sota-m1 runs/sota-m2 --tuned runs/sota-tuned-m1 runs/sota-tuned-m2
-
 TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
+TUNE_DIRS := $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)
+
+sota: sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2  ## issue 12: all four, then results/sota.md and its figures
+	$(PY) results/sota.py runs/sota-m1 runs/sota-m2 --tuned runs/sota-tuned-m1 runs/sota-tuned-m2 \
+	  $(if $(wildcard $(TUNE_DIRS)),--tuning $(wildcard $(TUNE_DIRS)))
 
 tune-sota: install  ## issue 12: one equal TPE search (16 trials x 2 seeds on M2) per learner -> experiments/sota/tuned/
 	for learner in $(TUNE_SOTA); do \
 	  $(HARNESS) tune sweeps/tune-sota/m2-$$learner.yaml --trials 16 --workers 2 || exit $$?; done
-	$(PY) results/tuned_configs.py $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)
+	$(PY) results/tuned_configs.py $(foreach l,$(TUNE_SOTA),sweeps/tune-sota/m2-$(l).yaml)
 
 bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
 	$(PY) bench/run_all.py

@@ -80,6 +80,16 @@ class Learner:
     timesteps: list[int] = field(default_factory=list)
 
 
+#: What the tuning table's section says before the table.
+TUNING_TEXT = ("Each \"(tuned)\" learner comes from one `harness tune` search of the same size: 4 of its own "
+               "keys (sweeps/tune-sota/m2-<learner>.yaml), 16 trials of 2 seeds (100 and 101, apart from the "
+               "comparison's 0-9) on M2, under the comparison's budget of 15,000 steps, TPE with median pruning "
+               "(`make tune-sota`). A trial's score is the median over its seeds of the step at which the run "
+               "converged; a run that never converged scores 15,000 x (2 - s), s its greedy success share. "
+               "A best score of 30000 means no trial's greedy policy ever reached the goal: the search had "
+               "nothing to go on, and the \"tuned\" values are its first trial's. The values found on M2 also "
+               "run on M1, untuned there.")
+
 #: Display names of the tuned learners where "<name> (tuned)" reads wrong.
 TUNED_NAMES = {"paper": "paper's DQN (tuned)", "dqn-sb3": "SB3 DQN (tuned)"}
 
@@ -307,11 +317,33 @@ def profile_figure(maps: list[list[Learner]], out: Path) -> None:
     plt.close(fig)
 
 
+def tuning_table(tune_dirs: Sequence[Path]) -> list[str]:
+    """One row per ``harness tune`` folder (``runs/tune-sota-m2-<learner>-tune``): its trials by state, the best
+    trial's score and values, and the search's wall time (first trial's start to last trial's end, tune.csv)."""
+    lines = ["| learner | trials (complete / pruned / failed) | best median score (steps) | best values | "
+             "search wall time |", "|---|---|---|---|---|"]
+    for tune_dir in tune_dirs:
+        trials = pd.read_csv(tune_dir / "tune.csv")
+        best = json.loads((tune_dir / "best.json").read_text(encoding="utf-8"))
+        states = trials["state"].value_counts()
+        counts = " / ".join(str(int(states.get(s, 0))) for s in ("COMPLETE", "PRUNED", "FAIL"))
+        wall = (pd.to_datetime(trials["datetime_complete"]).max()
+                - pd.to_datetime(trials["datetime_start"]).min()).total_seconds()
+        values = ", ".join(f"{k.split('.', 1)[1]} {v:.3g}" if isinstance(v, float) else f"{k.split('.', 1)[1]} {v}"
+                           for k, v in best["params"].items())
+        learner = tune_dir.name.removeprefix("tune-sota-").removesuffix("-tune")
+        lines.append(f"| {display_name(learner, tuned=True)} | {counts} | {best['value']:.0f} | {values} | "
+                     f"{wall:.0f} s |")
+    return lines
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("sweeps", nargs="+", type=Path, help="sweep folders of sweeps/sota-m*.yaml")
     parser.add_argument("--tuned", nargs="*", type=Path, default=[],
                         help="sweep folders of sweeps/sota-tuned-m*.yaml, one per map in the same order")
+    parser.add_argument("--tuning", nargs="*", type=Path, default=[],
+                        help="harness tune folders of sweeps/tune-sota/*.yaml, for the table of how each was tuned")
     parser.add_argument("--definition", default="greedy_window", choices=sorted(CONVERGENCE_DEFINITIONS))
     parser.add_argument("--out", type=Path, default=Path("results/sota.md"))
     parser.add_argument("--note", default="", help="a sentence on how the runs were made")
@@ -355,6 +387,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "stratified by map where maps are pooled), 2000 resamples.", "",
             *([args.note, ""] if args.note else []),
             "## Both maps", "", *aggregate_table(maps), "",
+            *(["## How each learner was tuned", "", TUNING_TEXT, "", *tuning_table(args.tuning), ""]
+              if args.tuning else []),
             f"![performance profiles]({profile.name})", "", "## Per map", "", *sections]
     args.out.write_text("\n".join(text) + "\n", encoding="utf-8")
     print(f"wrote {args.out}")

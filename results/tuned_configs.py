@@ -50,8 +50,10 @@ def header(spec_path: Path, tune_dir: Path, best: dict[str, Any], on_map: str) -
     states = Counter(row["state"] for row in _trials(tune_dir))
     counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(states.items()))
     lines = [f"Written by results/tuned_configs.py from `harness tune {spec_path} --trials {sum(states.values())} "
-             f"--workers 2` ({counts}): trial #{best['trial']}, median convergence step {best['value']:.0f} over "
-             f"its {spec.seeds} seeds (twice the {spec.set['budget.timesteps']:,}-step budget counts as never).",
+             f"--workers 2` ({counts}): trial #{best['trial']}, median score {best['value']:.0f} over its "
+             f"{spec.seeds} seeds (the convergence step; a run that never converged scores between one and two "
+             f"budgets of {spec.set['budget.timesteps']:,} steps, the more the less often its greedy policy "
+             "reached the goal).",
              f"{'Tuned on M2.' if on_map == TUNED_ON[0] else 'The values tuned on M2, run on M1 (not tuned on M1).'}"
              f" The comparison (sweeps/sota-tuned-m*.yaml) runs it on seeds 0-9, the search ran on seeds {seeds}."]
     return "".join(f"# {line}\n" for line in textwrap.wrap(" ".join(lines), 112))
