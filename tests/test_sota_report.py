@@ -85,3 +85,19 @@ def test_the_report_refuses_a_tuned_folder_per_map_mismatch(tmp_path: Path, sota
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     assert sota.main([str(tmp_path / "a"), str(tmp_path / "b"), "--tuned", str(tmp_path / "c")]) == 2
     assert "one per map" in capsys.readouterr().err
+
+
+def test_the_tuning_table_reads_a_real_search(tmp_path: Path, sota: ModuleType) -> None:
+    from harness.sweep.tune import tune
+
+    spec = tmp_path / "tune-sota-m2-qlearning.yaml"
+    spec.write_text(yaml.safe_dump({"name": "tune-sota-m2-qlearning",
+                                    "base": str(REPO / "experiments" / "m2-qlearning.yaml"),
+                                    "params": {"qlearning.alpha": {"low": 0.05, "high": 0.5}},
+                                    "seeds": 1, "set": {"budget.episodes": None, "budget.timesteps": 500}}))
+    tune_dir, study = tune(spec, trials=2, out=tmp_path / "tune-sota-m2-qlearning-tune")
+    header, _, row = sota.tuning_table([tune_dir])
+    assert header.startswith("| learner | trials (complete / pruned / failed)")
+    cells = row.strip("| ").split(" | ")
+    assert cells[:3] == ["Q-learning (tuned)", "2 / 0 / 0", f"{study.best_value:.0f}"]
+    assert cells[3] == f"alpha {study.best_params['qlearning.alpha']:.3g}"
