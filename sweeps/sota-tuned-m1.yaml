@@ -1,0 +1,21 @@
+# Issue 12: every learner of sweeps/sota-m1.yaml that has knobs, tuned by one equal search each
+# (sweeps/tune-sota/, `make tune-sota`: 4 keys, 16 trials x 2 seeds on M2, seeds 100-101), under the comparison's
+# budget of 15,000 environment steps and its 10 seeds. The values were tuned on M2: on M1 they show how far each
+# learner's tuning carries.
+# `make sota` runs it; results/sota.py reads it beside runs/sota-m1 (learners named "<learner> (tuned)").
+name: sota-tuned-m1
+mode: configs
+configs:
+  - ../experiments/sota/tuned/m1-paper.yaml            # the paper's DQN over its own knobs
+  - ../experiments/sota/tuned/m1-dqn-sb3.yaml
+  - ../experiments/sota/tuned/m1-qrdqn.yaml
+  - ../experiments/sota/tuned/m1-ppo.yaml
+  - ../experiments/sota/tuned/m1-maskable-ppo.yaml
+  - ../experiments/sota/tuned/m1-a2c.yaml
+  - ../experiments/sota/tuned/m1-qlearning.yaml
+  - ../experiments/sota/tuned/m1-qlearning-masked.yaml
+seeds: 10
+set:
+  budget.episodes: null
+  budget.timesteps: 15000
+  early_stop: false
