@@ -95,26 +95,26 @@ audit-report: install  ## issue 9: results/audit.md from the run folders of the 
 
 audit: audit-m1 audit-m2 audit-grid audit-tables audit-report  ## issue 9, all of it (~3 h on 2 cores)
 
-sota-m1: install  ## issue 12: 9 learners x 10 seeds x 15,000 environment steps on M1 -> runs/sota-m1
+sota-m1: install  ## issue 12: 9 learners x 10 seeds x 15,000 environment steps on M1 -> runs/sota-m1 (~14 min)
 	-$(SWEEP_CMD) sweeps/sota-m1.yaml
 
-sota-m2: install  ## issue 12: the same on M2 -> runs/sota-m2
+sota-m2: install  ## issue 12: the same on M2 -> runs/sota-m2 (~13 min)
 	-$(SWEEP_CMD) sweeps/sota-m2.yaml
 
-sota-tuned-m1: install  ## issue 12: the 8 tuned learners (experiments/sota/tuned/) x 10 seeds on M1 -> runs/sota-tuned-m1
+sota-tuned-m1: install  ## issue 12: the 8 tuned learners (experiments/sota/tuned/) x 10 seeds on M1 -> runs/sota-tuned-m1 (~10 min)
 	-$(SWEEP_CMD) sweeps/sota-tuned-m1.yaml
 
-sota-tuned-m2: install  ## issue 12: the same on M2 -> runs/sota-tuned-m2
+sota-tuned-m2: install  ## issue 12: the same on M2 -> runs/sota-tuned-m2 (~10 min)
 	-$(SWEEP_CMD) sweeps/sota-tuned-m2.yaml
 
 TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
 TUNE_DIRS := $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)
 
-sota: sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2  ## issue 12: all four, then results/sota.md and its figures
+sota: sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2  ## issue 12: all four, then results/sota.md and its figures (~47 min)
 	$(PY) results/sota.py runs/sota-m1 runs/sota-m2 --tuned runs/sota-tuned-m1 runs/sota-tuned-m2 \
 	  $(if $(wildcard $(TUNE_DIRS)),--tuning $(wildcard $(TUNE_DIRS)))
 
-tune-sota: install  ## issue 12: one equal TPE search (16 trials x 2 seeds on M2) per learner -> experiments/sota/tuned/
+tune-sota: install  ## issue 12: one equal TPE search (16 trials x 2 seeds on M2) per learner -> experiments/sota/tuned/ (~33 min)
 	for learner in $(TUNE_SOTA); do \
 	  $(HARNESS) tune sweeps/tune-sota/m2-$$learner.yaml --trials 16 --workers 2 || exit $$?; done
 	$(PY) results/tuned_configs.py $(foreach l,$(TUNE_SOTA),sweeps/tune-sota/m2-$(l).yaml)

@@ -179,9 +179,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         tune_dir, study = tune(args.spec, trials=args.trials, seeds=args.seeds, workers=args.workers,
                                storage=args.storage, overrides=_overrides(args.set), out=args.out)
     except TuneInterrupted as exc:
-        done = counted(exc.study) if exc.study is not None else 0
-        print(f"interrupted by {signal_name(exc.signum)}: {done} of {args.trials} trials finished; the stopped "
-              f"trials are marked failed; resume with: {_tune_command(args, exc.tune_dir)}", file=sys.stderr)
+        print(f"interrupted by {signal_name(exc.signum)}: {counted(exc.study)} of {args.trials} trials finished; "
+              f"the stopped trials are marked failed; resume with: {_tune_command(args, exc.tune_dir)}",
+              file=sys.stderr)
         return exc.exit_code
     print(f"{tune_dir}: {describe(study)}")
     done = counted(study)

@@ -15,6 +15,7 @@ search, trial and score it came from.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 import textwrap
@@ -26,30 +27,33 @@ from typing import Any
 import yaml
 
 from harness.config import apply_overrides, read_yaml, validate
-from harness.sweep.spec import load_sweep
+from harness.sweep.spec import SweepSpec, load_sweep
+from harness.sweep.tune import STOPPED_ATTR
 
 #: The map the searches ran on, and the other map the tuned values are carried to.
 TUNED_ON, CARRIED_TO = ("m2", "GridNav-M2-v0"), ("m1", "GridNav-M1-v0")
 
 
-def tuned_data(spec_path: Path, best: dict[str, Any], prefix: str, env_id: str) -> dict[str, Any]:
+def tuned_data(spec: SweepSpec, spec_path: Path, best: dict[str, Any], prefix: str, env_id: str) -> dict[str, Any]:
     """The base experiment file's data with the spec's ``set`` (but ``early_stop``) and the best values."""
-    sweep = load_sweep(spec_path)
-    learner = sweep.spec.name.removeprefix(f"tune-sota-{TUNED_ON[0]}-")
-    base = read_yaml(spec_path.parent / str(sweep.spec.base))
-    fixed = {k: v for k, v in sweep.spec.set.items() if k != "early_stop"}
+    learner = spec.name.removeprefix(f"tune-sota-{TUNED_ON[0]}-")
+    base = read_yaml(spec_path.parent / str(spec.base))
+    fixed = {k: v for k, v in spec.set.items() if k != "early_stop"}
     data = apply_overrides(base, {**fixed, **best["params"], "name": f"{prefix}-{learner}-tuned",
                                   "env.id": env_id}, str(spec_path))
     validate(data, str(spec_path))
     return data
 
 
-def header(spec_path: Path, tune_dir: Path, best: dict[str, Any], on_map: str) -> str:
-    spec = load_sweep(spec_path).spec
+def header(spec: SweepSpec, spec_path: Path, trials: list[dict[str, str]], best: dict[str, Any], on_map: str) -> str:
+    """The file's opening comment: the search (its command, trials by state, best trial) and where it ran.
+    ``trials`` are the rows of the search's ``tune.csv``; the trials stopped from outside do not count towards
+    ``--trials``."""
     seeds = f"{spec.first_seed}-{spec.first_seed + spec.seeds - 1}"
-    states = Counter(row["state"] for row in _trials(tune_dir))
+    states = Counter(row["state"] for row in trials)
     counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(states.items()))
-    lines = [f"Written by results/tuned_configs.py from `harness tune {spec_path} --trials {sum(states.values())} "
+    asked = sum(1 for row in trials if not row.get(f"user_attrs_{STOPPED_ATTR}"))
+    lines = [f"Written by results/tuned_configs.py from `harness tune {spec_path} --trials {asked} "
              f"--workers 2` ({counts}): trial #{best['trial']}, median score {best['value']:.0f} over its "
              f"{spec.seeds} seeds (the convergence step; a run that never converged scores between one and two "
              f"budgets of {spec.set['budget.timesteps']:,} steps, the more the less often its greedy policy "
@@ -60,8 +64,6 @@ def header(spec_path: Path, tune_dir: Path, best: dict[str, Any], on_map: str) -
 
 
 def _trials(tune_dir: Path) -> list[dict[str, str]]:
-    import csv
-
     with open(tune_dir / "tune.csv", encoding="utf-8", newline="") as handle:
         return list(csv.DictReader(handle))
 
@@ -74,16 +76,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     for spec_path in args.specs:
-        name = load_sweep(spec_path).spec.name
-        tune_dir = args.runs / f"{name}-tune"
+        spec = load_sweep(spec_path).spec
+        tune_dir = args.runs / f"{spec.name}-tune"
         if not (tune_dir / "best.json").exists():
             print(f"error: {tune_dir}: no best.json (run `harness tune {spec_path}` first).", file=sys.stderr)
             return 2
         best = json.loads((tune_dir / "best.json").read_text(encoding="utf-8"))
+        trials = _trials(tune_dir)
         for prefix, env_id in (TUNED_ON, CARRIED_TO):
-            data = tuned_data(spec_path, best, prefix, env_id)
+            data = tuned_data(spec, spec_path, best, prefix, env_id)
             out = args.out / f"{data['name'].removesuffix('-tuned')}.yaml"
-            out.write_text(header(spec_path, tune_dir, best, prefix) + yaml.safe_dump(data, sort_keys=False),
+            out.write_text(header(spec, spec_path, trials, best, prefix) + yaml.safe_dump(data, sort_keys=False),
                            encoding="utf-8")
             print(f"wrote {out}")
     return 0

@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 import optuna
 import pandas as pd
-from optuna.trial import TrialState
+from optuna.trial import FrozenTrial, TrialState
 
-from harness.config import ExperimentConfig
+from harness.config import BudgetConfig, ExperimentConfig
 from harness.errors import ConfigError
 from harness.sweep import study as st
 from harness.sweep.run import (
@@ -85,10 +85,10 @@ def _suggest(trial: optuna.Trial, key: str, space: list[Any] | Range) -> Any:
     return trial.suggest_categorical(key, space)
 
 
-def in_steps(budget: dict[str, Any]) -> bool:
-    """Whether a trial's budget (the config's ``budget`` section as data) counts environment steps alone, so that
-    its score and pruning curve are in environment steps rather than episodes."""
-    return budget.get("episodes") is None
+def in_steps(budget: BudgetConfig) -> bool:
+    """Whether a trial's budget counts environment steps alone, so that its score and pruning curve are in
+    environment steps rather than episodes."""
+    return budget.episodes is None
 
 
 def trial_score(summary: dict[str, Any], episodes: pd.DataFrame, config: ExperimentConfig) -> float:
@@ -99,16 +99,14 @@ def trial_score(summary: dict[str, Any], episodes: pd.DataFrame, config: Experim
     the goal: a run that never converged scores between B and 2 B, worse than any run that did, and better the
     more often its greedy policy got there (so that a search among learners that rarely converge still has a
     direction)."""
-    steps = in_steps(config.budget.model_dump())
+    steps = in_steps(config.budget)
     converged = summary["convergence_timesteps" if steps else "convergence_episode"]
     if converged is not None:
         return float(converged)
-    budget = float((config.budget.timesteps if steps else config.budget.episodes) or len(episodes))
+    budget = float(config.budget.timesteps if steps else config.budget.episodes)  # the validator sets that one
     if not len(episodes):
         return 2.0 * budget
-    weights = episodes["steps"].to_numpy(dtype=float) if steps else None
-    if weights is not None and not weights.sum():
-        weights = None
+    weights = episodes["steps"].to_numpy(dtype=float) if steps else None  # every episode has a step or more
     share = float(np.average(episodes["greedy_success"].to_numpy(dtype=float), weights=weights))
     return budget * (2.0 - share)
 
@@ -161,7 +159,7 @@ def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float
         config: ExperimentConfig = cell_config(base, values, f"{sweep.spec.name}-trial{trial.number}",
                                                 str(sweep.source))
         scores = []
-        steps = in_steps(config.budget.model_dump())
+        steps = in_steps(config.budget)
         try:
             for seed in range(run.first_seed, run.first_seed + run.seeds):
                 hook = pruning_hook(trial, config.convergence.window, steps=steps) if seed == run.first_seed else None
@@ -185,9 +183,9 @@ METRIC_NAME_STEPS = "median_convergence_timesteps"
 
 def _open(run: TuneRun, sweep: Sweep, seed: int | None = None) -> optuna.Study:
     """Create or load the study; ``seed`` seeds this process's sampler (every worker gets its own)."""
-    budget = _base(sweep)["budget"]
+    budget = BudgetConfig.model_validate(_base(sweep)["budget"])
     steps = in_steps(budget)
-    warmup = budget["timesteps"] // 5 if steps else REPORT_EVERY
+    warmup = int(budget.timesteps or 0) // 5 if steps else REPORT_EVERY
     storage = st.open_storage(run.storage_url, Path(run.tune_dir))
     study = optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
                                 sampler=optuna.samplers.TPESampler(seed=seed),
@@ -198,12 +196,15 @@ def _open(run: TuneRun, sweep: Sweep, seed: int | None = None) -> optuna.Study:
     return study
 
 
+def counts(trial: FrozenTrial) -> bool:
+    """Whether ``trial`` counts towards ``--trials``: complete, pruned, or failed by its own point (a config the
+    library refuses, a diverging run); not running, nor stopped from outside (`STOPPED_ATTR`)."""
+    return trial.state.is_finished() and STOPPED_ATTR not in trial.user_attrs
+
+
 def counted(study: optuna.Study) -> int:
-    """The trials that count towards ``--trials``: complete, pruned, or failed by their own point (a config the
-    library refuses, a diverging run); not those stopped from outside (`STOPPED_ATTR`)."""
-    return sum(1 for t in study.get_trials(deepcopy=False)
-               if t.state in (TrialState.COMPLETE, TrialState.PRUNED)
-               or (t.state == TrialState.FAIL and STOPPED_ATTR not in t.user_attrs))
+    """How many of the study's trials count towards ``--trials`` (`counts`)."""
+    return sum(1 for t in study.get_trials(deepcopy=False) if counts(t))
 
 
 class _NoInterruptTraceback(logging.Filter):
@@ -257,10 +258,10 @@ class _Searcher:
         self.procs[proc.sentinel] = (proc, share)
 
     def done_by(self, pid: int) -> int:
+        """How many trials that count (`counts`) worker ``pid`` ran."""
         name = worker_name(pid)
         return sum(1 for t in self.study.get_trials(deepcopy=False)
-                   if t.user_attrs.get(WORKER_ATTR) == name and t.state.is_finished()
-                   and STOPPED_ATTR not in t.user_attrs)
+                   if t.user_attrs.get(WORKER_ATTR) == name and counts(t))
 
     def fail_running(self, pid: int, reason: str) -> None:
         """Fail the trials that worker ``pid`` left running (killed before Optuna could fail them)."""
@@ -305,8 +306,10 @@ class _Searcher:
 class TuneInterrupted(Interrupted):
     """SIGINT or SIGTERM reached ``harness tune``; ``study`` and ``tune_dir`` say where it stopped."""
 
-    study: optuna.Study | None = None
-    tune_dir: Path | None = None
+    def __init__(self, signum: int, study: optuna.Study, tune_dir: Path) -> None:
+        super().__init__(signum)
+        self.study = study
+        self.tune_dir = tune_dir
 
 
 def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, workers: int = 1,
@@ -337,9 +340,7 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
             searcher.wait()
         except Interrupted as exc:
             searcher.stop(f"stopped by {signal.Signals(exc.signum).name}")
-            error = TuneInterrupted(exc.signum)
-            error.study, error.tune_dir = study, tune_dir
-            raise error from None
+            raise TuneInterrupted(exc.signum, study, tune_dir) from None
         except BaseException:
             searcher.stop("stopped: harness tune ended")
             raise
