@@ -5,7 +5,10 @@ Figures (PNG, matplotlib's Agg backend):
 - ``steps_per_episode.png``: training-episode length over episodes (paper Figs. 7 and 9), the median over
   seeds with the band between the lowest and highest seed, smoothed over a few episodes;
 - ``greedy_paths.png``: the final greedy path of every seed drawn on the map beside the planner's optimum
-  (paper Figs. 8 and 10).
+  (paper Figs. 8 and 10);
+- ``convergence_km.png`` (a sweep): per cell, the fraction of seeds converged by episode e (one minus the
+  Kaplan-Meier survival curve, `harness.survival.converged_fraction_curve`; runs that did not converge censored
+  at the budget), with its pointwise 95% band.
 
 Animations (GIF, `harness.play`): the robot along the final greedy path, ``greedy_path.gif`` for a run and
 ``greedy_cell-<i>.gif`` per cell of a sweep (from the cell's first finished seed).
@@ -32,6 +35,7 @@ from harness.config import ExperimentConfig
 from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
+from harness.survival import StepCurve, converged_fraction_curve
 
 SMOOTH_EPISODES = 10
 
@@ -69,6 +73,19 @@ def plot_steps(ax: Any, curves: list[list[float]], title: str) -> None:
     ax.set_xlabel("episode")
     ax.set_ylabel(f"steps (mean of {SMOOTH_EPISODES})")
     ax.legend(fontsize=7)
+
+
+def plot_converged_fraction(ax: Any, curves: list[tuple[str, StepCurve]], title: str) -> None:
+    """One step line per labelled `StepCurve` (fraction of seeds converged by episode e), each with its band."""
+    for label, curve in curves:
+        (line,) = ax.step(curve.episodes, curve.fraction, where="post", lw=1.4, label=label)
+        ax.fill_between(curve.episodes, curve.low, curve.high, step="post", alpha=0.12, color=line.get_color())
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("fraction of seeds converged (Kaplan-Meier)")
+    ax.set_title(title, fontsize=8)
+    if curves:
+        ax.legend(fontsize=7)
 
 
 def plot_paths(ax: Any, grid: GridMap, paths: list[list[list[int]] | None], title: str) -> None:
@@ -176,6 +193,22 @@ def _cell_figure(sweep: Any, path: Path, draw: Any) -> None:
     _save(fig, path)
 
 
+def km_figure(sweep: Any, summaries: dict[tuple[int, int], dict[str, Any]], path: Path) -> None:
+    """``convergence_km.png``: one curve per cell of the fraction of its seeds converged by episode e, by the
+    cell's convergence definition, the runs censored as the tables' KM median censors them."""
+    from harness.sweep.table import censored_runs
+
+    curves = []
+    for cell in sweep.cells:
+        runs = [summary for (index, _), summary in sorted(summaries.items()) if index == cell.index]
+        curves.append((textwrap.shorten(cell.title, 60), converged_fraction_curve(*censored_runs(cell, runs))))
+    names = ", ".join(dict.fromkeys(cell.config.convergence.definition for cell in sweep.cells))
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    plot_converged_fraction(ax, curves, f"{sweep.spec.name}: seeds converged by episode e ({names}; not "
+                            "converged: censored at the budget)")
+    _save(fig, path)
+
+
 def sweep_report(sweep_dir: Path) -> Path:
     """Trend table, figures and ``report.md`` for a sweep folder (read from its study)."""
     from harness.sweep import SweepRun, collect, write_tables
@@ -193,6 +226,8 @@ def sweep_report(sweep_dir: Path) -> Path:
         ax, [c["steps"] for c in of_cell(curves, cell) if c.get("steps")], title))
     _cell_figure(sweep, sweep_dir / "greedy_paths.png", lambda cell, ax, title: plot_paths(
         ax, _map_of(cell.config), [s["final_greedy"]["path"] for s in of_cell(summaries, cell)], title))
+    definitions = ", ".join(dict.fromkeys(f"`{cell.config.convergence.definition}`" for cell in sweep.cells))
+    km_figure(sweep, summaries, sweep_dir / "convergence_km.png")
     animations = []
     for cell in sweep.cells:
         first = of_cell(summaries, cell)[:1]
@@ -213,6 +248,14 @@ Per definition (README, "The measures, defined once"): converged seeds / seeds, 
 converged seeds.
 
 {definitions_markdown(definitions_table(sweep, summaries, curves), sweep.swept_keys)}
+## Seeds converged by episode (Kaplan-Meier)
+
+Per cell, the fraction of its seeds converged by episode e by the cell's convergence definition ({definitions}):
+one minus the Kaplan-Meier survival curve, which counts a run that did not converge as censored at the budget;
+the band is the pointwise 95% interval. The KM median of the tables is where a curve crosses one half.
+
+![seeds converged by episode](convergence_km.png)
+
 ## Steps per episode (paper Figs. 7 and 9)
 
 ![steps per episode](steps_per_episode.png)

@@ -15,6 +15,11 @@ search each) join the map's learners as "<learner> (tuned)". Per run:
   a run that never converged counts as the whole budget. Normalised by the budget, so 0 is best and 1 is never.
 - final success: whether the greedy policy at the end reaches the goal; the final path's length and turns
   beside the planner's optimum (`envs.planning.optimum`).
+- convergence as censored data (`harness.survival`): the Kaplan-Meier median convergence episode with its 95%
+  interval, a run that did not converge censored at its own episode count (these sweeps budget steps, not
+  episodes), and per map the log-rank test of each learner's steps to converge against the paper's literal
+  learner's, every run that did not converge censored at the step budget (the one unit every learner shares:
+  an "episode" of a learner with 8 environments is not one of a learner with one).
 
 Aggregates follow Agarwal et al. (NeurIPS 2021), computed with scipy rather than by hand: the interquartile
 mean (``scipy.stats.trim_mean``, 25% cut at each end) with a 95% stratified bootstrap interval
@@ -48,6 +53,7 @@ import yaml
 from harness.config import ConvergenceConfig, validate
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.report import _map_of, plot_paths
+from harness.survival import censoring_point, km_median, logrank
 
 #: Resamples of every bootstrap, and its generator's seed (the report is reproducible).
 RESAMPLES = 2000
@@ -64,12 +70,17 @@ NAMES = {"paper": "paper literal", "best": "paper best variant", "dqn-sb3": "SB3
 
 @dataclass
 class Learner:
-    """One learner on one map: per seed the normalised steps to converge, the final path, the greedy curve."""
+    """One learner on one map: per seed the normalised steps to converge, the convergence episode and the episode
+    it is censored at, the final path, the greedy curve."""
 
     name: str
     env_id: str
     budget: int
+    episode_budget: int | None = None  # budget.episodes (null in the sota sweeps)
     steps: list[float] = field(default_factory=list)  # steps to converge / budget; 1.0 = never
+    converged_at: list[int | None] = field(default_factory=list)  # steps to converge; None = never
+    episodes: list[int | None] = field(default_factory=list)  # convergence episode; None = never
+    censored_at: list[int] = field(default_factory=list)  # `harness.survival.censoring_point` of each run
     converged: list[bool] = field(default_factory=list)
     success: list[bool] = field(default_factory=list)
     path_length: list[int | None] = field(default_factory=list)
@@ -116,7 +127,7 @@ def read_sweep(sweep_dir: Path, definition: str, tuned: bool = False) -> tuple[l
         params = config.convergence.model_copy(update={"definition": definition})
         source = cell["values"].get("config")  # configs mode: the experiment file of the cell
         name = display_name(Path(source).stem if source else config.name, tuned)
-        learner = Learner(name, config.env.id, int(config.budget.timesteps))
+        learner = Learner(name, config.env.id, int(config.budget.timesteps), config.budget.episodes)
         for seed_dir in sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*")):
             if (seed_dir / "summary.json").exists():
                 read_run(seed_dir, learner, params)
@@ -133,6 +144,9 @@ def read_run(seed_dir: Path, learner: Learner, params: ConvergenceConfig) -> Non
         at = None
     learner.converged.append(at is not None)
     learner.steps.append(at / learner.budget if at is not None else 1.0)
+    learner.converged_at.append(at)
+    learner.episodes.append(episode if at is not None else None)
+    learner.censored_at.append(censoring_point(learner.episode_budget, int(summary["episodes"])))
     final = summary["final_greedy"]
     learner.success.append(bool(final["success"]))
     learner.path_length.append(final["path_length"] if final["success"] else None)
@@ -214,13 +228,34 @@ def fmt(value: float | None, digits: int = 2) -> str:
     return "-" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
 
-def learner_table(learners: list[Learner], optimum: dict[str, int]) -> list[str]:
+def km_text(learner: Learner) -> str:
+    """The Kaplan-Meier median convergence episode ``median [low, high]`` ("-": a bound not reached), or "not
+    reached"."""
+    km = km_median(learner.episodes, learner.censored_at)
+    if km.median is None:
+        return "not reached"
+    return f"{km.median:.0f} [{fmt(km.low, 0)}, {fmt(km.high, 0)}]"
+
+
+def logrank_text(learner: Learner, baseline: Learner | None) -> str:
+    """The log-rank p-value of ``learner``'s steps to converge against ``baseline``'s, both censored at their step
+    budget; "-" for the baseline itself, without one, or where the test is undefined (neither converged)."""
+    if baseline is None or learner is baseline:
+        return "-"
+    test = logrank(learner.converged_at, learner.budget, baseline.converged_at, baseline.budget)
+    return f"{test.pvalue:.3g}" if test is not None else "-"
+
+
+def learner_table(learners: list[Learner], optimum: dict[str, int], baseline: Learner | None = None) -> list[str]:
+    """One row per learner of a map; ``baseline`` (the map's paper literal learner) is what the log-rank column
+    tests each learner against."""
     lines = ["| learner | seeds converged | IQM steps to converge (share of budget) [95% CI] | median steps to "
-             "converge | final greedy reaches G | final path length (median) | turns (median) | s per run |",
-             "|---|---|---|---|---|---|---|---|"]
+             "converge | KM median episode [95% CI] | log-rank p vs paper literal (steps) | final greedy reaches G | "
+             "final path length (median) | turns (median) | s per run |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for learner in learners:
         if not learner.steps:
-            lines.append(f"| {learner.name} | 0 runs | - | - | - | - | - | - |")
+            lines.append(f"| {learner.name} | 0 runs | - | - | - | - | - | - | - | - |")
             continue
         low, high = stratified_interval([learner.steps], pooled_iqm)
         reached = [s * learner.budget for s, c in zip(learner.steps, learner.converged, strict=True) if c]
@@ -232,9 +267,10 @@ def learner_table(learners: list[Learner], optimum: dict[str, int]) -> list[str]
         turn = fmt(float(np.median(turns)), 0) if turns else "-"
         lines.append(
             f"| {learner.name} | {sum(learner.converged)}/{len(learner.steps)} | {point} [{fmt(low)}, {fmt(high)}] | "
-            f"{median_steps} | {sum(learner.success)}/{len(learner.success)} | {length} | {turn} | "
+            f"{median_steps} | {km_text(learner)} | {logrank_text(learner, baseline)} | "
+            f"{sum(learner.success)}/{len(learner.success)} | {length} | {turn} | "
             f"{fmt(float(np.mean(learner.seconds)), 1)} |")
-    lines.append(f"| planner optimum | - | - | - | yes | {optimum['path_length']} | {optimum['turns']} | - |")
+    lines.append(f"| planner optimum | - | - | - | - | - | yes | {optimum['path_length']} | {optimum['turns']} | - |")
     return lines
 
 
@@ -367,6 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{maps[index][0].env_id}; give --tuned in the maps' order.", file=sys.stderr)
             return 2
         maps[index] += learners
+        baseline = next((learner for learner in maps[index] if learner.name == BASELINE), None)
         env_id = learners[0].env_id
         png = args.out.with_name(f"{sweep_dir.name}.png")
         figure(learners, grid_map, f"{env_id}: {len(learners)} learners, {learners[0].budget} steps each", png)
@@ -377,14 +414,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                      f"{sum(len(lr.steps) for lr in learners)} runs; their training time adds up to {total:.0f} s "
                      f"(from each run's summary.json)" + (f"; the sweep's wall time {wall:.0f} s (timing.json)."
                                                             if wall else "."), "",
-                     *learner_table(learners, optimum(grid_map)), "", f"![{sweep_dir.name}]({png.name})", ""]
+                     *learner_table(learners, optimum(grid_map), baseline), "", f"![{sweep_dir.name}]({png.name})", ""]
     profile = args.out.with_name(f"{args.out.stem}-profiles.png")
     profile_figure(maps, profile)
     text = ["# The paper's learner against the state of the art (issue 12)", "",
             f"Every learner trains under the same budget of environment steps; convergence is `{args.definition}` "
             "(README, \"The measures, defined once\"), recomputed from each run's episodes.csv. Steps to converge "
             "are a share of the budget (1.00: never converged). Intervals: 95% percentile bootstrap (scipy; "
-            "stratified by map where maps are pooled), 2000 resamples.", "",
+            "stratified by map where maps are pooled), 2000 resamples. The KM median episode (Kaplan-Meier, "
+            "`harness/survival.py`) counts every run, those that did not converge censored at the budget (here "
+            "at their own episode count: the budget is in steps), with its 95% Brookmeyer-Crowley interval "
+            "(\"-\": a bound not reached); the log-rank p-value tests each learner's steps to converge against "
+            f"{BASELINE}'s on the same map, runs that did not converge censored at the step budget.", "",
             *([args.note, ""] if args.note else []),
             "## Both maps", "", *aggregate_table(maps), "",
             *(["## How each learner was tuned", "", TUNING_TEXT, "", *tuning_table(args.tuning), ""]

@@ -61,3 +61,20 @@ def summary_line(stdout: str, out: Path) -> str:
     lines = [line for line in stdout.splitlines() if line.startswith(f"{out}: ")]
     assert len(lines) == 1, stdout
     return lines[0]
+
+
+def write_converging_spec(folder: Path, name: str) -> Path:
+    """A three-cell zip sweep of Q-learning on the one-row map ``S..G``, which converges (greedy window of 3) in a
+    few dozen episodes: budgets of 40, 20 and 2 episodes, so the shorter budgets censor seeds (with 2 episodes no
+    window of 3 fits: every seed is censored)."""
+    spec = folder / f"{name}.yaml"
+    spec.write_text(f"""\
+name: {name}
+base: {REPO / 'experiments' / 'm1-qlearning.yaml'}
+mode: zip
+params:
+  budget.episodes: [40, 20, 2]
+seeds: 3
+set: {{env.id: GridNav-v0, env.kwargs.map: "S..G", convergence.window: 3}}
+""", encoding="utf-8")
+    return spec

@@ -8,9 +8,10 @@ import sys
 from pathlib import Path
 
 import matplotlib.image
+import pandas as pd
 import pytest
 from PIL import Image
-from sweep_helpers import REPO, write_spec
+from sweep_helpers import REPO, write_converging_spec, write_spec
 
 from harness.cli import main
 from harness.errors import ConfigError
@@ -60,7 +61,7 @@ def test_sweep_report_holds_the_trend_table_beside_the_paper_and_figures(tmp_pat
     text = path.read_text()
     assert "2 cells x 1 seeds (2/2 runs complete)" in text
     assert "| dqn.learning_rate | seeds | converged |" in text
-    assert "| 0.01 | 1 | 0/1 | No convergence | 640 |" in text
+    assert "| 0.01 | 1 | 0/1 | No convergence | not reached | 640 |" in text
     assert "differs: the paper converges at 640, we do not" in text
     assert ("Convergence episode by `convergence.definition`: `greedy_window`, the first episode e such that the "
             "greedy policy reaches G after each of episodes e .. e+19.") in text
@@ -70,14 +71,54 @@ def test_sweep_report_holds_the_trend_table_beside_the_paper_and_figures(tmp_pat
     # Three episodes of M1 reach G by no definition.
     assert "| 0.01 | 1 | 0/1: - | 0/1: - | 0/1: - | 0/1: - | 0/1: - | 640 |" in definitions
     assert "| 0.001 | 1 | 0/1: - | 0/1: - | 0/1: - | 0/1: - | 0/1: - | No convergence |" in definitions
-    for name in ("steps_per_episode.png", "greedy_paths.png"):
+    for name in ("steps_per_episode.png", "greedy_paths.png", "convergence_km.png"):
         assert_png(Path(run.sweep_dir) / name, min_width=600)
+    assert "](convergence_km.png)" in text
+    assert "counts the runs that did not converge as censored at the budget" in text
     # One animation per cell: the final greedy path of the cell's first seed.
     for cell in (0, 1):
         assert f"](greedy_cell-{cell}.gif)" in text
         path = json.loads((Path(run.sweep_dir) / f"cell-{cell}" / "seed-0" / "summary.json").read_text())[
             "final_greedy"]["path"]
         assert_gif(Path(run.sweep_dir) / f"greedy_cell-{cell}.gif", frames=len(path))
+
+
+def lower_middle(episodes: list[int | None]) -> int | None:
+    """The KM median where every run that did not converge is censored after the last convergence: the ceil(n/2)-th
+    smallest convergence episode, or None when fewer than half of the n runs converged."""
+    converged = sorted(e for e in episodes if e is not None)
+    half = -(-len(episodes) // 2)
+    return converged[half - 1] if len(converged) >= half else None
+
+
+def test_sweep_report_draws_the_seeds_converged_by_episode_and_the_km_columns(tmp_path: Path) -> None:
+    spec = write_converging_spec(tmp_path, "km-sweep")
+    run, final = run_sweep(spec, workers=1, out=tmp_path / "sweep", progress=False)
+    assert final.complete == 9
+    sweep_dir = Path(run.sweep_dir)
+    text = write_report(sweep_dir).read_text()
+    table = pd.read_csv(sweep_dir / "trend_table.csv")
+    assert {"km_median_episode", "km_ci_low", "km_ci_high"} <= set(table.columns)
+    for cell, budget in enumerate((40, 20, 2)):
+        paths = sorted((sweep_dir / f"cell-{cell}").glob("seed-*/summary.json"))
+        summaries = [json.loads(path.read_text()) for path in paths]
+        episodes = [s["convergence_episode"] for s in summaries]
+        # A run that did not converge ran its whole budget, so it is censored after every convergence.
+        assert all(s["episodes"] == budget for s, e in zip(summaries, episodes, strict=True) if e is None)
+        row = table.iloc[cell]
+        expected = lower_middle(episodes)
+        assert (None if pd.isna(row["km_median_episode"]) else row["km_median_episode"]) == expected
+        if expected is not None:
+            assert row["km_ci_low"] <= expected
+            assert pd.isna(row["km_ci_high"]) or expected <= row["km_ci_high"]
+        assert row["converged_seeds"] == sum(e is not None for e in episodes)
+    assert table["converged_seeds"][2] == 0  # no window of 3 fits in 2 episodes
+    assert table.loc[2, ["km_median_episode", "km_ci_low", "km_ci_high"]].isna().all()
+    assert_png(sweep_dir / "convergence_km.png", min_width=600)
+    assert "## Seeds converged by episode (Kaplan-Meier)" in text
+    assert "![seeds converged by episode](convergence_km.png)" in text
+    assert "| budget.episodes | seeds | converged | convergence episode (95% CI) | KM median (95% CI) |" in text
+    assert "| 2 | 3 | 0/3 | No convergence | not reached |" in text
 
 
 def test_run_report_lists_every_definition_and_recomputes_an_old_summary(tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+import scipy.stats
 import yaml
 
 from harness.sweep import run_sweep
@@ -56,6 +57,35 @@ def test_tuned_learners_are_named_apart(sota: ModuleType) -> None:
     assert sota.display_name("m1-paper-tuned", tuned=True) == "paper's DQN (tuned)"
 
 
+def learner(sota: ModuleType, name: str, converged_at: list[int | None], episodes: list[int | None],
+            censored_at: list[int]) -> object:
+    """A learner of 1,000 steps with the given runs (steps to converge, convergence episode, censoring episode)."""
+    runs = sota.Learner(name, "GridNav-M1-v0", 1000)
+    runs.converged_at, runs.episodes, runs.censored_at = converged_at, episodes, censored_at
+    runs.converged = [at is not None for at in converged_at]
+    runs.steps = [at / 1000 if at is not None else 1.0 for at in converged_at]
+    n = len(converged_at)
+    runs.success, runs.path_length, runs.turns, runs.seconds = [False] * n, [None] * n, [None] * n, [1.0] * n
+    return runs
+
+
+def test_learner_table_gives_the_km_median_episode_and_the_log_rank_against_the_paper(sota: ModuleType) -> None:
+    paper = learner(sota, "paper literal", [None, None, 900, None], [None, None, 40, None], [44, 45, 40, 46])
+    fast = learner(sota, "PPO", [100, 150, 200, None], [12, 20, 31, None], [12, 20, 31, 140])
+    lines = sota.learner_table([paper, fast], {"path_length": 3, "turns": 0}, paper)
+    assert "| KM median episode [95% CI] | log-rank p vs paper literal (steps) |" in lines[0]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    # The paper's: 1 of 4 converged, S = 3/4 at episode 40: not reached. PPO's: S = 3/4, 1/2 at episodes 12, 20.
+    assert rows[0][4:6] == ["not reached", "-"]
+    assert rows[1][4].startswith("20 [12, ")
+    # The log-rank is on steps to converge, every run that did not converge censored at the 1,000-step budget.
+    expected = scipy.stats.logrank(scipy.stats.CensoredData(uncensored=[100, 150, 200], right=[1000]),
+                                   scipy.stats.CensoredData(uncensored=[900], right=[1000] * 3)).pvalue
+    assert rows[1][5] == f"{expected:.3g}"
+    assert rows[2][:6] == ["planner optimum", "-", "-", "-", "-", "-"]
+    assert sota.learner_table([fast], {"path_length": 3, "turns": 0})[2].split(" | ")[5] == "-"  # no paper learner
+
+
 def tiny_sweep(folder: Path, name: str, configs: list[Path]) -> Path:
     spec = folder / f"{name}.yaml"
     spec.write_text(yaml.safe_dump({"name": name, "mode": "configs", "configs": [str(c) for c in configs],
@@ -77,6 +107,7 @@ def test_the_report_puts_tuned_learners_beside_the_map_s_others(tmp_path: Path, 
     both = ["| Q-learning", "| Q-learning (masked)", "| Q-learning (tuned)", "| Q-learning (masked) (tuned)"]
     assert rows == both + both[:2] + both[2:]  # the pooled table, then one table per folder
     assert text.count("### sota-m1 (GridNav-M1-v0)") == 2
+    assert text.count("| KM median episode [95% CI] | log-rank p vs paper literal (steps) |") == 2
     for png in ("sota-m1.png", "sota-profiles.png"):
         assert (out.parent / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

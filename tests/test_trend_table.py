@@ -7,9 +7,12 @@ from typing import Any
 
 import pandas as pd
 import pytest
+import scipy.stats
 
+from harness.survival import km_median
 from harness.sweep import load_sweep
 from harness.sweep.table import (
+    KM_LINE,
     NO_CONVERGENCE,
     TABLE_COLUMNS,
     bootstrap_interval,
@@ -33,6 +36,12 @@ def run(convergence: int | None, max_steps: int | None, min_steps: int | None, p
     return {"convergence_episode": convergence, "max_steps": max_steps, "min_steps": min_steps,
             "convergence_wall_seconds": wall,
             "final_greedy": {"success": convergence is not None, "path_length": path_length, "turns": turns}}
+
+
+def table_lines(markdown: str) -> list[str]:
+    """The Markdown table's lines (header, rule, rows), without the lines of text above it."""
+    lines = markdown.splitlines()
+    return lines[next(i for i, line in enumerate(lines) if line.startswith("|")):]
 
 
 def summaries_of(cells: list[list[dict[str, Any]]]) -> dict[tuple[int, int], dict[str, Any]]:
@@ -91,7 +100,8 @@ def test_paper_columns_hold_each_rows_paper_numbers(table: pd.DataFrame) -> None
 def test_csv_columns_are_the_swept_keys_then_the_table_columns(table: pd.DataFrame) -> None:
     frame = to_csv_frame(table)
     assert list(frame.columns) == ["dqn.learning_rate", "dqn.gamma", "seeds", "converged_seeds",
-                                   "convergence_definition", "convergence_episode", "max_steps", "min_steps",
+                                   "convergence_definition", "convergence_episode", "km_median_episode",
+                                   "km_ci_low", "km_ci_high", "max_steps", "min_steps",
                                    "paper_convergence_episode", "paper_max_steps", "paper_min_steps",
                                    "greedy_success_rate", "path_length", "turns", "convergence_wall_seconds"]
     assert list(frame.columns)[2:] == list(TABLE_COLUMNS)
@@ -134,21 +144,59 @@ def test_convergence_text_is_no_convergence_when_fewer_than_half_converge(table:
 
 
 def test_markdown_rows_give_ours_beside_the_paper(table: pd.DataFrame) -> None:
-    lines = to_markdown(table, ["dqn.learning_rate", "dqn.gamma"]).splitlines()[2:]  # after the definition line
+    lines = table_lines(to_markdown(table, ["dqn.learning_rate", "dqn.gamma"]))
     assert lines[0] == ("| dqn.learning_rate | dqn.gamma | seeds | converged | convergence episode (95% CI) | "
-                        "paper | max steps | paper | min steps | paper | verdict | final greedy reaches G | "
-                        "path / turns | s to converge |")
+                        "KM median (95% CI) | paper | max steps | paper | min steps | paper | verdict | "
+                        "final greedy reaches G | path / turns | s to converge |")
     assert len(lines) == 2 + 3
     row0, row1, row2 = ([c.strip() for c in line.strip("|").split("|")] for line in lines[2:])
     assert row0[:4] == ["0.4", "0.4", "5", "4/5"]
     assert row0[4] == convergence_text(table.iloc[0])
-    assert row0[5:10] == ["640", "70", "108", "20", "18"]
-    assert row0[10] == "differs: we converge earlier (250 vs 640)"
-    assert row1[:10] == ["0.2", "0.6", "5", "2/5", "No convergence", "No convergence", "320", "315", "25", "16"]
-    assert row1[10] == "agrees: neither converges"
+    assert row0[5] == "300 [100, -]"
+    assert row0[6:11] == ["640", "70", "108", "20", "18"]
+    assert row0[11] == "differs: we converge earlier (250 vs 640)"
+    assert row1[:11] == ["0.2", "0.6", "5", "2/5", "No convergence", "not reached [500, -]", "No convergence", "320",
+                         "315", "25", "16"]
+    assert row1[11] == "agrees: neither converges"
     assert row2[3] == "2/4"
-    assert row2[5:11] == ["-", "14", "-", "18", "-", "-"]
-    assert row2[11:] == ["50%", "16 / 2", "-"]
+    assert row2[5] == "650 [610, -]"
+    assert row2[6:12] == ["-", "14", "-", "18", "-", "-"]
+    assert row2[12:] == ["50%", "16 / 2", "-"]
+
+
+def test_km_columns_count_the_seeds_that_did_not_converge_as_censored_at_the_budget(table: pd.DataFrame) -> None:
+    # Cell 0 (100, 200, never, 300, 400 in a budget of 1000): S = 0.8, 0.6, 0.4 after 100, 200, 300, so the KM
+    # median is 300 where the median over the 4 that converged is 250. Cell 1: 2 of 5, S never reaches 1/2.
+    # Cell 2 (never, 610, never, 650): S = 0.75, 0.5: 650, against 630 over the converged.
+    assert table["km_median_episode"].tolist()[0] == 300.0
+    assert table["km_median_episode"].isna().tolist() == [False, True, False]
+    assert table["km_median_episode"].tolist()[2] == 650.0
+    assert table["convergence_episode"].tolist() == [250.0, 600.0, 630.0]
+    assert table["km_ci_low"].tolist() == [100.0, 500.0, 610.0]
+    assert table["km_ci_high"].isna().all()  # 4 or 5 seeds: Greenwood's upper band stays above 1/2
+    for (_, row), runs in zip(table.iterrows(), CELL_RUNS, strict=True):
+        expected = km_median([r["convergence_episode"] for r in runs], 1000)  # m1.yaml: budget.episodes 1000
+        assert [None if pd.isna(row[c]) else row[c] for c in ("km_median_episode", "km_ci_low", "km_ci_high")] == \
+            list(expected)
+    assert KM_LINE.strip() in to_markdown(table, ["dqn.learning_rate", "dqn.gamma"])
+
+
+def test_km_columns_censor_a_run_at_its_own_episodes_without_an_episode_budget(tmp_path: Path) -> None:
+    spec = tmp_path / "steps.yaml"
+    spec.write_text(f"""\
+name: steps
+base: {REPO / 'experiments' / 'm1.yaml'}
+params:
+  dqn.learning_rate: [0.4]
+set: {{budget.episodes: null, budget.timesteps: 5000}}
+""", encoding="utf-8")
+    runs = [run(100, 9, 9), run(None, 9, None), run(None, 9, None), run(200, 9, 9), run(300, 9, 9)]
+    for summary, episodes in zip(runs, [400, 150, 160, 400, 400], strict=True):
+        summary["episodes"] = episodes
+    row = trend_table(load_sweep(spec), summaries_of([runs])).iloc[0]
+    # S = 0.8 after 100; two censored at 150 and 160 leave 2 at risk at 200: S = 0.4 there.
+    assert row["km_median_episode"] == 200.0
+    assert row["convergence_episode"] == 200.0 and row["converged_seeds"] == 3
 
 
 def verdict_of(sweep, runs: list[dict[str, Any]], paper_episode: int | None) -> str:
@@ -204,13 +252,31 @@ def test_comparison_table_of_the_section_4_4_configs() -> None:
     assert table["paper_convergence_episode"].tolist()[:2] == [640, 300]
     assert table["paper_turns"].tolist()[:2] == [2, 7]
 
-    lines = comparison_markdown(table).splitlines()[2:]
+    lines = table_lines(comparison_markdown(table))
+    assert lines[0] == ("| config | algo | converged | convergence episode | KM median (95% CI) | log-rank p vs "
+                        "first | paper | greedy success | path length | turns | paper turns | optimal paths | "
+                        "s to converge | wall s |")
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
     assert table["optimal_paths"].tolist()[:3] == [1, 0, 0]  # only (16 steps, 2 turns) matches the optimum
-    assert rows[0] == ["m1-paper", "dqn", "2/3", "670", "640", "67%", "17", "3", "2", "1/3", "-", "11"]
-    assert rows[1][:5] == ["m1-dqn-classic", "dqn", "1/3", NO_CONVERGENCE, "300"]
-    assert rows[2][:6] == ["m1-qlearning", "qlearning", "0/3", NO_CONVERGENCE, "-", "0%"]
-    assert rows[3] == ["planner optimum (BFS)", "planner", "-", "-", "-", "-", "16", "2", "-", "-", "-", "-"]
+    # KM: 640, 700, never in 1000 episodes: S = 2/3, 1/3, so 700; 300, never, never: S = 2/3, never 1/2.
+    assert table["km_median_episode"][0] == 700.0 and pd.isna(table["km_median_episode"][1])
+    assert rows[0] == ["m1-paper", "dqn", "2/3", "670", "700 [640, -]", "-", "640", "67%", "17", "3", "2", "1/3",
+                       "-", "11"]
+    p_classic = table["logrank_p"].tolist()[1]
+    assert rows[1][:7] == ["m1-dqn-classic", "dqn", "1/3", NO_CONVERGENCE, "not reached [300, -]",
+                           f"{p_classic:.3g}", "300"]
+    assert rows[2][:8] == ["m1-qlearning", "qlearning", "0/3", NO_CONVERGENCE, "not reached",
+                           f"{table['logrank_p'][2]:.3g}", "-", "0%"]
+    assert rows[3] == ["planner optimum (BFS)", "planner", "-", "-", "-", "-", "-", "-", "16", "2", "-", "-", "-",
+                       "-"]
+    # logrank_p: each config against the first (the paper's), by scipy on the runs censored at 1000 episodes.
+    paper = scipy.stats.CensoredData(uncensored=[640, 700], right=[1000])
+    expected = [scipy.stats.logrank(scipy.stats.CensoredData(uncensored=[300], right=[1000, 1000]), paper).pvalue,
+                scipy.stats.logrank(scipy.stats.CensoredData(right=[1000, 1000, 1000]), paper).pvalue]
+    assert pd.isna(table["logrank_p"][0]) and pd.isna(table["logrank_p"][3])  # the first row, the planner
+    assert table["logrank_p"].tolist()[1:3] == pytest.approx(expected)
+    assert "log-rank p: the log-rank test of each row's convergence episodes" in comparison_markdown(table)
+    assert "against the first row's, m1-paper;" in comparison_markdown(table)
 
 
 def test_final_greedy_columns_are_medians_over_the_seeds_that_reach_the_goal() -> None:
@@ -228,13 +294,13 @@ def test_final_greedy_columns_are_medians_over_the_seeds_that_reach_the_goal() -
 def test_markdown_of_a_sweep_without_paper_rows_has_no_paper_columns() -> None:
     sweep = load_sweep(REPO / "sweeps" / "smoke.yaml")
     table = trend_table(sweep, summaries_of([[run(12, 40, 20, wall=3.04)], [run(None, 200, None)]]))
-    lines = to_markdown(table, ["dqn.learning_rate"]).splitlines()[2:]
-    assert lines[0] == ("| dqn.learning_rate | seeds | converged | convergence episode (95% CI) | max steps | "
-                        "min steps | final greedy reaches G | path / turns | s to converge |")
-    assert [c.strip() for c in lines[2].strip("|").split("|")] == ["0.01", "1", "1/1", "12", "40", "20", "100%",
-                                                                   "16 / 2", "3"]
-    assert [c.strip() for c in lines[3].strip("|").split("|")] == ["0.001", "1", "0/1", "No convergence", "200", "-",
-                                                                   "0%", "- / -", "-"]
+    lines = table_lines(to_markdown(table, ["dqn.learning_rate"]))
+    assert lines[0] == ("| dqn.learning_rate | seeds | converged | convergence episode (95% CI) | KM median (95% CI) | "
+                        "max steps | min steps | final greedy reaches G | path / turns | s to converge |")
+    assert [c.strip() for c in lines[2].strip("|").split("|")] == ["0.01", "1", "1/1", "12", "12 [12, 12]", "40",
+                                                                   "20", "100%", "16 / 2", "3"]
+    assert [c.strip() for c in lines[3].strip("|").split("|")] == ["0.001", "1", "0/1", "No convergence",
+                                                                   "not reached", "200", "-", "0%", "- / -", "-"]
 
 
 # --- the convergence definition -------------------------------------------------------------------------------

@@ -11,14 +11,21 @@ import pandas as pd
 import scipy.stats
 
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes, describe
+from harness.survival import KMMedian, censoring_point, km_median, logrank
 from harness.sweep.spec import Cell, Sweep
 
 #: Columns after the swept keys; the ``paper_*`` columns hold the paper's row (empty where it has none).
-TABLE_COLUMNS = ("seeds", "converged_seeds", "convergence_definition", "convergence_episode", "max_steps", "min_steps",
+TABLE_COLUMNS = ("seeds", "converged_seeds", "convergence_definition", "convergence_episode",
+                 "km_median_episode", "km_ci_low", "km_ci_high", "max_steps", "min_steps",
                  "paper_convergence_episode", "paper_max_steps", "paper_min_steps",
                  "greedy_success_rate", "path_length", "turns", "convergence_wall_seconds")
 
 NO_CONVERGENCE = "No convergence"
+#: What the Markdown tables say of their Kaplan-Meier column, once, beside the definition line.
+KM_LINE = ("The KM median (Kaplan-Meier, `harness/survival.py`) counts the runs that did not converge as censored "
+           "at the budget (at a run's own episode count when it has no episode budget or stopped earlier), "
+           "with its 95% interval (Brookmeyer-Crowley); \"not reached\" or \"-\" where the curve of seeds not yet "
+           "converged does not fall to one half within the budget.\n\n")
 
 
 def _median(values: Sequence[float | None]) -> float | None:
@@ -48,6 +55,22 @@ def bootstrap_interval(values: Sequence[float], level: float = 0.95, resamples: 
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
+def censored_runs(cell: Cell, runs: list[dict[str, Any]]) -> tuple[list[int | None], list[int]]:
+    """The runs of a cell as censored data: each run's ``convergence_episode`` (its summary's, by the cell's
+    ``convergence.definition``: the episode the tables' convergence columns count; None for never) and the
+    episode it is censored at (`harness.survival.censoring_point` of the cell's ``budget.episodes`` and the
+    episodes the run recorded)."""
+    budget = cell.config.budget.episodes
+    return ([s["convergence_episode"] for s in runs],
+            [censoring_point(budget, s.get("episodes")) for s in runs])
+
+
+def _km_columns(cell: Cell, runs: list[dict[str, Any]]) -> dict[str, float | None]:
+    """``km_median_episode``, ``km_ci_low``, ``km_ci_high``: `harness.survival.km_median` of the cell's runs."""
+    km = km_median(*censored_runs(cell, runs)) if runs else KMMedian(None, None, None)
+    return {"km_median_episode": km.median, "km_ci_low": km.low, "km_ci_high": km.high}
+
+
 def _final_greedy(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Medians over seeds of the final greedy path (over the seeds where it reaches the goal) and of the wall
     seconds to convergence (over the seeds that converged)."""
@@ -66,8 +89,10 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
     ``convergence_episode`` (by the cell's ``convergence.definition``, named in ``convergence_definition``) is the
     median over the seeds that converged (empty if none did), ``max_steps`` and
     ``min_steps`` the medians over seeds; ``converged_seeds`` counts the seeds with a convergence episode.
-    ``greedy_success_rate``, ``path_length``, ``turns`` and ``convergence_wall_seconds`` describe the final greedy
-    path and the time to converge (see `_final_greedy`).
+    ``km_median_episode``, ``km_ci_low`` and ``km_ci_high`` are the Kaplan-Meier median of the convergence
+    episode over all the seeds, those that did not converge censored at the budget, and its 95% interval
+    (`harness.survival.km_median`; empty where not reached). ``greedy_success_rate``, ``path_length``, ``turns``
+    and ``convergence_wall_seconds`` describe the final greedy path and the time to converge (see `_final_greedy`).
     """
     rows = []
     for cell in sweep.cells:
@@ -81,6 +106,7 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
             "converged_seeds": len(conv),
             "convergence_definition": cell.config.convergence.definition,
             "convergence_episode": _median(conv),
+            **_km_columns(cell, runs),
             "max_steps": _median([s["max_steps"] for s in runs]),
             "min_steps": _median([s["min_steps"] for s in runs]),
             "paper_convergence_episode": paper.get("convergence_episode"),
@@ -110,6 +136,20 @@ def convergence_text(row: pd.Series) -> str:
     interval = bootstrap_interval(row["_conv_values"])
     text = _fmt(row["convergence_episode"])
     return f"{text} [{_fmt(round(interval[0], 1))}, {_fmt(round(interval[1], 1))}]" if interval else text
+
+
+def km_text(row: pd.Series) -> str:
+    """The Kaplan-Meier cell of a Markdown table: ``median [low, high]``, "-" for a bound not reached, and "not
+    reached" for a median not reached (or "-" for a row without runs, such as the planner's)."""
+    if not _present(row.get("seeds")) or not row["seeds"]:
+        return "-"
+    if not _present(row["km_median_episode"]):
+        return f"not reached [{_fmt(row['km_ci_low'])}, -]" if _present(row["km_ci_low"]) else "not reached"
+    return f"{_fmt(row['km_median_episode'])} [{_fmt(row['km_ci_low'])}, {_fmt(row['km_ci_high'])}]"
+
+
+def _present(value: Any) -> bool:
+    return value is not None and not (isinstance(value, float) and math.isnan(value))
 
 
 def verdict(row: pd.Series) -> str:
@@ -158,14 +198,14 @@ def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
     """The table as Markdown: ours beside the paper's, with a verdict column (the paper's columns only when the
     sweep has paper rows)."""
     with_paper = bool(table["_has_paper"].any()) if len(table) else False
-    header = [*keys, "seeds", "converged", "convergence episode (95% CI)"]
+    header = [*keys, "seeds", "converged", "convergence episode (95% CI)", "KM median (95% CI)"]
     header += ["paper", "max steps", "paper", "min steps", "paper", "verdict"] if with_paper else \
         ["max steps", "min steps"]
     header += ["final greedy reaches G", "path / turns", "s to converge"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in table.iterrows():
         cells = [*(_fmt(row[k]) for k in keys), _fmt(row["seeds"]), f"{row['converged_seeds']}/{row['seeds']}",
-                 convergence_text(row)]
+                 convergence_text(row), km_text(row)]
         if with_paper:
             cells += [_paper_convergence_text(row), _fmt(row["max_steps"]), _fmt(row["paper_max_steps"]),
                       _fmt(row["min_steps"]), _fmt(row["paper_min_steps"]), verdict(row)]
@@ -176,7 +216,7 @@ def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
                   f"{_fmt(row['path_length'])} / {_fmt(row['turns'])}",
                   _fmt(None if wall is None or math.isnan(wall) else round(wall, 1))]
         lines.append("| " + " | ".join(cells) + " |")
-    return definition_line(table) + "\n".join(lines) + "\n"
+    return definition_line(table) + KM_LINE + "\n".join(lines) + "\n"
 
 
 def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
@@ -185,9 +225,13 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
     ``success_rate`` is the fraction of seeds whose final greedy path reaches the goal; ``path_length`` and
     ``turns`` are medians over those seeds; ``optimal_paths`` counts the seeds whose final greedy path has the
     planner's length and turns; ``wall_seconds`` and ``convergence_wall_seconds`` are median seconds per run and to
-    convergence.
+    convergence. ``km_median_episode``, ``km_ci_low``, ``km_ci_high`` are as in `trend_table`; ``logrank_p`` is
+    the p-value of the log-rank test (`harness.survival.logrank`) of the row's convergence episodes against the
+    first row's (the first cell: in ``sweeps/compare-m*.yaml`` the paper's method), empty for the first row, the
+    planner's and where the test is undefined (no convergence in either).
     """
     rows = []
+    first: tuple[list[int | None], list[int]] | None = None  # the first cell's runs as censored data
     optima: dict[str, dict[str, int]] = {}  # env id -> the planner's optimum
     for cell in sweep.cells:
         runs = [s for (index, _), s in sorted(summaries.items()) if index == cell.index]
@@ -196,10 +240,15 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
         if runs:
             optima.setdefault(cell.config.env.id, runs[0]["optimal"])
         paper = cell.paper or {}
+        censored = censored_runs(cell, runs)
+        test = logrank(*censored, *first) if first is not None else None
+        first = first if first is not None else censored
         rows.append({
             "config": cell.config.name, "algo": cell.config.algo, "seeds": len(runs),
             "converged_seeds": len(conv), "convergence_definition": cell.config.convergence.definition,
             "convergence_episode": _median(conv),
+            **_km_columns(cell, runs),
+            "logrank_p": test.pvalue if test is not None else None,
             "success_rate": len(ok) / len(runs) if runs else None,
             "path_length": _median([s["final_greedy"]["path_length"] for s in ok]),
             "turns": _median([s["final_greedy"]["turns"] for s in ok]),
@@ -222,9 +271,11 @@ def _round(value: Any, digits: int = 1) -> Any:
 
 
 def comparison_markdown(table: pd.DataFrame) -> str:
-    """The comparison as Markdown, ours beside the paper's claims."""
-    header = ["config", "algo", "converged", "convergence episode", "paper", "greedy success", "path length",
-              "turns", "paper turns", "optimal paths", "s to converge", "wall s"]
+    """The comparison as Markdown, ours beside the paper's claims, with the log-rank p-value of each row against
+    the first."""
+    header = ["config", "algo", "converged", "convergence episode", "KM median (95% CI)", "log-rank p vs first",
+              "paper", "greedy success", "path length", "turns", "paper turns", "optimal paths", "s to converge",
+              "wall s"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in table.iterrows():
         planner = row["algo"] == "planner"
@@ -232,12 +283,20 @@ def comparison_markdown(table: pd.DataFrame) -> str:
                                     else _fmt(row["convergence_episode"]))
         success = "-" if planner else f"{row['success_rate']:.0%}"
         converged = "-" if planner else f"{int(row['converged_seeds'])}/{int(row['seeds'])}"
-        cells = [row["config"], row["algo"], converged, conv, _fmt(row.get("paper_convergence_episode")), success,
+        cells = [row["config"], row["algo"], converged, conv, km_text(row), _p_text(row.get("logrank_p")),
+                 _fmt(row.get("paper_convergence_episode")), success,
                  _fmt(row["path_length"]), _fmt(row["turns"]), _fmt(row.get("paper_turns")),
                  "-" if planner else f"{int(row['optimal_paths'])}/{int(row['seeds'])}",
                  _fmt(_round(row.get("convergence_wall_seconds"))), _fmt(_round(row.get("wall_seconds")))]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
-    return definition_line(table) + "\n".join(lines) + "\n"
+    first = table["config"].iloc[0] if len(table) else ""
+    logrank_line = (f"log-rank p: the log-rank test of each row's convergence episodes (censored as for the KM "
+                    f"median) against the first row's, {first}; \"-\" where it is undefined (neither converges).\n\n")
+    return definition_line(table) + KM_LINE + logrank_line + "\n".join(lines) + "\n"
+
+
+def _p_text(value: Any) -> str:
+    return f"{value:.3g}" if _present(value) else "-"
 
 
 # --- every convergence definition ------------------------------------------------------------------------------
