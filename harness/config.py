@@ -97,6 +97,10 @@ class QLearningConfig(_Strict):
     alpha: float = Field(0.1, gt=0, le=1)
     gamma: float = Field(0.95, ge=0, le=1)
     initial_q: float = 0.0
+    #: How the greedy move is chosen among equal Q-values, in training and in the greedy evaluation: ``random``
+    #: uniformly among the tied moves, from the run's seeded generator (Sutton and Barto's convention), or
+    #: ``first`` the first of them in action order (numpy's argmax; the behaviour before issue 17).
+    tie_break: Literal["random", "first"] = "random"
 
 
 class PolicyConfig(_Strict):

@@ -20,10 +20,12 @@ import numpy as np
 from envs.gridmap import Cell
 from envs.gridnav import GridNavEnv
 from envs.planning import optimum
+from harness.algos.qlearning import tie_keys
 from harness.config import ExperimentConfig, load_config, validate
 from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
+from harness.recorder import argmax_actions
 from harness.sections import SB3_ALGORITHMS, algorithm_class
 
 #: Frames per second of an animation; its last frame is held for `HOLD_LAST_MS`.
@@ -42,15 +44,19 @@ class QTablePolicy:
     A table row is a state of `GreedyEvaluator` (the agent's cell, and heading when the env observes it); an
     observation is matched to its state by its bytes against the evaluator's observation of every state, so no
     cell code is assumed. With ``masked``, the greedy choice is among the moves into free cells, as in training
-    with ``aids.action_masking``.
+    with ``aids.action_masking``. Ties between equal Q-values go to the first move, or with ``tie_keys`` to the
+    move training's greedy evaluation chose (`harness.algos.qlearning.tie_keys`), so the rollout is the run's
+    final greedy path.
     """
 
-    def __init__(self, table: np.ndarray, evaluator: GreedyEvaluator, masked: bool) -> None:
+    def __init__(self, table: np.ndarray, evaluator: GreedyEvaluator, masked: bool,
+                 tie_keys: np.ndarray | None = None) -> None:
         if table.shape != (len(evaluator.states), 4):
             raise ValueError(f"the Q-table has shape {table.shape}, the map has {len(evaluator.states)} states")
         self.table = table
         self.evaluator = evaluator
         self.masked = masked
+        self._actions = argmax_actions(table, evaluator.blocked if masked else None, tie_keys)
         self._rows = {np.ascontiguousarray(obs).tobytes(): i for i, obs in enumerate(evaluator.observations)}
         self._dtype = evaluator.observations.dtype
 
@@ -67,7 +73,7 @@ class QTablePolicy:
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         """SB3's signature; always the greedy action (a table keeps no exploration state)."""
-        return np.asarray(int(np.argmax(self.q_values(observation)))), state
+        return np.asarray(int(self._actions[self.state(observation)])), state
 
 
 class LoadedRun(NamedTuple):
@@ -111,7 +117,8 @@ def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
         model = PaperDQN.load(run_dir / "model.zip", device="cpu")
     elif (run_dir / "qtable.npy").exists():
         table = np.load(run_dir / "qtable.npy")
-        model = QTablePolicy(table, GreedyEvaluator(env.unwrapped), config.aids.action_masking)
+        keys = tie_keys(config.seed, len(table)) if config.qlearning.tie_break == "random" else None
+        model = QTablePolicy(table, GreedyEvaluator(env.unwrapped), config.aids.action_masking, keys)
     else:
         env.close()
         raise ConfigError(str(run_dir), "", "holds no trained model (model.zip or qtable.npy).")

@@ -50,26 +50,39 @@ class Learner(Protocol):
         ...
 
 
-def argmax_actions(q: np.ndarray, blocked: np.ndarray | None = None) -> np.ndarray | None:
+def argmax_actions(q: np.ndarray, blocked: np.ndarray | None = None,
+                   tie_keys: np.ndarray | None = None) -> np.ndarray | None:
     """The greedy action of every row of Q-values ``q`` (states, 4), among the moves not ``blocked`` (action
-    masking) when given; None when ``q`` is not finite."""
+    masking) when given; None when ``q`` is not finite.
+
+    Ties go to the first of the tied moves, or, with ``tie_keys`` (an array of q's shape), to the tied move of
+    the largest key: keys drawn uniformly at random once give each state's ties a uniformly random winner that
+    stays the same from one evaluation to the next, so the greedy policy of a table is a function of the table
+    and the keys (`harness.algos.qlearning.tie_keys`).
+    """
     if not np.all(np.isfinite(q)):
         return None
-    return (q if blocked is None else np.where(blocked, -np.inf, q)).argmax(axis=1)
+    values = q if blocked is None else np.where(blocked, -np.inf, q)
+    if tie_keys is None:
+        return values.argmax(axis=1)
+    tied = values == values.max(axis=1, keepdims=True)
+    return np.where(tied, tie_keys, -1.0).argmax(axis=1)
 
 
 @dataclass(frozen=True)
 class FunctionLearner:
     """A `Learner` of Q-values given by functions (Q-learning and the tests build theirs this way); with
-    ``blocked`` (`GreedyEvaluator.blocked`), the greedy choice is among the moves into free cells."""
+    ``blocked`` (`GreedyEvaluator.blocked`), the greedy choice is among the moves into free cells; with
+    ``tie_keys``, ties between equal Q-values go to the move of the largest key (`argmax_actions`)."""
 
     q_values: Callable[[], np.ndarray]
     epsilon: Callable[[], float]
     train_stats: Callable[[], dict[str, float]] = dict
     blocked: np.ndarray | None = None
+    tie_keys: np.ndarray | None = None
 
     def greedy_actions(self) -> np.ndarray | None:
-        return argmax_actions(self.q_values(), self.blocked)
+        return argmax_actions(self.q_values(), self.blocked, self.tie_keys)
 
 
 class EpisodeWriter(Protocol):

@@ -267,9 +267,9 @@ def test_tabular_qlearning_with_masking_never_collides_nor_updates_blocked_moves
 
 
 def test_tabular_qlearning_without_masking_collides_and_its_greedy_walks_into_walls(tmp_path):
-    episodes = qlearning_run(tmp_path, {"aids.action_masking": False}).episodes
+    episodes = qlearning_run(tmp_path, {"aids.action_masking": False, "qlearning.tie_break": "first"}).episodes
     assert episodes["collision"].sum() >= 10
-    # All Q equal at first: argmax is "up", off the grid from S.
+    # All Q equal at first: the first tied move is "up", off the grid from S.
     assert episodes.loc[0, "greedy_outcome"] == "collision" and episodes.loc[0, "greedy_steps"] == 1
 
 
