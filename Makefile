@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 tune-sota clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota clean
 
 install: $(STAMP)
 
@@ -89,11 +89,34 @@ audit-tables: install  ## issue 9: Tables 3 and 4 under the closest choice and d
 	-$(SWEEP_CMD) sweeps/m1.yaml $(CLOSEST_M1) --out runs/tables-m1-closest
 	-$(SWEEP_CMD) sweeps/m2.yaml $(CLOSEST_M2) --out runs/tables-m2-closest
 
+audit-tables-qlearning: install  ## issue 17: Tables 3 and 4 with the learning rate read as tabular Q-learning's alpha, 10 seeds (~4 min)
+	-$(SWEEP_CMD) sweeps/tables-m1-qlearning.yaml
+	-$(SWEEP_CMD) sweeps/tables-m2-qlearning.yaml
+
 audit-report: install  ## issue 9: results/audit.md from the run folders of the four targets above
 	$(PY) results/audit.py runs/audit-m1 runs/audit-m2 --grid runs/audit-grid-m1 runs/audit-grid-m2 \
 	  --tables runs/tables-m1-closest runs/tables-m2-closest
+	$(PY) results/audit.py --qlearning-tables runs/tables-m1-qlearning runs/tables-m2-qlearning \
+	  --out results/audit-qlearning.md
 
-audit: audit-m1 audit-m2 audit-grid audit-tables audit-report  ## issue 9, all of it (~3 h on 2 cores)
+audit: audit-m1 audit-m2 audit-grid audit-tables audit-tables-qlearning audit-report  ## issue 9, all of it (~3 h on 2 cores)
+
+# Issue 17: each of the paper's learners on each map, in the harness (a sweep) and in its independent reference
+# (tests/reference/), on the same seeds; then results/crosscheck.md. Q-learning on 30 seeds (about 1 min per map
+# and side), the DQN on 10 (about 100-200 s a run, so about 30 min per map for both sides on 2 cores).
+XC_SEEDS_qlearning ?= 30
+XC_SEEDS_dqn ?= 10
+XC_PAIRS := m1-qlearning m2-qlearning m1-dqn m2-dqn
+XC_LEARNER = $(lastword $(subst -, ,$(1)))
+XC_ENV = GridNav-$(shell echo $(firstword $(subst -, ,$(1))) | tr a-z A-Z)-v0
+
+crosscheck: install  ## issue 17: harness vs independent reference learners on both maps -> results/crosscheck.md (~65 min)
+	@set -e; $(foreach p,$(XC_PAIRS),\
+	  $(SWEEP_CMD) sweeps/crosscheck-$(p).yaml --seeds $(XC_SEEDS_$(call XC_LEARNER,$(p))) --out runs/crosscheck-$(p); \
+	  $(PY) -m harness.crosscheck reference tests/reference/$(call XC_LEARNER,$(p)).py --env-id $(call XC_ENV,$(p)) \
+	    --seeds $(XC_SEEDS_$(call XC_LEARNER,$(p))) --out runs/crosscheck-ref/$(p) --workers $(WORKERS);)
+	$(PY) -m harness.crosscheck report $(foreach p,$(XC_PAIRS),$(p)=runs/crosscheck-$(p),runs/crosscheck-ref/$(p)) \
+	  --out results/crosscheck.md --figure results/figures/crosscheck.png
 
 sota-m1: install  ## issue 12: 9 learners x 10 seeds x 15,000 environment steps on M1 -> runs/sota-m1 (~14 min)
 	-$(SWEEP_CMD) sweeps/sota-m1.yaml
@@ -106,6 +129,15 @@ sota-tuned-m1: install  ## issue 12: the 8 tuned learners (experiments/sota/tune
 
 sota-tuned-m2: install  ## issue 12: the same on M2 -> runs/sota-tuned-m2 (~10 min)
 	-$(SWEEP_CMD) sweeps/sota-tuned-m2.yaml
+
+sota-qlearning: install  ## issue 17: the tabular learners of make sota again, after the tie-break fix -> results/sota-qlearning.md (~3 min)
+	-$(SWEEP_CMD) sweeps/sota-qlearning-m1.yaml
+	-$(SWEEP_CMD) sweeps/sota-qlearning-m2.yaml
+	-$(SWEEP_CMD) sweeps/sota-qlearning-tuned-m1.yaml
+	-$(SWEEP_CMD) sweeps/sota-qlearning-tuned-m2.yaml
+	$(PY) results/sota.py runs/sota-qlearning-m1 runs/sota-qlearning-m2 \
+	  --tuned runs/sota-qlearning-tuned-m1 runs/sota-qlearning-tuned-m2 --out results/sota-qlearning.md \
+	  --note "Issue 17: the tabular learners of results/sota.md again, after the tie-break fix (qlearning.tie_break: random), by make sota-qlearning. No other learner is re-run here (their code did not change): compare with results/sota.md, whose other rows stand."
 
 TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
 TUNE_DIRS := $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)

@@ -1,0 +1,310 @@
+"""The cross-check (issue 17): each of the paper's learners beside an implementation that shares none of its code.
+
+For a learner and a map, the harness runs it as a sweep (``sweeps/crosscheck-<map>-<learner>.yaml``, seeds
+0 .. n-1) and the reference script (``tests/reference/<learner>.py``, written from Eq. 1 / Algorithm 1, importing
+nothing from ``harness``) runs on the same seeds. Both write ``episodes.csv`` with the same columns, so both are
+judged by one set of convergence definitions (`harness.metrics`). Convergence within the budget is censored
+data: each side gets its Kaplan-Meier median convergence episode with its 95% interval, and a log-rank test of
+harness vs reference gives the verdict, "agree" where p >= `ALPHA`, "differ" below.
+
+    python -m harness.crosscheck reference tests/reference/dqn.py --env-id GridNav-M1-v0 --seeds 10 \\
+        --out runs/crosscheck-ref/m1-dqn --workers 2
+    python -m harness.crosscheck report m1-dqn=runs/crosscheck-m1-dqn,runs/crosscheck-ref/m1-dqn ... \\
+        --out results/crosscheck.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from harness.errors import ConfigError
+from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
+from harness.survival import converged_fraction_curve, km_median, logrank
+
+#: The log-rank p-value below which harness and reference "differ".
+ALPHA = 0.05
+
+
+@dataclass(frozen=True)
+class Runs:
+    """One side of a comparison: each seed's ``episodes.csv``, the episode budget, and the wall time."""
+
+    label: str
+    episodes: dict[int, pd.DataFrame]
+    budget: int
+    wall_seconds: float | None
+    workers: int | None
+
+
+@dataclass(frozen=True)
+class Pair:
+    """A learner on a map: the harness's sweep folder and the reference's folder of ``seed-<s>.csv``."""
+
+    name: str
+    harness_dir: Path
+    reference_dir: Path
+
+
+# --- running the reference ---------------------------------------------------------------------------------
+
+
+def run_reference(script: Path, env_id: str, seeds: int, out: Path, workers: int,
+                  episodes: int | None = None) -> float:
+    """Run ``script`` (a reference learner) once per seed 0 .. seeds-1, ``workers`` at a time, each writing
+    ``out/seed-<s>.csv``; a seed whose file exists is kept (a resumed run re-runs only what is missing).
+    ``episodes``: the script's episode budget (default: its own, the configs' 1000).
+    Writes ``out/timing.json`` and returns the wall seconds."""
+    budget = [] if episodes is None else ["--episodes", str(episodes)]
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+
+    def one(seed: int) -> None:
+        target = out / f"seed-{seed}.csv"
+        if target.exists():
+            return
+        partial = out / f".seed-{seed}.csv.part"
+        subprocess.run([sys.executable, str(script), "--env-id", env_id, "--seed", str(seed), "--out", str(partial),
+                        *budget], check=True)
+        partial.replace(target)  # a killed run leaves no complete-looking file
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(one, range(seeds)))
+    wall = time.perf_counter() - started
+    (out / "timing.json").write_text(json.dumps({"wall_seconds": round(wall, 1), "workers": workers,
+                                                 "runs": seeds, "script": str(script)}, indent=2) + "\n")
+    return wall
+
+
+# --- reading both sides --------------------------------------------------------------------------------------
+
+
+def _timing(folder: Path) -> tuple[float | None, int | None]:
+    path = folder / "timing.json"
+    if not path.exists():
+        return None, None
+    timing = json.loads(path.read_text())
+    return timing.get("wall_seconds"), timing.get("workers")
+
+
+def harness_runs(sweep_dir: Path) -> tuple[Runs, dict]:
+    """The seeds of a one-cell cross-check sweep folder, and that cell's resolved config (as a dict)."""
+    cells = yaml.safe_load((sweep_dir / "cells.yaml").read_text(encoding="utf-8"))
+    if len(cells) != 1:
+        raise ConfigError(str(sweep_dir / "cells.yaml"), "", f"a cross-check sweep has one cell, not {len(cells)}.")
+    config = cells[0]["config"]
+    episodes = {int(p.parent.name.removeprefix("seed-")): pd.read_csv(p)
+                for p in sorted((sweep_dir / "cell-0").glob("seed-*/episodes.csv"))}
+    wall, workers = _timing(sweep_dir)
+    return Runs("harness", episodes, int(config["budget"]["episodes"]), wall, workers), config
+
+
+def reference_runs(folder: Path, budget: int) -> Runs:
+    episodes = {int(p.stem.removeprefix("seed-")): pd.read_csv(p) for p in sorted(folder.glob("seed-*.csv"))}
+    wall, workers = _timing(folder)
+    return Runs("reference", episodes, budget, wall, workers)
+
+
+@dataclass(frozen=True)
+class CheckParams:
+    """The convergence parameters of the harness's config (`harness.metrics.ConvergenceParams`), applied to both."""
+
+    definition: str
+    window: int
+    fraction: float
+    tolerance: float
+
+
+def convergence_by_definition(runs: Runs, params: CheckParams) -> dict[str, list[int | None]]:
+    """Every definition's convergence episode of every seed, in seed order (None: never within the budget)."""
+    out: dict[str, list[int | None]] = {name: [] for name in CONVERGENCE_DEFINITIONS}
+    for _, frame in sorted(runs.episodes.items()):
+        columns = {key: frame[key].tolist() for key in ("steps", "success", "greedy_success")}
+        for name, episode in convergence_episodes(columns, params).items():
+            out[name].append(episode)
+    return out
+
+
+# --- the comparison ------------------------------------------------------------------------------------------
+
+
+def compare(ours: Runs, theirs: Runs, params: CheckParams) -> pd.DataFrame:
+    """One row per convergence definition: each side's converged seeds and KM median [95% interval], the
+    log-rank p-value of harness vs reference and the verdict (agree / differ; agree where neither converges)."""
+    a, b = convergence_by_definition(ours, params), convergence_by_definition(theirs, params)
+    rows = []
+    for name in CONVERGENCE_DEFINITIONS:
+        test = logrank(a[name], ours.budget, b[name], theirs.budget)
+        row = {"definition": name}
+        for side, episodes in (("harness", a[name]), ("reference", b[name])):
+            km = km_median(episodes, ours.budget)
+            row |= {f"{side}_converged": sum(e is not None for e in episodes), f"{side}_seeds": len(episodes),
+                    f"{side}_km_median_episode": km.median, f"{side}_km_ci_low": km.low,
+                    f"{side}_km_ci_high": km.high}
+        row["logrank_p"] = None if test is None else test.pvalue
+        row["verdict"] = "agree" if test is None or test.pvalue >= ALPHA else "differ"
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _greedy_reached(runs: Runs) -> tuple[int, int]:
+    """(seeds whose greedy policy ever reached G, greedy rollouts that reached G over all episodes)."""
+    return (sum(bool(f["greedy_success"].any()) for f in runs.episodes.values()),
+            int(sum(f["greedy_success"].sum() for f in runs.episodes.values())))
+
+
+def identical_training(ours: Runs, theirs: Runs) -> int:
+    """Seeds whose training episodes (steps, success, collision of every episode) are the same on both sides:
+    the two consumed their random streams alike, so the check of those seeds is exact, not statistical."""
+    keys = ["steps", "success", "collision"]
+    return sum(seed in theirs.episodes and ours.episodes[seed][keys].equals(theirs.episodes[seed][keys])
+               for seed in ours.episodes)
+
+
+def _fmt(value: float | None) -> str:
+    return "-" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{value:g}"
+
+
+def _km_text(row: pd.Series, side: str) -> str:
+    median = row[f"{side}_km_median_episode"]
+    interval = f"[{_fmt(row[f'{side}_km_ci_low'])}, {_fmt(row[f'{side}_km_ci_high'])}]"
+    return f"{row[f'{side}_converged']}/{row[f'{side}_seeds']}, {_fmt(median)} {interval}"
+
+
+def pair_markdown(pair: Pair, table: pd.DataFrame, ours: Runs, theirs: Runs, headline: str) -> str:
+    lines = [f"### {pair.name}", "",
+             f"Harness: `{pair.harness_dir}` ({len(ours.episodes)} seeds, sweep wall {_fmt(ours.wall_seconds)} s on "
+             f"{_fmt(ours.workers)} workers); reference: `{pair.reference_dir}` ({len(theirs.episodes)} seeds, "
+             f"wall {_fmt(theirs.wall_seconds)} s on {_fmt(theirs.workers)} workers).", "",
+             "| definition | harness: converged, KM median [95% CI] | reference: converged, KM median [95% CI] "
+             "| log-rank p | verdict |", "|---|---|---|---|---|"]
+    for _, row in table.iterrows():
+        bold = "**" if row["definition"] == headline else ""
+        lines.append(f"| {bold}{row['definition']}{bold} | {_km_text(row, 'harness')} | {_km_text(row, 'reference')} "
+                     f"| {_fmt(row['logrank_p'] if row['logrank_p'] is None else round(row['logrank_p'], 3))} "
+                     f"| {bold}{row['verdict']}{bold} |")
+    (hs, hr), (rs, rr) = _greedy_reached(ours), _greedy_reached(theirs)
+    lines += ["", f"Seeds whose greedy policy ever reached G: harness {hs}/{len(ours.episodes)}, reference "
+              f"{rs}/{len(theirs.episodes)}; greedy rollouts that reached G, over all episodes of all seeds: "
+              f"harness {hr}, reference {rr}. Seeds whose training episodes are identical on both sides (the same "
+              f"steps, successes and collisions in every episode): {identical_training(ours, theirs)}/"
+              f"{len(ours.episodes)}.", ""]
+    return "\n".join(lines)
+
+
+def draw(pairs: Sequence[tuple[Pair, Runs, Runs, CheckParams]], path: Path) -> None:
+    """One panel per pair: the fraction of seeds converged by episode e (1 - KM survival) by the configs'
+    definition, harness and reference, with their pointwise 95% bands."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    columns = min(2, len(pairs))
+    rows = -(-len(pairs) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.4 * rows), squeeze=False)
+    for ax in axes.flat[len(pairs):]:
+        ax.set_visible(False)
+    for ax, (pair, ours, theirs, params) in zip(axes.flat, pairs, strict=False):
+        for runs, colour in ((ours, "tab:blue"), (theirs, "tab:orange")):
+            episodes = convergence_by_definition(runs, params)[params.definition]
+            curve = converged_fraction_curve(episodes, runs.budget)
+            ax.step(curve.episodes, curve.fraction, where="post", color=colour,
+                    label=f"{runs.label} ({sum(e is not None for e in episodes)}/{len(episodes)})")
+            ax.fill_between(curve.episodes, curve.low, curve.high, step="post", color=colour, alpha=0.15)
+        ax.set(title=pair.name, xlabel="episode", ylim=(-0.02, 1.02), xlim=(0, ours.budget))
+        ax.set_ylabel(f"seeds converged ({params.definition})")
+        ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str) -> str:
+    """``results/crosscheck.md``: per pair, the comparison table, then the figure; returns the text."""
+    loaded = []
+    for pair in pairs:
+        ours, config = harness_runs(pair.harness_dir)
+        theirs = reference_runs(pair.reference_dir, ours.budget)
+        if sorted(ours.episodes) != sorted(theirs.episodes):
+            raise ConfigError(str(pair.reference_dir), "", f"holds seeds {sorted(theirs.episodes)}, the harness's "
+                              f"sweep {sorted(ours.episodes)}: run both on the same seeds.")
+        conv = config["convergence"]
+        params = CheckParams(conv["definition"], conv["window"], conv["fraction"], conv["tolerance"])
+        loaded.append((pair, ours, theirs, params))
+    sections = [pair_markdown(pair, compare(ours, theirs, params), ours, theirs, params.definition)
+                for pair, ours, theirs, params in loaded]
+    draw(loaded, figure)
+    text = "\n".join([
+        "# Cross-check: the harness's learners against independent references (issue 17)", "",
+        f"Command: `{command}`.", "",
+        "Each learner runs in the harness (a sweep) and in a reference implementation that imports nothing from "
+        "`harness` (`tests/reference/`), on the same seeds. Both are judged by the same convergence definitions. "
+        "A seed that never converges within the budget is censored there, not dropped: \"KM median\" is the "
+        "Kaplan-Meier median convergence episode with its 95% interval (`-`: not reached, fewer than half of the "
+        "seeds converged). The log-rank test (`scipy.stats.logrank`) of harness vs reference gives the verdict: "
+        f"\"differ\" where p < {ALPHA}, else \"agree\". A definition under which neither side converges has no "
+        "test (p `-`): it agrees. The configs' definition, `greedy_window`, is in bold.", "",
+        *sections, f"![converged fraction]({Path(figure).relative_to(out.parent)})", ""])
+    out.write_text(text, encoding="utf-8")
+    return text
+
+
+def _pair(text: str) -> Pair:
+    name, _, folders = text.partition("=")
+    harness_dir, _, reference_dir = folders.partition(",")
+    if not (name and harness_dir and reference_dir):
+        raise argparse.ArgumentTypeError(f"expected NAME=SWEEP_DIR,REFERENCE_DIR, got {text!r}")
+    return Pair(name, Path(harness_dir), Path(reference_dir))
+
+
+def _workers(text: str) -> int:
+    if text == "auto":
+        return len(os.sched_getaffinity(0))
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected a number >= 1 or 'auto', got {text!r}")
+    return int(text)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m harness.crosscheck", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    ref = sub.add_parser("reference", help="run a reference learner on seeds 0 .. n-1")
+    ref.add_argument("script", type=Path)
+    ref.add_argument("--env-id", required=True)
+    ref.add_argument("--seeds", type=int, required=True)
+    ref.add_argument("--out", type=Path, required=True)
+    ref.add_argument("--episodes", type=int, default=None, help="the script's episode budget (default: its own)")
+    ref.add_argument("--workers", type=_workers, default=1, help="processes at a time, or 'auto' for the usable cores")
+    rep = sub.add_parser("report", help="write the cross-check report")
+    rep.add_argument("pairs", nargs="+", type=_pair, help="NAME=SWEEP_DIR,REFERENCE_DIR")
+    rep.add_argument("--out", type=Path, default=Path("results/crosscheck.md"))
+    rep.add_argument("--figure", type=Path, default=Path("results/figures/crosscheck.png"))
+    rep.add_argument("--command-line", default="make crosscheck", help="the command to name in the report")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "reference":
+            run_reference(args.script, args.env_id, args.seeds, args.out, args.workers, args.episodes)
+        else:
+            report(args.pairs, args.out, args.figure, args.command_line)
+    except ConfigError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
