@@ -25,6 +25,7 @@ import yaml
 
 from harness.config import ConvergenceConfig
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
+from harness.survival import KMMedian, censoring_point, km_median
 from harness.sweep.spec import cell_label
 from harness.sweep.table import median_interval
 
@@ -37,7 +38,8 @@ PAPER = {"GridNav-M1-v0": {"map": "M1", "convergence_episode": 640, "turns": 2, 
 
 @dataclass
 class CellResult:
-    """One cell of a sweep: its label, env id, and per seed every definition's episode and the final greedy path."""
+    """One cell of a sweep: its label, env id, and per seed every definition's episode, the episode it is censored
+    at (`harness.survival.censoring_point`) and the final greedy path."""
 
     label: str
     values: dict[str, Any]
@@ -48,6 +50,7 @@ class CellResult:
     greedy_success: list[bool] = field(default_factory=list)
     turns: list[int | None] = field(default_factory=list)
     seconds: list[float] = field(default_factory=list)  # each run's training wall time (summary.json)
+    censored_at: list[int] = field(default_factory=list)  # the budget in episodes, or the run's episodes if fewer
 
     @property
     def seeds(self) -> int:
@@ -67,6 +70,11 @@ class CellResult:
     def interval(self, definition: str) -> tuple[float, float] | None:
         return median_interval(self.converged(definition))
 
+    def km(self, definition: str) -> KMMedian:
+        """The Kaplan-Meier median episode by ``definition`` over every seed (those that did not converge
+        censored) and its 95% interval."""
+        return km_median(self.episodes[definition], self.censored_at)
+
 
 def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellResult], dict[str, Any]]:
     """Every cell of a sweep folder with every definition recomputed from its runs' episodes.csv."""
@@ -79,6 +87,7 @@ def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellRes
         label = cell_label(cell["values"], base="literal (Table 2)")
         result = CellResult(label, cell["values"], cell["config"]["env"]["id"], cell.get("paper"),
                             cell["config"].get("convergence", {}).get("definition", "greedy_window"))
+        budget = cell["config"].get("budget", {}).get("episodes")
         # Every finished seed folder: a sweep resumed with fewer --seeds keeps the runs it had.
         runs = sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*"), key=lambda d: int(d.name[5:]))
         for run in runs:
@@ -90,6 +99,7 @@ def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellRes
             for definition, episode in convergence_episodes(columns, params).items():
                 result.episodes[definition].append(episode)
             summary = json.loads((run / "summary.json").read_text(encoding="utf-8"))
+            result.censored_at.append(censoring_point(budget, summary.get("episodes", len(rows))))
             final = summary["final_greedy"]
             result.seconds.append(float(summary["wall_seconds"]))
             result.greedy_success.append(bool(final["success"]))
@@ -104,14 +114,24 @@ def _num(value: float | None) -> str:
     return str(int(value)) if float(value).is_integer() else f"{value:.1f}"
 
 
+def km_text(cell: CellResult, definition: str) -> str:
+    """``KM median [lo, hi]`` over every seed ("-" for a bound not reached), or ``KM not reached``."""
+    km = cell.km(definition)
+    if km.median is None:
+        return "KM not reached"
+    return f"KM {_num(km.median)} [{_num(km.low)}, {_num(km.high)}]"
+
+
 def cell_text(cell: CellResult, definition: str) -> str:
-    """``k/n: median [lo, hi]`` over the seeds that converged by ``definition``."""
+    """``k/n: median [lo, hi]; KM median [lo, hi]``: the median over the seeds that converged by ``definition``
+    and its bootstrap interval, then the Kaplan-Meier median over all the seeds (`km_text`); ``0/n`` when none
+    converged."""
     found = cell.converged(definition)
     if not found:
         return f"0/{cell.seeds}"
     interval = cell.interval(definition)
     ci = f" [{_num(interval[0])}, {_num(interval[1])}]" if interval else ""
-    return f"{len(found)}/{cell.seeds}: {_num(cell.median(definition))}{ci}"
+    return f"{len(found)}/{cell.seeds}: {_num(cell.median(definition))}{ci}; {km_text(cell, definition)}"
 
 
 def definitions_table(cells: list[CellResult]) -> str:
@@ -236,27 +256,50 @@ def section(sweep_dir: Path, cells: list[CellResult], meta: dict[str, Any]) -> l
             definitions_table(cells)]
 
 
+def qlearning_tables(sweep_dirs: list[Path], params: ConvergenceConfig) -> list[str]:
+    """Tables 3 and 4 read with the paper's "learning rate" as tabular Q-learning's alpha: every definition's
+    cells, then the rows judged against the paper's trend under each definition in turn."""
+    if not sweep_dirs:
+        return []
+    out = ["## Tables 3 and 4 under tabular Q-learning (issue 17)", "",
+           "The trend tables name a learning rate, a discount and an exploration factor, which fit Eq. 1's "
+           "tabular learner as well as the DQN: here each row runs under `algo: qlearning` with the row's "
+           "learning rate as alpha (ties between equal Q-values broken at random, the README's choice).", ""]
+    for sweep_dir in sweep_dirs:
+        cells, meta = read_sweep(sweep_dir, params)
+        out += section(sweep_dir, cells, meta)
+        for definition in DEFINITIONS:
+            out += [f"Row by row under `{definition}`:", "", *trend_rows(cells, definition), ""]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("audits", nargs="+", type=Path, help="stage-1 audit sweep folders (one per map)")
+    parser.add_argument("audits", nargs="*", type=Path, help="stage-1 audit sweep folders (one per map)")
     parser.add_argument("--grid", nargs="*", type=Path, default=[], help="stage-2 grid sweep folders")
     parser.add_argument("--tables", nargs="*", type=Path, default=[], help="Tables 3/4 re-run, closest choices")
+    parser.add_argument("--qlearning-tables", nargs="*", type=Path, default=[],
+                        help="Tables 3/4 with the learning rate read as tabular Q-learning's alpha (issue 17)")
     parser.add_argument("--definition", default=None,
                         help="definition for --tables (default: the one each re-run's config names)")
     parser.add_argument("--out", type=Path, default=Path("results/audit.md"))
     parser.add_argument("--note", default=None, help="a paragraph on how this run was made, printed under the title")
     args = parser.parse_args()
     params = ConvergenceConfig()
-    out = ["# Reproduction audit (issue 9)", "",
-           "Why do our convergence episodes differ from the paper's? Every choice the paper leaves open (README, "
+    why = ("Why do our convergence episodes differ from the paper's? Every choice the paper leaves open (README, "
            "\"The paper's unstated choices\") is varied one at a time from the literal setting (Table 2), and every "
-           "run is judged by every convergence definition the paper's text allows (README, \"The measures, defined "
+           "run is judged" if args.audits else "Every run is judged")
+    out = ["# Reproduction audit (issue 9)" if args.audits else "# Tables 3 and 4 under tabular Q-learning (issue 17)",
+           "", why + " by every convergence definition the paper's text allows (README, \"The measures, defined "
            "once\"): `first_success`, `first_greedy_success`, `greedy_window` (W = "
            f"{params.window}), `training_window` (W = {params.window}, p = {params.fraction}), `stable_steps` "
            f"(W = {params.window}, p = {params.fraction}, tolerance {params.tolerance}).", "",
-           "Each cell reads `k/n: median [95% bootstrap interval]`: k of n seeds converged by that definition; the "
-           "median and interval are over those k seeds. A claim counts as reproduced where at least half of the "
-           "seeds converge and the paper's episode lies in the interval.", ""]
+           "Each cell reads `k/n: median [95% bootstrap interval]; KM median [95% interval]`: k of n seeds "
+           "converged by that definition; the first median and interval are over those k seeds; the KM median "
+           "(Kaplan-Meier, `harness/survival.py`) is over all n, the runs that did not converge censored at the "
+           "budget, with its Brookmeyer-Crowley interval (\"-\": a bound not reached within the budget; \"KM not "
+           "reached\": fewer than half converged). A claim counts as reproduced where at least half of the "
+           "seeds converge and the paper's episode lies in the bootstrap interval.", ""]
     if args.note:
         out += [args.note, ""]
     by_map: dict[str, list[CellResult]] = {}  # both stages of a map, pooled for its verdict
@@ -278,7 +321,8 @@ def main() -> None:
                 verdicts.append(f"- {claim['map']}: closest to the paper's {claim['convergence_episode']}: "
                                 f"{best[0].label} under {best[1]} ({cell_text(*best)}); Table {claim['table']} "
                                 "below is re-run under it.")
-    out += ["## Verdicts", "", *verdicts, ""]
+    if verdicts:
+        out += ["## Verdicts", "", *verdicts, ""]
     if args.tables:
         out += ["## Tables 3 and 4 under the closest choices", ""]
     for sweep_dir in args.tables:
@@ -287,6 +331,7 @@ def main() -> None:
         out += section(sweep_dir, cells, meta)
         out += [f"Row by row under `{definition}` (the definition this re-run's config names):", "",
                 *trend_rows(cells, definition), ""]
+    out += qlearning_tables(args.qlearning_tables, params)
     args.out.write_text("\n".join(out), encoding="utf-8")
     print(f"wrote {args.out}")
 
