@@ -22,6 +22,10 @@ MAX_CONFIG_BYTES = 1 << 20
 MAX_CONFIG_VALUES = 100_000
 #: Most cells a sweep may expand to (the paper's trend tables have five).
 MAX_SWEEP_CELLS = 1_000
+#: Most seeds a sweep cell or a tuning trial may run (``seeds``, ``--seeds``): the audit runs 10, the cross-check 30.
+MAX_SEEDS = 10_000
+#: Most runs (cells x seeds) one sweep may expand to, checked before its list of runs is built.
+MAX_SWEEP_RUNS = 100_000
 #: Most hidden layers of ``policy.net_arch`` (the paper's network has two).
 MAX_HIDDEN_LAYERS = 100
 #: Most environments an SB3 learner may step side by side (``env.n_envs``; rl-zoo's configs use at most 64).

@@ -13,7 +13,7 @@ from typing import Any
 from harness.errors import ConfigError
 from harness.sweep import study as st
 from harness.sweep.run import Interrupted, SweepRun, execute, stop_signals, write_file
-from harness.sweep.spec import Sweep, load_sweep
+from harness.sweep.spec import Sweep, check_seeds, load_sweep
 from harness.sweep.table import comparison_markdown, comparison_table, to_csv_frame, to_markdown, trend_table
 
 __all__ = ["Interrupted", "Sweep", "SweepRun", "load_sweep", "run_sweep", "write_tables"]
@@ -59,9 +59,8 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
     """
     if workers < 1:
         raise ConfigError("--workers", str(workers), "must be at least 1.")
-    if seeds is not None and seeds < 1:
-        raise ConfigError("--seeds", str(seeds), "must be at least 1.")
     loaded = load_sweep(spec_path, overrides)
+    check_seeds(seeds, len(loaded.cells))
     ranges = [key for key, value in loaded.spec.params.items() if not isinstance(value, list)]
     if ranges:
         raise ConfigError(str(spec_path), f"params.{ranges[0]}", "is a range {low, high}, which only a tuning "

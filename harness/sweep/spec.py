@@ -85,7 +85,7 @@ class SweepSpec(BaseModel):
     params: dict[str, list[Any] | Range] = Field(default_factory=dict)
     configs: list[str] = Field(default_factory=list)
     cells: list[dict[str, Any]] = Field(default_factory=list)
-    seeds: int = Field(5, ge=1)
+    seeds: int = Field(5, ge=1, le=limits.MAX_SEEDS)
     first_seed: int = Field(0, ge=0, le=2**31 - 1)
     set: dict[str, Any] = Field(default_factory=dict)
     labels: list[str] | None = None
@@ -184,6 +184,16 @@ class Sweep:
         """A hash of every cell's effective config: a study holds one sweep, never two mixed."""
         data = [c.config.model_dump(mode="json") for c in self.cells]
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def check_seeds(seeds: int | None, cells: int) -> None:
+    """Refuse a ``--seeds`` outside 1 .. `limits.MAX_SEEDS`, and cells x seeds above `limits.MAX_SWEEP_RUNS`,
+    before anything is allocated (``seeds`` None: the spec's, already bounded by `SweepSpec`)."""
+    if seeds is not None and not 1 <= seeds <= limits.MAX_SEEDS:
+        raise ConfigError("--seeds", "", f"must be a whole number from 1 to {limits.MAX_SEEDS:,}, got {seeds}.")
+    if seeds is not None and cells * seeds > limits.MAX_SWEEP_RUNS:
+        raise ConfigError("--seeds", "", f"{cells} cells x {seeds} seeds is {cells * seeds:,} runs, more than "
+                          f"{limits.MAX_SWEEP_RUNS:,}.")
 
 
 def cell_count(spec: SweepSpec) -> int:

@@ -111,9 +111,14 @@ class Timing:
     @classmethod
     def from_env(cls) -> Timing:
         # Optuna takes whole seconds for heartbeats; round up so that a 0.5 s setting still beats.
-        return cls(heartbeat_seconds=max(1, round(_env_seconds("GRIDNAV_HEARTBEAT_SECONDS", 10))),
-                   grace_seconds=max(1, round(_env_seconds("GRIDNAV_HEARTBEAT_GRACE_SECONDS", 60))),
-                   retry_seconds=_env_seconds("GRIDNAV_STORAGE_RETRY_SECONDS", 60))
+        timing = cls(heartbeat_seconds=max(1, round(_env_seconds("GRIDNAV_HEARTBEAT_SECONDS", 10))),
+                     grace_seconds=max(1, round(_env_seconds("GRIDNAV_HEARTBEAT_GRACE_SECONDS", 60))),
+                     retry_seconds=_env_seconds("GRIDNAV_STORAGE_RETRY_SECONDS", 60))
+        if timing.heartbeat_seconds >= timing.grace_seconds:  # every healthy trial would be declared dead
+            raise ConfigError("GRIDNAV_HEARTBEAT_SECONDS", "", f"must be less than GRIDNAV_HEARTBEAT_GRACE_SECONDS "
+                              f"({timing.heartbeat_seconds} s >= {timing.grace_seconds} s, whole seconds): a "
+                              "healthy trial would miss its grace between two heartbeats and be failed.")
+        return timing
 
 
 # --- URLs and their passwords ---------------------------------------------------------------------------------

@@ -52,7 +52,7 @@ from harness.sweep.run import (
     install_stop_handlers,
     stop_signals,
 )
-from harness.sweep.spec import Range, Sweep, cell_config, load_sweep
+from harness.sweep.spec import Range, Sweep, cell_config, check_seeds, load_sweep
 
 #: Episodes between two reports of the pruning curve under an episode budget.
 REPORT_EVERY = 10
@@ -324,12 +324,14 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     """
     if trials < 1 or workers < 1:
         raise ConfigError("--trials" if trials < 1 else "--workers", "", "must be at least 1.")
+    check_seeds(seeds, 1)
     sweep = load_sweep(spec_path, overrides)
     if not sweep.spec.params:
         raise ConfigError(str(spec_path), "params", "tuning needs at least one key to search.")
     tune_dir = Path(out) if out is not None else Path("runs") / f"{sweep.spec.name}-tune"
     tune_dir.mkdir(parents=True, exist_ok=True)
-    run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, seeds or sweep.spec.seeds, trials,
+    per_trial = sweep.spec.seeds if seeds is None else seeds
+    run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, per_trial, trials,
                   sweep.spec.first_seed)
     study = _open(run, sweep)  # create the study once, before the workers race to
     searcher = _Searcher(run, study)

@@ -1,0 +1,51 @@
+"""Issue 22: sweeps and searches under the faults a long job meets; each test pins one bullet of the issue."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+from sweep_helpers import REPO, write_spec
+
+from harness.errors import ConfigError
+from harness.sweep.spec import check_seeds
+
+TUNE_SPEC = REPO / "sweeps" / "tune-m2.yaml"
+
+
+@pytest.mark.parametrize(("heartbeat", "grace"), [("60", "60"), ("30", "5"), ("4.6", "5")])
+def test_a_heartbeat_not_shorter_than_its_grace_is_refused_before_the_sweep_starts(tmp_path, heartbeat, grace):
+    """With heartbeats every H s and a grace of G <= H s, a healthy trial misses its grace between two beats and
+    another worker fails it: refused in one line, exit 2, no sweep folder. 4.6 s rounds to Optuna's whole 5 s."""
+    spec, out = write_spec(tmp_path, "beat"), tmp_path / "out"
+    env = {**os.environ, "GRIDNAV_HEARTBEAT_SECONDS": heartbeat, "GRIDNAV_HEARTBEAT_GRACE_SECONDS": grace}
+    done = subprocess.run([sys.executable, "-m", "harness", "sweep", str(spec), "--out", str(out)], env=env,
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: GRIDNAV_HEARTBEAT_SECONDS: must be less than"), lines
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("command", "seeds"), [("sweep", "99999999999"), ("sweep", "0"), ("sweep", "-3"),
+                                                ("tune", "-1"), ("tune", "0"), ("tune", "99999999999")])
+def test_seeds_out_of_bounds_are_refused_in_one_line_before_anything_is_allocated(tmp_path, command, seeds):
+    """``--seeds 99999999999`` used to grow to 16 GB in under a minute; ``tune --seeds 0`` silently took the
+    spec's seeds and ``-1`` ran no seed. Each is one line and exit 2 now, within seconds, with no folder."""
+    spec = TUNE_SPEC if command == "tune" else write_spec(tmp_path, "bounds")
+    out = tmp_path / "out"
+    extra = ["--trials", "2"] if command == "tune" else []
+    done = subprocess.run([sys.executable, "-m", "harness", command, str(spec), "--seeds", seeds, "--out", str(out),
+                           *extra], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert done.returncode == 2, done.stderr[-2000:]
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --seeds: must be a whole number from 1 to 10,000"), lines
+    assert not out.exists()
+
+
+def test_a_sweep_whose_cells_times_seeds_exceed_the_run_limit_is_refused():
+    check_seeds(10_000, 10)  # 100,000 runs: the limit itself
+    with pytest.raises(ConfigError, match=r"11 cells x 10000 seeds is 110,000 runs, more than 100,000"):
+        check_seeds(10_000, 11)
