@@ -102,19 +102,19 @@ audit-report: install  ## issue 9: results/audit.md from the run folders of the 
 audit: audit-m1 audit-m2 audit-grid audit-tables audit-tables-qlearning audit-report  ## issue 9, all of it (~3 h on 2 cores)
 
 # Issue 17: each of the paper's learners on each map, in the harness (a sweep) and in its independent reference
-# (tests/reference/), on the same seeds; then results/crosscheck.md. Q-learning on 30 seeds (about 1 min per map
-# and side), the DQN on 10 (about 100-200 s a run, so about 30 min per map for both sides on 2 cores).
-XC_SEEDS_qlearning ?= 30
-XC_SEEDS_dqn ?= 10
+# (tests/reference/), on the same seeds (each spec's `seeds`: Q-learning 30, the DQN 20 on M1 and 10 on M2); then
+# results/crosscheck.md. Measured here on 2026-12-15 (a machine about five times slower than the day before):
+# Q-learning about 2 min per map and side, the DQN about 100-500 s a run, about 80 min for M1 and 40 for M2.
 XC_PAIRS := m1-qlearning m2-qlearning m1-dqn m2-dqn
 XC_LEARNER = $(lastword $(subst -, ,$(1)))
 XC_ENV = GridNav-$(shell echo $(firstword $(subst -, ,$(1))) | tr a-z A-Z)-v0
+XC_SEEDS = $(shell sed -n 's/^seeds: *//p' sweeps/crosscheck-$(1).yaml)
 
-crosscheck: install  ## issue 17: harness vs independent reference learners on both maps -> results/crosscheck.md (~65 min)
+crosscheck: install  ## issue 17: harness vs independent reference learners on both maps -> results/crosscheck.md (~2 h)
 	@set -e; $(foreach p,$(XC_PAIRS),\
-	  $(SWEEP_CMD) sweeps/crosscheck-$(p).yaml --seeds $(XC_SEEDS_$(call XC_LEARNER,$(p))) --out runs/crosscheck-$(p); \
+	  $(SWEEP_CMD) sweeps/crosscheck-$(p).yaml --out runs/crosscheck-$(p); \
 	  $(PY) -m harness.crosscheck reference tests/reference/$(call XC_LEARNER,$(p)).py --env-id $(call XC_ENV,$(p)) \
-	    --seeds $(XC_SEEDS_$(call XC_LEARNER,$(p))) --out runs/crosscheck-ref/$(p) --workers $(WORKERS);)
+	    --seeds $(call XC_SEEDS,$(p)) --out runs/crosscheck-ref/$(p) --workers $(WORKERS);)
 	$(PY) -m harness.crosscheck report $(foreach p,$(XC_PAIRS),$(p)=runs/crosscheck-$(p),runs/crosscheck-ref/$(p)) \
 	  --out results/crosscheck.md --figure results/figures/crosscheck.png
 

@@ -34,19 +34,24 @@ from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.survival import converged_fraction_curve, km_median, logrank
 
+#: The definition the figure draws beside the configs' own.
+EARLIEST = "first_success"
 #: The log-rank p-value below which harness and reference "differ".
 ALPHA = 0.05
 
 
 @dataclass(frozen=True)
 class Runs:
-    """One side of a comparison: each seed's ``episodes.csv``, the episode budget, and the wall time."""
+    """One side of a comparison: each seed's ``episodes.csv``, the episode budget, the last invocation's wall
+    time (``timing.json``) with its workers, and the runs' own training seconds added up (core-seconds)."""
 
     label: str
     episodes: dict[int, pd.DataFrame]
     budget: int
     wall_seconds: float | None
     workers: int | None
+    run_seconds: float
+    ran: int | None  # runs the last invocation ran
 
 
 @dataclass(frozen=True)
@@ -73,30 +78,30 @@ def run_reference(script: Path, env_id: str, seeds: int, out: Path, workers: int
 
     def one(seed: int) -> None:
         target = out / f"seed-{seed}.csv"
-        if target.exists():
-            return
         partial = out / f".seed-{seed}.csv.part"
         subprocess.run([sys.executable, str(script), "--env-id", env_id, "--seed", str(seed), "--out", str(partial),
                         *budget], check=True)
         partial.replace(target)  # a killed run leaves no complete-looking file
 
+    missing = [seed for seed in range(seeds) if not (out / f"seed-{seed}.csv").exists()]
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        list(pool.map(one, range(seeds)))
+        list(pool.map(one, missing))
     wall = time.perf_counter() - started
-    (out / "timing.json").write_text(json.dumps({"wall_seconds": round(wall, 1), "workers": workers,
-                                                 "runs": seeds, "script": str(script)}, indent=2) + "\n")
+    (out / "timing.json").write_text(json.dumps({"wall_seconds": round(wall, 1), "workers": workers, "runs": seeds,
+                                                 "ran": len(missing), "script": str(script)}, indent=2) + "\n")
     return wall
 
 
 # --- reading both sides --------------------------------------------------------------------------------------
 
 
-def _timing(folder: Path) -> tuple[float | None, int | None]:
+def _timing(folder: Path) -> tuple[float | None, int | None, int | None]:
+    """The last invocation's wall seconds, workers and runs it ran (``timing.json``; Nones where absent)."""
     path = folder / "timing.json"
     if not path.exists():
-        return None, None
+        return None, None, None
     timing = json.loads(path.read_text())
-    return timing.get("wall_seconds"), timing.get("workers")
+    return timing.get("wall_seconds"), timing.get("workers"), timing.get("ran", timing.get("runs"))
 
 
 def harness_runs(sweep_dir: Path) -> tuple[Runs, dict]:
@@ -107,14 +112,16 @@ def harness_runs(sweep_dir: Path) -> tuple[Runs, dict]:
     config = cells[0]["config"]
     episodes = {int(p.parent.name.removeprefix("seed-")): pd.read_csv(p)
                 for p in sorted((sweep_dir / "cell-0").glob("seed-*/episodes.csv"))}
-    wall, workers = _timing(sweep_dir)
-    return Runs("harness", episodes, int(config["budget"]["episodes"]), wall, workers), config
+    wall, workers, ran = _timing(sweep_dir)
+    seconds = sum(json.loads(p.read_text())["wall_seconds"] for p in (sweep_dir / "cell-0").glob("seed-*/summary.json"))
+    return Runs("harness", episodes, int(config["budget"]["episodes"]), wall, workers, seconds, ran), config
 
 
 def reference_runs(folder: Path, budget: int) -> Runs:
     episodes = {int(p.stem.removeprefix("seed-")): pd.read_csv(p) for p in sorted(folder.glob("seed-*.csv"))}
-    wall, workers = _timing(folder)
-    return Runs("reference", episodes, budget, wall, workers)
+    wall, workers, ran = _timing(folder)
+    seconds = sum(float(frame["wall_seconds"].iloc[-1]) for frame in episodes.values() if len(frame))
+    return Runs("reference", episodes, budget, wall, workers, seconds, ran)
 
 
 @dataclass(frozen=True)
@@ -185,9 +192,7 @@ def _km_text(row: pd.Series, side: str) -> str:
 
 def pair_markdown(pair: Pair, table: pd.DataFrame, ours: Runs, theirs: Runs, headline: str) -> str:
     lines = [f"### {pair.name}", "",
-             f"Harness: `{pair.harness_dir}` ({len(ours.episodes)} seeds, sweep wall {_fmt(ours.wall_seconds)} s on "
-             f"{_fmt(ours.workers)} workers); reference: `{pair.reference_dir}` ({len(theirs.episodes)} seeds, "
-             f"wall {_fmt(theirs.wall_seconds)} s on {_fmt(theirs.workers)} workers).", "",
+             f"Harness: `{pair.harness_dir}`, {_cost(ours)}; reference: `{pair.reference_dir}`, {_cost(theirs)}.", "",
              "| definition | harness: converged, KM median [95% CI] | reference: converged, KM median [95% CI] "
              "| log-rank p | verdict |", "|---|---|---|---|---|"]
     for _, row in table.iterrows():
@@ -205,8 +210,9 @@ def pair_markdown(pair: Pair, table: pd.DataFrame, ours: Runs, theirs: Runs, hea
 
 
 def draw(pairs: Sequence[tuple[Pair, Runs, Runs, CheckParams]], path: Path) -> None:
-    """One panel per pair: the fraction of seeds converged by episode e (1 - KM survival) by the configs'
-    definition, harness and reference, with their pointwise 95% bands."""
+    """One panel per pair: the fraction of seeds converged by episode e (1 - KM survival), harness and
+    reference, by the configs' definition (solid, with its pointwise 95% band) and by `EARLIEST` (dashed: the
+    first training episode to reach the goal, which the DQN reaches where its greedy policy rarely holds)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -219,22 +225,50 @@ def draw(pairs: Sequence[tuple[Pair, Runs, Runs, CheckParams]], path: Path) -> N
         ax.set_visible(False)
     for ax, (pair, ours, theirs, params) in zip(axes.flat, pairs, strict=False):
         for runs, colour in ((ours, "tab:blue"), (theirs, "tab:orange")):
-            episodes = convergence_by_definition(runs, params)[params.definition]
-            curve = converged_fraction_curve(episodes, runs.budget)
-            ax.step(curve.episodes, curve.fraction, where="post", color=colour,
-                    label=f"{runs.label} ({sum(e is not None for e in episodes)}/{len(episodes)})")
-            ax.fill_between(curve.episodes, curve.low, curve.high, step="post", color=colour, alpha=0.15)
+            by_definition = convergence_by_definition(runs, params)
+            for definition, style in ((params.definition, "-"), (EARLIEST, "--")):
+                episodes = by_definition[definition]
+                curve = converged_fraction_curve(episodes, runs.budget)
+                ax.step(curve.episodes, curve.fraction, where="post", color=colour, linestyle=style,
+                        label=f"{runs.label}, {definition} ({sum(e is not None for e in episodes)}/{len(episodes)})")
+                if definition == params.definition:
+                    ax.fill_between(curve.episodes, curve.low, curve.high, step="post", color=colour, alpha=0.15)
         ax.set(title=pair.name, xlabel="episode", ylim=(-0.02, 1.02), xlim=(0, ours.budget))
-        ax.set_ylabel(f"seeds converged ({params.definition})")
-        ax.legend(loc="upper left", fontsize=8)
+        ax.set_ylabel("fraction of seeds converged (Kaplan-Meier)")
+        ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str) -> str:
-    """``results/crosscheck.md``: per pair, the comparison table, then the figure; returns the text."""
+def _cost(runs: Runs) -> str:
+    last = (f"the last invocation ran {_fmt(runs.ran)} of them in {_fmt(runs.wall_seconds)} s of wall time on "
+            f"{_fmt(runs.workers)} workers (`timing.json`)")
+    return f"{len(runs.episodes)} seeds, {runs.run_seconds:,.0f} s of training added up over its runs; {last}"
+
+
+def _total_seconds(loaded: Sequence[tuple[Pair, Runs, Runs, CheckParams]]) -> str:
+    return f"{sum(runs.run_seconds for _, ours, theirs, _ in loaded for runs in (ours, theirs)):,.0f}"
+
+
+def verdict_lines(loaded: Sequence[tuple[Pair, Runs, Runs, CheckParams]], tables: Sequence[pd.DataFrame]) -> list[str]:
+    """One line per pair: its verdict by the configs' definition, and the definitions under which it differs."""
+    lines = []
+    for (pair, _, _, params), table in zip(loaded, tables, strict=True):
+        by = table.set_index("definition")
+        differ = [d for d in by.index if by.loc[d, "verdict"] == "differ"]
+        p = by.loc[params.definition, "logrank_p"]
+        p_text = "no test: neither converges" if p is None or pd.isna(p) else f"log-rank p = {p:.3g}"
+        lines.append(f"- {pair.name}: **{by.loc[params.definition, 'verdict']}** by `{params.definition}` "
+                     f"({p_text}); " + (f"differ by {', '.join(f'`{d}`' for d in differ)}." if differ else
+                                       "agree by every definition."))
+    return lines
+
+
+def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str, note: str = "") -> str:
+    """``results/crosscheck.md``: the verdicts, ``note`` (what was found), then per pair its comparison table,
+    and the figure; returns the text."""
     loaded = []
     for pair in pairs:
         ours, config = harness_runs(pair.harness_dir)
@@ -245,8 +279,9 @@ def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str) -> str:
         conv = config["convergence"]
         params = CheckParams(conv["definition"], conv["window"], conv["fraction"], conv["tolerance"])
         loaded.append((pair, ours, theirs, params))
-    sections = [pair_markdown(pair, compare(ours, theirs, params), ours, theirs, params.definition)
-                for pair, ours, theirs, params in loaded]
+    tables = [compare(ours, theirs, params) for _, ours, theirs, params in loaded]
+    sections = [pair_markdown(pair, table, ours, theirs, params.definition)
+                for (pair, ours, theirs, params), table in zip(loaded, tables, strict=True)]
     draw(loaded, figure)
     text = "\n".join([
         "# Cross-check: the harness's learners against independent references (issue 17)", "",
@@ -257,8 +292,14 @@ def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str) -> str:
         "Kaplan-Meier median convergence episode with its 95% interval (`-`: not reached, fewer than half of the "
         "seeds converged). The log-rank test (`scipy.stats.logrank`) of harness vs reference gives the verdict: "
         f"\"differ\" where p < {ALPHA}, else \"agree\". A definition under which neither side converges has no "
-        "test (p `-`): it agrees. The configs' definition, `greedy_window`, is in bold.", "",
-        *sections, f"![converged fraction]({Path(figure).relative_to(out.parent)})", ""])
+        "test (p `-`): it agrees. The configs' definition, `greedy_window`, is in bold. Five definitions make five "
+        "tests per pair (strongly correlated ones): one \"differ\" near p = 0.05 is weak evidence on its own.", "",
+        f"Cost: {_total_seconds(loaded)} s of training in all (every run's own wall time, added up: on 2 cores "
+        "with 2 workers, about half of it in wall time).",
+        "",
+        "## Verdicts", "", *verdict_lines(loaded, tables), "", *([note, ""] if note else []),
+        "## Per learner and map", "", *sections,
+        f"![converged fraction]({os.path.relpath(figure, out.parent)})", ""])
     out.write_text(text, encoding="utf-8")
     return text
 
@@ -294,12 +335,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     rep.add_argument("--out", type=Path, default=Path("results/crosscheck.md"))
     rep.add_argument("--figure", type=Path, default=Path("results/figures/crosscheck.png"))
     rep.add_argument("--command-line", default="make crosscheck", help="the command to name in the report")
+    rep.add_argument("--note", default="", help="a paragraph printed under the verdicts: what was found")
     args = parser.parse_args(argv)
     try:
         if args.command == "reference":
             run_reference(args.script, args.env_id, args.seeds, args.out, args.workers, args.episodes)
         else:
-            report(args.pairs, args.out, args.figure, args.command_line)
+            report(args.pairs, args.out, args.figure, args.command_line, args.note)
     except ConfigError as exc:
         print(exc, file=sys.stderr)
         return 2

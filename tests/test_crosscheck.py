@@ -169,7 +169,7 @@ def test_crosscheck_compare_says_differ_for_runs_that_converge_apart():
         for seed in range(seeds):
             greedy = [episode >= first_goal + seed for episode in range(1, 201)]
             frames[seed] = pd.DataFrame({"steps": [10] * 200, "success": greedy, "greedy_success": greedy})
-        return Runs("x", frames, 200, None, None)
+        return Runs("x", frames, 200, None, None, 0.0, None)
 
     params = CheckParams("greedy_window", 20, 0.9, 0.1)
     apart = compare(runs(20, 10), runs(120, 10), params).set_index("definition")
