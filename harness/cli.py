@@ -173,6 +173,8 @@ def signal_name(signum: int) -> str:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
+    from optuna.trial import TrialState
+
     from harness.sweep.tune import TuneInterrupted, counted, describe, tune
 
     try:
@@ -184,6 +186,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return exc.exit_code
     print(f"{tune_dir}: {describe(study)}")
+    if not any(t.state in (TrialState.COMPLETE, TrialState.PRUNED) for t in study.get_trials(deepcopy=False)):
+        print(f"error: {tune_dir}: no trial completed (every one failed; tune.csv has each trial's state)",
+              file=sys.stderr)
+        return 1
     done = counted(study)
     if done < args.trials:
         print(f"error: {tune_dir}: {done} of {args.trials} trials finished (their workers died); resume with: "

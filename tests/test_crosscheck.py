@@ -22,11 +22,11 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from harness.algos.dqn import build_model
 from harness.algos.qlearning import eq1, greedy_move, td_target
-from harness.config import validate
+from harness.config import read_yaml, validate
 from harness.crosscheck import CheckParams, Pair, Runs, compare, report, run_reference
 from harness.environment import make_env
 from harness.recorder import argmax_actions
-from harness.schedules import EpisodeSchedule
+from harness.schedules import EpisodeSchedule, epsilon_after
 from harness.train import train
 
 REFERENCE = Path(__file__).resolve().parent / "reference"
@@ -177,3 +177,14 @@ def test_crosscheck_compare_says_differ_for_runs_that_converge_apart():
     same = compare(runs(20, 10), runs(20, 10), params).set_index("definition")
     assert same.loc["greedy_window", "verdict"] == "agree" and same.loc["greedy_window", "logrank_p"] == 1.0
     assert same.loc["greedy_window", "harness_km_median_episode"] == 24  # seeds converge at 20 .. 29
+
+
+def test_the_exploration_schedules_of_harness_and_references_agree_episode_by_episode():
+    """experiments/m1.yaml's epsilon after e finished episodes, max(0.01, 0.9 x 0.99^e), in the harness's
+    schedule and in both references."""
+    config = validate(read_yaml(Path(__file__).resolve().parents[1] / "experiments" / "m1.yaml"), "m1.yaml")
+    for e in range(0, 1001, 7):
+        harness_epsilon = epsilon_after(config.exploration, e)
+        assert harness_epsilon == pytest.approx(ref_dqn.epsilon_at(ref_dqn.Args(), e), abs=1e-15)
+        assert harness_epsilon == pytest.approx(ref_q.epsilon_at(ref_q.Args(), e), abs=1e-15)
+    assert epsilon_after(config.exploration, 1000) == 0.01

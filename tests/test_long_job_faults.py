@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from sweep_helpers import REPO, write_spec
@@ -49,3 +50,30 @@ def test_a_sweep_whose_cells_times_seeds_exceed_the_run_limit_is_refused():
     check_seeds(10_000, 10)  # 100,000 runs: the limit itself
     with pytest.raises(ConfigError, match=r"11 cells x 10000 seeds is 110,000 runs, more than 100,000"):
         check_seeds(10_000, 11)
+
+
+def _tune(tmp_path: Path, params: str) -> subprocess.CompletedProcess[str]:
+    spec = tmp_path / "search.yaml"
+    spec.write_text(f"name: search\nbase: {REPO / 'experiments' / 'm1-qlearning.yaml'}\nparams:\n{params}"
+                    "seeds: 1\nset:\n  budget.episodes: 5\n", encoding="utf-8")
+    return subprocess.run([sys.executable, "-m", "harness", "tune", str(spec), "--trials", "2", "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+
+
+def test_a_search_in_which_every_trial_failed_exits_non_zero(tmp_path):
+    """Each value is valid alone, together exploration.final > exploration.initial: every trial fails. It used to
+    print "2 fail; none complete" and exit 0."""
+    done = _tune(tmp_path, "  exploration.initial: {low: 0.1, high: 0.2}\n  exploration.final: {low: 0.3, high: 0.4}\n")
+    assert done.returncode == 1, done.stderr[-1500:]
+    assert "error: " in done.stderr and "no trial completed (every one failed" in done.stderr
+    assert (tmp_path / "out" / "tune.csv").exists()
+
+
+def test_a_search_range_outside_its_keys_bounds_is_refused_before_any_trial(tmp_path):
+    """qlearning.alpha must be in (0, 1]: a range up to 2 used to fail every trial it sampled there, each with a
+    traceback, and exit 0."""
+    done = _tune(tmp_path, "  qlearning.alpha: {low: 0.5, high: 2.0}\n")
+    assert done.returncode == 2
+    assert done.stderr.strip() == (f"error: {tmp_path / 'search.yaml'}: params.qlearning.alpha: Input should be "
+                                   "less than or equal to 1")
+    assert not (tmp_path / "out").exists()

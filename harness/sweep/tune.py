@@ -79,6 +79,16 @@ def _base(sweep: Sweep) -> dict[str, Any]:
     return sweep.base
 
 
+def check_search_space(sweep: Sweep) -> None:
+    """Build the base config with each key at each end of its range (each of its categories) alone, so that a
+    range outside a key's bounds is one `ConfigError` naming ``params.<key>`` before the search, not a failed
+    trial each time the sampler lands there."""
+    base = _base(sweep)
+    for key, space in sweep.spec.params.items():
+        for value in (space.low, space.high) if isinstance(space, Range) else space:
+            cell_config(base, {key: value}, f"{sweep.spec.name}-check", str(sweep.source))
+
+
 def _suggest(trial: optuna.Trial, key: str, space: list[Any] | Range) -> Any:
     if isinstance(space, Range):
         return trial.suggest_float(key, space.low, space.high, log=space.log)
@@ -328,6 +338,7 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     sweep = load_sweep(spec_path, overrides)
     if not sweep.spec.params:
         raise ConfigError(str(spec_path), "params", "tuning needs at least one key to search.")
+    check_search_space(sweep)
     tune_dir = Path(out) if out is not None else Path("runs") / f"{sweep.spec.name}-tune"
     tune_dir.mkdir(parents=True, exist_ok=True)
     per_trial = sweep.spec.seeds if seeds is None else seeds
