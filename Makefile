@@ -116,7 +116,7 @@ crosscheck: install  ## issue 17: harness vs independent reference learners on b
 	  $(PY) -m harness.crosscheck reference tests/reference/$(call XC_LEARNER,$(p)).py --env-id $(call XC_ENV,$(p)) \
 	    --seeds $(call XC_SEEDS,$(p)) --out runs/crosscheck-ref/$(p) --workers $(WORKERS);)
 	$(PY) -m harness.crosscheck report $(foreach p,$(XC_PAIRS),$(p)=runs/crosscheck-$(p),runs/crosscheck-ref/$(p)) \
-	  --out results/crosscheck.md --figure results/figures/crosscheck.png
+	  --out results/crosscheck.md --figure results/figures/crosscheck.png --findings results/crosscheck-findings.md
 
 sota-m1: install  ## issue 12: 9 learners x 10 seeds x 15,000 environment steps on M1 -> runs/sota-m1 (~14 min)
 	-$(SWEEP_CMD) sweeps/sota-m1.yaml

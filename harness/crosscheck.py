@@ -297,7 +297,8 @@ def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str, note: s
         f"Cost: {_total_seconds(loaded)} s of training in all (every run's own wall time, added up: on 2 cores "
         "with 2 workers, about half of it in wall time).",
         "",
-        "## Verdicts", "", *verdict_lines(loaded, tables), "", *([note, ""] if note else []),
+        "## Verdicts", "", *verdict_lines(loaded, tables), "",
+        *(["## What was found", "", note, ""] if note else []),
         "## Per learner and map", "", *sections,
         f"![converged fraction]({os.path.relpath(figure, out.parent)})", ""])
     out.write_text(text, encoding="utf-8")
@@ -335,13 +336,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     rep.add_argument("--out", type=Path, default=Path("results/crosscheck.md"))
     rep.add_argument("--figure", type=Path, default=Path("results/figures/crosscheck.png"))
     rep.add_argument("--command-line", default="make crosscheck", help="the command to name in the report")
-    rep.add_argument("--note", default="", help="a paragraph printed under the verdicts: what was found")
+    rep.add_argument("--findings", type=Path, default=None,
+                     help="a Markdown file of what was found, printed under the verdicts")
     args = parser.parse_args(argv)
     try:
         if args.command == "reference":
             run_reference(args.script, args.env_id, args.seeds, args.out, args.workers, args.episodes)
         else:
-            report(args.pairs, args.out, args.figure, args.command_line, args.note)
+            findings = args.findings.read_text(encoding="utf-8").strip() if args.findings else ""
+            report(args.pairs, args.out, args.figure, args.command_line, findings)
     except ConfigError as exc:
         print(exc, file=sys.stderr)
         return 2

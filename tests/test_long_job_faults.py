@@ -77,3 +77,46 @@ def test_a_search_range_outside_its_keys_bounds_is_refused_before_any_trial(tmp_
     assert done.stderr.strip() == (f"error: {tmp_path / 'search.yaml'}: params.qlearning.alpha: Input should be "
                                    "less than or equal to 1")
     assert not (tmp_path / "out").exists()
+
+
+# --- output folders -------------------------------------------------------------------------------------------
+
+
+def _sweep(spec: Path, out: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "harness", "sweep", str(spec), "--out", str(out), *args],
+                          capture_output=True, text=True, timeout=120, cwd=out.parent)
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_a_non_empty_out_folder_that_holds_no_sweep_is_refused_and_left_alone(tmp_path, command):
+    """``--out`` pointing at a user's folder (or a symlink into /etc) used to be written into, its report.md,
+    cells.yaml, best.yaml or tune.csv overwritten. Now: one line, exit 2, the folder as it was."""
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "report.md").write_text("my notes\n", encoding="utf-8")
+    if command == "sweep":
+        done = _sweep(write_spec(tmp_path, "folder"), out)
+    else:
+        done = subprocess.run([sys.executable, "-m", "harness", "tune", str(TUNE_SPEC), "--trials", "1", "--out",
+                               str(out)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert done.returncode == 2, done.stderr[-1500:]
+    marker = "sweep.json" if command == "sweep" else "tune.json"
+    assert done.stderr.strip() == (f"error: --out: {out} is not empty and holds no {marker}: choose a new or "
+                                   "empty folder (nothing was written into it).")
+    assert sorted(p.name for p in out.iterdir()) == ["report.md"]
+    assert (out / "report.md").read_text(encoding="utf-8") == "my notes\n"
+
+
+def test_a_second_spec_on_a_sweep_folder_is_refused_naming_the_spec_the_folder_holds(tmp_path):
+    out = tmp_path / "out"
+    first = write_spec(tmp_path, "first")
+    done = _sweep(first, out, "--seeds", "1", "--set", "budget.episodes=2")
+    assert done.returncode == 0, done.stderr[-1500:]
+    before = (out / "cells.yaml").read_bytes()
+    second = _sweep(write_spec(tmp_path, "second"), out, "--seeds", "1", "--set", "budget.episodes=2")
+    assert second.returncode == 2
+    assert second.stderr.strip() == (f"error: --out: {out} holds the results of 'first' (sweep.json), not of "
+                                     "'second': choose another folder.")
+    assert (out / "cells.yaml").read_bytes() == before
+    again = _sweep(first, out, "--seeds", "1", "--set", "budget.episodes=2")  # the same sweep resumes
+    assert again.returncode == 0, again.stderr[-1500:]

@@ -187,7 +187,9 @@ def test_a_failing_run_fails_its_trial_and_the_sweep_finishes_the_rest(tmp_path:
     spec = write_spec(tmp_path, "failing")
     out = tmp_path / "out"
     out.mkdir()
-    # A file where cell 1's run folders go makes every run of cell 1 raise inside train().
+    # A file where cell 1's run folders go makes every run of cell 1 raise inside train(). The folder is marked as
+    # this sweep's (sweep.json names it), as after an earlier invocation: a sweep writes into no other non-empty one.
+    (out / "sweep.json").write_text('{"name": "failing"}\n', encoding="utf-8")
     (out / "cell-1").write_text("not a folder", encoding="utf-8")
     result = run_sweep_cli(spec, out, *TINY)
     assert result.returncode == 1

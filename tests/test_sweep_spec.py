@@ -233,8 +233,8 @@ def test_cli_bad_spec_exits_2_with_one_error_line_and_no_sweep_folder(tmp_path: 
 
 
 @pytest.mark.parametrize(("args", "line"), [
-    (["--seeds", "0"], "error: --seeds: 0: must be at least 1."),
-    (["--seeds", "-1"], "error: --seeds: -1: must be at least 1."),
+    (["--seeds", "0"], "error: --seeds: must be a whole number from 1 to 10,000, got 0."),
+    (["--seeds", "-1"], "error: --seeds: must be a whole number from 1 to 10,000, got -1."),
     (["--workers", "0"], "error: --workers: 0: must be at least 1."),
 ])
 def test_cli_bad_counts_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str],

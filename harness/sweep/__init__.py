@@ -12,7 +12,7 @@ from typing import Any
 
 from harness.errors import ConfigError
 from harness.sweep import study as st
-from harness.sweep.run import Interrupted, SweepRun, execute, stop_signals, write_file
+from harness.sweep.run import Interrupted, SweepRun, check_out_folder, execute, stop_signals, write_file
 from harness.sweep.spec import Sweep, check_seeds, load_sweep
 from harness.sweep.table import comparison_markdown, comparison_table, to_csv_frame, to_markdown, trend_table
 
@@ -69,6 +69,7 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
         raise ConfigError(str(spec_path), "first_seed", "only moves harness tune's seeds; a sweep runs seeds "
                           "0 .. seeds-1.")
     sweep_dir = Path(out) if out is not None else Path("runs") / loaded.spec.name
+    check_out_folder(sweep_dir, "sweep.json", loaded.spec.name, legacy=("study.journal",))
     run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage,
                    seeds if seeds is not None else loaded.spec.seeds)
     with stop_signals():

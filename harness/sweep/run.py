@@ -28,6 +28,7 @@ from typing import Any
 import yaml
 from optuna.trial import FrozenTrial, TrialState
 
+from harness.errors import ConfigError
 from harness.progress import progress_bar
 from harness.sweep import study as st
 from harness.sweep.spec import Sweep, load_sweep
@@ -225,6 +226,33 @@ def prepare(run: SweepRun, sweep: Sweep) -> st.SweepStudy:
     study.store_pending(targets, space_of(sweep))
     study.enqueue_missing(targets, retry_failed=True)
     return study
+
+
+def check_out_folder(folder: Path, marker: str, name: str, *, legacy: tuple[str, ...] = ()) -> None:
+    """Refuse an output folder that is neither new, nor empty, nor this same sweep's or search's: a folder whose
+    ``marker`` file (JSON) names ``name``. A folder without the marker but holding one of ``legacy`` (files that
+    an older version wrote before it had markers) counts as the same. Anything else, a user's folder or one
+    holding another spec's results, is a `ConfigError` before anything is written into it."""
+    if not folder.exists():
+        return
+    if not folder.is_dir():
+        raise ConfigError("--out", "", f"{folder} exists and is not a folder.")
+    if not any(folder.iterdir()):
+        return
+    path = folder / marker
+    if not path.exists():
+        if any((folder / old).exists() for old in legacy):
+            return
+        raise ConfigError("--out", "", f"{folder} is not empty and holds no {marker}: choose a new or empty folder "
+                          "(nothing was written into it).")
+    try:
+        held = json.loads(path.read_text(encoding="utf-8")).get("name")
+    except (OSError, ValueError, AttributeError):
+        raise ConfigError(str(path), "", "cannot be read as the JSON this harness writes; choose another "
+                          "--out.") from None
+    if held != name:
+        raise ConfigError("--out", "", f"{folder} holds the results of {held!r} ({marker}), not of {name!r}: "
+                          "choose another folder.")
 
 
 def write_file(path: Path, text: str) -> None:

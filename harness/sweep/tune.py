@@ -47,10 +47,12 @@ from harness.sweep import study as st
 from harness.sweep.run import (
     STOP_SECONDS,
     Interrupted,
+    check_out_folder,
     describe_exit,
     die_with_parent,
     install_stop_handlers,
     stop_signals,
+    write_file,
 )
 from harness.sweep.spec import Range, Sweep, cell_config, check_seeds, load_sweep
 
@@ -149,6 +151,8 @@ def pruning_hook(trial: optuna.Trial, window: int, *, steps: bool = False) -> Ca
 #: The trial's user attribute naming the worker that runs it (``host:pid``), and the one that says why a trial
 #: was stopped from outside (an interrupt, its worker's death): such a trial is failed and does not count.
 WORKER_ATTR = "worker"
+#: The file that marks a tuning folder and names its spec (`harness.sweep.run.check_out_folder`).
+TUNE_MARKER = "tune.json"
 STOPPED_ATTR = "stopped"
 
 
@@ -340,7 +344,10 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
         raise ConfigError(str(spec_path), "params", "tuning needs at least one key to search.")
     check_search_space(sweep)
     tune_dir = Path(out) if out is not None else Path("runs") / f"{sweep.spec.name}-tune"
+    check_out_folder(tune_dir, TUNE_MARKER, sweep.spec.name, legacy=("study.journal", "tune.csv"))
     tune_dir.mkdir(parents=True, exist_ok=True)
+    write_file(tune_dir / TUNE_MARKER, json.dumps({"name": sweep.spec.name,
+                                                   "spec": str(Path(spec_path).resolve())}, indent=2) + "\n")
     per_trial = sweep.spec.seeds if seeds is None else seeds
     run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, per_trial, trials,
                   sweep.spec.first_seed)
