@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
+from harness.config import ConvergenceConfig
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.survival import converged_fraction_curve, km_median, logrank
@@ -124,17 +125,7 @@ def reference_runs(folder: Path, budget: int) -> Runs:
     return Runs("reference", episodes, budget, wall, workers, seconds, ran)
 
 
-@dataclass(frozen=True)
-class CheckParams:
-    """The convergence parameters of the harness's config (`harness.metrics.ConvergenceParams`), applied to both."""
-
-    definition: str
-    window: int
-    fraction: float
-    tolerance: float
-
-
-def convergence_by_definition(runs: Runs, params: CheckParams) -> dict[str, list[int | None]]:
+def convergence_by_definition(runs: Runs, params: ConvergenceConfig) -> dict[str, list[int | None]]:
     """Every definition's convergence episode of every seed, in seed order (None: never within the budget)."""
     out: dict[str, list[int | None]] = {name: [] for name in CONVERGENCE_DEFINITIONS}
     for _, frame in sorted(runs.episodes.items()):
@@ -147,16 +138,38 @@ def convergence_by_definition(runs: Runs, params: CheckParams) -> dict[str, list
 # --- the comparison ------------------------------------------------------------------------------------------
 
 
-def compare(ours: Runs, theirs: Runs, params: CheckParams) -> pd.DataFrame:
+@dataclass(frozen=True)
+class Check:
+    """One pair, loaded: both sides, the harness config's convergence parameters (applied to both), and each
+    side's convergence episodes by every definition (`convergence_by_definition`, computed once)."""
+
+    pair: Pair
+    ours: Runs
+    theirs: Runs
+    params: ConvergenceConfig
+    ours_converged: dict[str, list[int | None]]
+    theirs_converged: dict[str, list[int | None]]
+
+    @classmethod
+    def of(cls, pair: Pair, ours: Runs, theirs: Runs, params: ConvergenceConfig) -> Check:
+        return cls(pair, ours, theirs, params, convergence_by_definition(ours, params),
+                   convergence_by_definition(theirs, params))
+
+    def sides(self) -> tuple[tuple[Runs, dict[str, list[int | None]]], ...]:
+        return (self.ours, self.ours_converged), (self.theirs, self.theirs_converged)
+
+
+def compare(check: Check) -> pd.DataFrame:
     """One row per convergence definition: each side's converged seeds and KM median [95% interval], the
     log-rank p-value of harness vs reference and the verdict (agree / differ; agree where neither converges)."""
-    a, b = convergence_by_definition(ours, params), convergence_by_definition(theirs, params)
+    a, b = check.ours_converged, check.theirs_converged
     rows = []
     for name in CONVERGENCE_DEFINITIONS:
-        test = logrank(a[name], ours.budget, b[name], theirs.budget)
+        test = logrank(a[name], check.ours.budget, b[name], check.theirs.budget)
         row = {"definition": name}
-        for side, episodes in (("harness", a[name]), ("reference", b[name])):
-            km = km_median(episodes, ours.budget)
+        for (runs, converged), side in zip(check.sides(), ("harness", "reference"), strict=True):
+            episodes = converged[name]
+            km = km_median(episodes, runs.budget)
             row |= {f"{side}_converged": sum(e is not None for e in episodes), f"{side}_seeds": len(episodes),
                     f"{side}_km_median_episode": km.median, f"{side}_km_ci_low": km.low,
                     f"{side}_km_ci_high": km.high}
@@ -209,7 +222,7 @@ def pair_markdown(pair: Pair, table: pd.DataFrame, ours: Runs, theirs: Runs, hea
     return "\n".join(lines)
 
 
-def draw(pairs: Sequence[tuple[Pair, Runs, Runs, CheckParams]], path: Path) -> None:
+def draw(checks: Sequence[Check], path: Path) -> None:
     """One panel per pair: the fraction of seeds converged by episode e (1 - KM survival), harness and
     reference, by the configs' definition (solid, with its pointwise 95% band) and by `EARLIEST` (dashed: the
     first training episode to reach the goal, which the DQN reaches where its greedy policy rarely holds)."""
@@ -218,14 +231,14 @@ def draw(pairs: Sequence[tuple[Pair, Runs, Runs, CheckParams]], path: Path) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    columns = min(2, len(pairs))
-    rows = -(-len(pairs) // columns)
+    columns = min(2, len(checks))
+    rows = -(-len(checks) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.4 * rows), squeeze=False)
-    for ax in axes.flat[len(pairs):]:
+    for ax in axes.flat[len(checks):]:
         ax.set_visible(False)
-    for ax, (pair, ours, theirs, params) in zip(axes.flat, pairs, strict=False):
-        for runs, colour in ((ours, "tab:blue"), (theirs, "tab:orange")):
-            by_definition = convergence_by_definition(runs, params)
+    for ax, check in zip(axes.flat, checks, strict=False):
+        params = check.params
+        for (runs, by_definition), colour in zip(check.sides(), ("tab:blue", "tab:orange"), strict=True):
             for definition, style in ((params.definition, "-"), (EARLIEST, "--")):
                 episodes = by_definition[definition]
                 curve = converged_fraction_curve(episodes, runs.budget)
@@ -233,7 +246,7 @@ def draw(pairs: Sequence[tuple[Pair, Runs, Runs, CheckParams]], path: Path) -> N
                         label=f"{runs.label}, {definition} ({sum(e is not None for e in episodes)}/{len(episodes)})")
                 if definition == params.definition:
                     ax.fill_between(curve.episodes, curve.low, curve.high, step="post", color=colour, alpha=0.15)
-        ax.set(title=pair.name, xlabel="episode", ylim=(-0.02, 1.02), xlim=(0, ours.budget))
+        ax.set(title=check.pair.name, xlabel="episode", ylim=(-0.02, 1.02), xlim=(0, check.ours.budget))
         ax.set_ylabel("fraction of seeds converged (Kaplan-Meier)")
         ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
@@ -248,14 +261,15 @@ def _cost(runs: Runs) -> str:
     return f"{len(runs.episodes)} seeds, {runs.run_seconds:,.0f} s of training added up over its runs; {last}"
 
 
-def _total_seconds(loaded: Sequence[tuple[Pair, Runs, Runs, CheckParams]]) -> str:
-    return f"{sum(runs.run_seconds for _, ours, theirs, _ in loaded for runs in (ours, theirs)):,.0f}"
+def _total_seconds(checks: Sequence[Check]) -> str:
+    return f"{sum(c.ours.run_seconds + c.theirs.run_seconds for c in checks):,.0f}"
 
 
-def verdict_lines(loaded: Sequence[tuple[Pair, Runs, Runs, CheckParams]], tables: Sequence[pd.DataFrame]) -> list[str]:
+def verdict_lines(checks: Sequence[Check], tables: Sequence[pd.DataFrame]) -> list[str]:
     """One line per pair: its verdict by the configs' definition, and the definitions under which it differs."""
     lines = []
-    for (pair, _, _, params), table in zip(loaded, tables, strict=True):
+    for check, table in zip(checks, tables, strict=True):
+        pair, params = check.pair, check.params
         by = table.set_index("definition")
         differ = [d for d in by.index if by.loc[d, "verdict"] == "differ"]
         p = by.loc[params.definition, "logrank_p"]
@@ -269,20 +283,18 @@ def verdict_lines(loaded: Sequence[tuple[Pair, Runs, Runs, CheckParams]], tables
 def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str, note: str = "") -> str:
     """``results/crosscheck.md``: the verdicts, ``note`` (what was found), then per pair its comparison table,
     and the figure; returns the text."""
-    loaded = []
+    checks = []
     for pair in pairs:
         ours, config = harness_runs(pair.harness_dir)
         theirs = reference_runs(pair.reference_dir, ours.budget)
         if sorted(ours.episodes) != sorted(theirs.episodes):
             raise ConfigError(str(pair.reference_dir), "", f"holds seeds {sorted(theirs.episodes)}, the harness's "
                               f"sweep {sorted(ours.episodes)}: run both on the same seeds.")
-        conv = config["convergence"]
-        params = CheckParams(conv["definition"], conv["window"], conv["fraction"], conv["tolerance"])
-        loaded.append((pair, ours, theirs, params))
-    tables = [compare(ours, theirs, params) for _, ours, theirs, params in loaded]
-    sections = [pair_markdown(pair, table, ours, theirs, params.definition)
-                for (pair, ours, theirs, params), table in zip(loaded, tables, strict=True)]
-    draw(loaded, figure)
+        checks.append(Check.of(pair, ours, theirs, ConvergenceConfig.model_validate(config["convergence"])))
+    tables = [compare(check) for check in checks]
+    sections = [pair_markdown(c.pair, table, c.ours, c.theirs, c.params.definition)
+                for c, table in zip(checks, tables, strict=True)]
+    draw(checks, figure)
     text = "\n".join([
         "# Cross-check: the harness's learners against independent references (issue 17)", "",
         f"Command: `{command}`.", "",
@@ -294,10 +306,10 @@ def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str, note: s
         f"\"differ\" where p < {ALPHA}, else \"agree\". A definition under which neither side converges has no "
         "test (p `-`): it agrees. The configs' definition, `greedy_window`, is in bold. Five definitions make five "
         "tests per pair (strongly correlated ones): one \"differ\" near p = 0.05 is weak evidence on its own.", "",
-        f"Cost: {_total_seconds(loaded)} s of training in all (every run's own wall time, added up: on 2 cores "
+        f"Cost: {_total_seconds(checks)} s of training in all (every run's own wall time, added up: on 2 cores "
         "with 2 workers, about half of it in wall time).",
         "",
-        "## Verdicts", "", *verdict_lines(loaded, tables), "",
+        "## Verdicts", "", *verdict_lines(checks, tables), "",
         *(["## What was found", "", note, ""] if note else []),
         "## Per learner and map", "", *sections,
         f"![converged fraction]({os.path.relpath(figure, out.parent)})", ""])

@@ -22,8 +22,8 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from harness.algos.dqn import build_model
 from harness.algos.qlearning import eq1, greedy_move, td_target
-from harness.config import read_yaml, validate
-from harness.crosscheck import CheckParams, Pair, Runs, compare, report, run_reference
+from harness.config import ConvergenceConfig, read_yaml, validate
+from harness.crosscheck import Check, Pair, Runs, compare, report, run_reference
 from harness.environment import make_env
 from harness.recorder import argmax_actions
 from harness.schedules import EpisodeSchedule, epsilon_after
@@ -171,10 +171,11 @@ def test_crosscheck_compare_says_differ_for_runs_that_converge_apart():
             frames[seed] = pd.DataFrame({"steps": [10] * 200, "success": greedy, "greedy_success": greedy})
         return Runs("x", frames, 200, None, None, 0.0, None)
 
-    params = CheckParams("greedy_window", 20, 0.9, 0.1)
-    apart = compare(runs(20, 10), runs(120, 10), params).set_index("definition")
+    params = ConvergenceConfig(definition="greedy_window", window=20)
+    pair = Pair("x", Path("h"), Path("r"))
+    apart = compare(Check.of(pair, runs(20, 10), runs(120, 10), params)).set_index("definition")
     assert apart.loc["greedy_window", "verdict"] == "differ" and apart.loc["greedy_window", "logrank_p"] < 1e-3
-    same = compare(runs(20, 10), runs(20, 10), params).set_index("definition")
+    same = compare(Check.of(pair, runs(20, 10), runs(20, 10), params)).set_index("definition")
     assert same.loc["greedy_window", "verdict"] == "agree" and same.loc["greedy_window", "logrank_p"] == 1.0
     assert same.loc["greedy_window", "harness_km_median_episode"] == 24  # seeds converge at 20 .. 29
 
