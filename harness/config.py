@@ -19,6 +19,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    TypeAdapter,
     ValidationError,
     ValidationInfo,
     field_validator,
@@ -41,6 +42,21 @@ def _registered(names: Collection[str], what: str) -> AfterValidator:
         return value
 
     return AfterValidator(check)
+
+
+#: A run's seed: numpy.random.seed takes 0 .. 2**32 - 1.
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]
+_SEED: TypeAdapter[int] = TypeAdapter(Seed, config=ConfigDict(strict=True))
+
+
+class KeyProblemError(ValueError):
+    """A cross-field rule broken at dotted ``key``: pydantic reports a model validator's error at the model,
+    and `first_error` puts it back at the key."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(problem)
+        self.key = key
+        self.problem = problem
 
 
 class _Strict(BaseModel):
@@ -200,7 +216,7 @@ class ExperimentConfig(_Strict):
     """
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-    seed: int = Field(0, ge=0, le=2**32 - 1)  # numpy.random.seed takes 0 .. 2**32 - 1
+    seed: Seed = 0
     env: EnvConfig = Field(default_factory=EnvConfig)
     algo: Annotated[str, _registered(ALGORITHMS, "algorithm")] = "dqn"
     dqn: DQNConfig = Field(default_factory=DQNConfig)
@@ -228,6 +244,21 @@ class ExperimentConfig(_Strict):
             raise ValueError(f"cannot stop early on convergence.definition {convergence.definition!r}, which only "
                              f"the whole run decides; choose another definition or set early_stop: false")
         return value
+
+    @model_validator(mode="after")
+    def _fits_algorithm(self) -> ExperimentConfig:
+        problem = algorithm_problem(self)
+        if problem is not None:
+            raise KeyProblemError(*problem)
+        return self
+
+    def with_seed(self, seed: int, source: str = "--seed") -> ExperimentConfig:
+        """This config with ``seed``. Only the seed is checked: the rest was validated when the config was."""
+        try:
+            checked = _SEED.validate_python(seed)
+        except ValidationError as exc:
+            raise ConfigError(source, "seed", first_error(exc)[1]) from None
+        return self.model_copy(update={"seed": checked})
 
     @property
     def section(self) -> dict[str, Any]:
@@ -370,7 +401,11 @@ def apply_overrides(data: dict[str, Any], overrides: dict[str, Any], source: str
 def first_error(exc: ValidationError) -> tuple[str, str]:
     """The dotted key and a one-sentence message of a validation error's first problem."""
     error = exc.errors()[0]
-    key = ".".join(str(part) for part in error["loc"])
+    loc = [str(part) for part in error["loc"]]
+    cause = (error.get("ctx") or {}).get("error")
+    if isinstance(cause, KeyProblemError):  # a cross-field rule: at its own key, below the model that checked it
+        return ".".join([*loc, cause.key]), cause.problem
+    key = ".".join(loc)
     message = error["msg"].removeprefix("Value error, ")
     if error["type"] == "extra_forbidden":
         message = "unknown key."
@@ -386,9 +421,6 @@ def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
     except ValidationError as exc:
         key, message = first_error(exc)
         raise ConfigError(source, key, message) from None
-    problem = algorithm_problem(config)
-    if problem is not None:
-        raise ConfigError(source, *problem)
     return config
 
 
@@ -398,7 +430,8 @@ _VALUE_AIDS = "exploration masking is for the value-based learners dqn and qlear
 
 
 def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
-    """The first key that does not fit the configured algorithm, as (key, one sentence), or None.
+    """The first key that does not fit the configured algorithm, as (key, one sentence), or None; the model
+    validator of `ExperimentConfig`, so that no config object breaks it.
 
     Every non-empty SB3 section is checked against its class's signature (`harness.sections.checked_section`),
     whichever algorithm runs; options that only the paper's learners implement are refused for the others.

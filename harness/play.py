@@ -21,11 +21,12 @@ from envs.gridmap import Cell
 from envs.gridnav import GridNavEnv
 from envs.planning import optimum
 from harness.algos.qlearning import tie_keys
-from harness.config import ExperimentConfig, load_config, validate
+from harness.config import ExperimentConfig
 from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.recorder import argmax_actions
+from harness.run_folder import CONFIG, MODEL, QTABLE, read_config
 from harness.sections import SB3_ALGORITHMS, algorithm_class
 
 #: Frames per second of an animation; its last frame is held for `HOLD_LAST_MS`.
@@ -84,12 +85,6 @@ class LoadedRun(NamedTuple):
     config: ExperimentConfig
 
 
-def _run_config(run_dir: Path) -> ExperimentConfig:
-    if not (run_dir / "config.yaml").exists():
-        raise ConfigError(str(run_dir), "", "not a run folder (no config.yaml).")
-    return load_config(run_dir / "config.yaml")
-
-
 def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
     """The trained model of a run folder and the environment it was trained on, rebuilt from ``config.yaml``
     (env id and keyword arguments, the heading channel, the shaping wrapper).
@@ -103,20 +98,19 @@ def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
         ConfigError: when the folder holds no config or no model.
     """
     run_dir = Path(run_dir)
-    config = _run_config(run_dir)
-    if render_mode is not None:
-        data = config.model_dump(mode="json")
-        data["env"]["kwargs"] = {**data["env"]["kwargs"], "render_mode": render_mode}
-        config = validate(data, str(run_dir / "config.yaml"))
-    env = make_env(config, str(run_dir / "config.yaml"))
-    if (run_dir / "model.zip").exists() and config.algo in SB3_ALGORITHMS:
-        model: Any = algorithm_class(config.algo).load(run_dir / "model.zip", device="cpu")
-    elif (run_dir / "model.zip").exists():
+    config = read_config(run_dir)
+    if render_mode is not None:  # a display option, not a new config: nothing to validate again
+        env_config = config.env.model_copy(update={"kwargs": {**config.env.kwargs, "render_mode": render_mode}})
+        config = config.model_copy(update={"env": env_config})
+    env = make_env(config, str(run_dir / CONFIG))
+    if (run_dir / MODEL).exists() and config.algo in SB3_ALGORITHMS:
+        model: Any = algorithm_class(config.algo).load(run_dir / MODEL, device="cpu")
+    elif (run_dir / MODEL).exists():
         from harness.algos.dqn import PaperDQN
 
-        model = PaperDQN.load(run_dir / "model.zip", device="cpu")
-    elif (run_dir / "qtable.npy").exists():
-        table = np.load(run_dir / "qtable.npy")
+        model = PaperDQN.load(run_dir / MODEL, device="cpu")
+    elif (run_dir / QTABLE).exists():
+        table = np.load(run_dir / QTABLE)
         keys = tie_keys(config.seed, len(table)) if config.qlearning.tie_break == "random" else None
         model = QTablePolicy(table, GreedyEvaluator(env.unwrapped), config.aids.action_masking, keys)
     else:

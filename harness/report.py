@@ -16,7 +16,6 @@ Animations (GIF, `harness.play`): the robot along the final greedy path, ``greed
 
 from __future__ import annotations
 
-import json
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -27,7 +26,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-import yaml
 
 from envs.gridmap import GridMap
 from envs.planning import fewest_turn_shortest_path
@@ -35,6 +33,7 @@ from harness.config import ExperimentConfig
 from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
+from harness.run_folder import SUMMARY, read_config, read_episodes, read_summary
 from harness.survival import StepCurve, converged_fraction_curve
 
 SMOOTH_EPISODES = 10
@@ -139,9 +138,9 @@ def _save(fig: Any, path: Path) -> None:
 
 def run_report(run_dir: Path) -> Path:
     """Figures and ``report.md`` for one run folder."""
-    summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
-    config = ExperimentConfig.model_validate(yaml.safe_load((run_dir / "config.yaml").read_text(encoding="utf-8")))
-    episodes = pd.read_csv(run_dir / "episodes.csv")
+    summary = read_summary(run_dir)
+    config = read_config(run_dir)
+    episodes = read_episodes(run_dir)
     fig, (ax,) = _figure(1)
     plot_steps(ax, [episodes["steps"].tolist()], f"{config.name} seed {config.seed}")
     _save(fig, run_dir / "steps_per_episode.png")
@@ -276,6 +275,6 @@ def write_report(directory: str | Path) -> Path:
     directory = Path(directory)
     if (directory / "sweep.json").exists():
         return sweep_report(directory)
-    if (directory / "summary.json").exists():
+    if (directory / SUMMARY).exists():
         return run_report(directory)
     raise ConfigError(str(directory), "", "neither a sweep folder (no sweep.json) nor a run folder (no summary.json).")

@@ -16,15 +16,7 @@ import torch
 
 from envs.planning import optimum
 from harness.algos import RUNNERS
-from harness.config import (
-    ExperimentConfig,
-    apply_overrides,
-    flat_config,
-    load_config,
-    load_yaml_text,
-    validate,
-    validate_overridden,
-)
+from harness.config import ExperimentConfig, apply_overrides, flat_config, load_config, validate_overridden
 from harness.environment import check_env_config, make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
@@ -32,13 +24,8 @@ from harness.interrupt import stop_on_sigint, stop_requested
 from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder, EpisodeWriter, Learner
 from harness.registry import ALGORITHMS
+from harness.run_folder import CONFIG, DERIVED_FILES, EPISODES, RUN_FILES, SUMMARY, TB, read_config
 from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
-
-#: Files a run folder holds; an earlier run's copies are removed before a new run writes them.
-RUN_FILES = ("config.yaml", "episodes.csv", "summary.json", "model.zip", "qtable.npy", "tb")
-#: Files ``harness report RUN_DIR`` adds to a run folder, and the temporary files of its atomic writes.
-DERIVED_FILES = ("report.md", "steps_per_episode.png", "greedy_paths.png", "greedy_path.gif", "episodes.csv.tmp",
-                 "summary.json.tmp")
 
 
 @dataclass(frozen=True)
@@ -75,7 +62,11 @@ def seed_everything(seed: int) -> None:
 
 def resolve(config: ExperimentConfig | str | Path, seed: int | None = None,
             overrides: dict[str, Any] | None = None) -> tuple[ExperimentConfig, str]:
-    """The effective config and the name of its source; ``seed`` (if given) wins over the config's."""
+    """The effective config and the name of its source; ``seed`` (if given) wins over the config's.
+
+    A config object was validated when it was made: with no ``overrides`` it is not validated again, and a
+    seed is set on it by `ExperimentConfig.with_seed`, which checks the seed alone.
+    """
     if isinstance(config, ExperimentConfig):
         source = "config"
         data = config.model_dump()
@@ -85,8 +76,7 @@ def resolve(config: ExperimentConfig | str | Path, seed: int | None = None,
         source = str(config)
         config = load_config(config, overrides)
     if seed is not None:
-        # model_copy(update=...) would skip validation, letting a negative --seed reach the seeding calls.
-        config = validate({**config.model_dump(), "seed": seed}, "--seed")
+        config = config.with_seed(seed)
     check_env_config(config, source)
     return config, source
 
@@ -105,7 +95,7 @@ def foreign_content(run_dir: Path, config: ExperimentConfig) -> str | None:
     if unknown:
         return f"holds {len(unknown)} file(s) that no run writes (such as {unknown[0]!r})."
     try:
-        saved = validate(load_yaml_text((run_dir / "config.yaml").read_text(encoding="utf-8")), "config.yaml")
+        saved = read_config(run_dir)
     except (OSError, UnicodeDecodeError, ValueError):  # ConfigError and YAMLError are ValueErrors
         return "holds run files without a valid config.yaml."
     if saved == config:
@@ -173,14 +163,14 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     config, _ = resolve(config, seed, overrides)
     run_dir = Path(out) if out is not None else default_run_dir(config)
     _prepare_run_dir(run_dir, config, overwrite, "--out" if out is not None else "run folder")
-    tb_path = Path(tb_dir) if tb_dir is not None else run_dir / "tb"
+    tb_path = Path(tb_dir) if tb_dir is not None else run_dir / TB
     shutil.rmtree(tb_path, ignore_errors=True)  # a rerun's events replace the earlier run's
-    (run_dir / "config.yaml").write_text(config.to_yaml(), encoding="utf-8")
+    (run_dir / CONFIG).write_text(config.to_yaml(), encoding="utf-8")
     torch.set_num_threads(config.torch_threads)
     seed_everything(config.seed)
     env = make_env(config)
     evaluator = GreedyEvaluator(env.unwrapped)
-    writers: list[EpisodeWriter] = [EpisodesCsv(run_dir / "episodes.csv"), SummaryJson(run_dir / "summary.json"),
+    writers: list[EpisodeWriter] = [EpisodesCsv(run_dir / EPISODES), SummaryJson(run_dir / SUMMARY),
                                     TensorBoardEvents(tb_path, run_hparams(config, hparam_keys))]
     bar = progress_bar(progress, total=config.budget.episodes, desc=f"{config.name} seed {config.seed}", unit="ep",
                        leave=False)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from pydantic import ValidationError
 from stable_baselines3 import DQN
 
 from harness.config import (
@@ -274,3 +275,31 @@ def test_load_config_leaves_builtin_names_and_map_text_alone(tmp_path):
     for spec in ("m2", "S.G\n..."):
         path = _write(tmp_path / "c.yaml", {"name": "x", "env": {"id": "GridNav-v0", "kwargs": {"map": spec}}})
         assert load_config(path).env.kwargs["map"] == spec
+
+
+# --- validated once (issue 19) -------------------------------------------------------------------------------
+
+
+def test_a_config_object_cannot_break_a_cross_field_rule() -> None:
+    # The rules between keys are the model's own validator, so no caller (a report, a test, a script) can build
+    # a config that `validate` would refuse by calling the model directly.
+    with pytest.raises(ValidationError):
+        ExperimentConfig(name="x", algo="dqn", env={"n_envs": 2})
+    error = _error({"name": "x", "algo": "ppo", "aids": {"mask_target": True}, "budget": {"timesteps": 100}})
+    assert (error.key, error.problem) == ("aids.mask_target", "does not apply to ppo: the masked TD target is the "
+                                          "paper's DQN and Q-learning option.")
+    assert _error({"name": "x", "algo": "qlearning", "env": {"n_envs": 3}}).key == "env.n_envs"
+
+
+def test_with_seed_checks_the_seed_alone_and_keeps_everything_else(monkeypatch: pytest.MonkeyPatch) -> None:
+    config = load_config(EXPERIMENTS / "m1.yaml")
+    calls: list[str] = []
+    monkeypatch.setattr("harness.config.algorithm_problem", lambda c: calls.append(c.name))
+    seeded = config.with_seed(7)
+    assert seeded.seed == 7 and config.seed == 0
+    assert seeded.model_copy(update={"seed": 0}) == config
+    assert calls == []  # the validated rest is not validated again
+    for bad in (-1, 2**32, "5", True):
+        with pytest.raises(ConfigError) as info:
+            config.with_seed(bad)
+        assert (info.value.source, info.value.key) == ("--seed", "seed")

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 from PIL import Image
 
 import harness
@@ -194,3 +195,20 @@ def test_play_mp4_without_imageio_ffmpeg_is_one_error_line(heading_qlearning: Ru
     assert err == "error: --mp4: MP4 needs imageio-ffmpeg: pip install 'gridnav-harness[video]' (or write a GIF " \
                   "with --gif).\n"
     assert not (tmp_path / "q.mp4").exists()
+
+
+def test_every_reader_of_a_run_folder_refuses_a_config_that_breaks_a_rule(m2_best: RunResult, tmp_path: Path,
+                                                                         capsys: pytest.CaptureFixture) -> None:
+    # One reader (harness.run_folder.read_config) for train's resume check, load_run/play and report: a
+    # config.yaml edited by hand into one the harness would refuse is refused by all three, naming the key.
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(m2_best.run_dir, run)
+    text = (run / "config.yaml").read_text(encoding="utf-8")
+    (run / "config.yaml").write_text(text.replace("n_envs: 1", "n_envs: 2"), encoding="utf-8")
+    for argv in (["report", str(run)], ["play", str(run), "--episodes", "1"]):
+        assert main(argv) == 2
+        assert f"{run / 'config.yaml'}: env.n_envs: dqn steps one environment" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match=r"holds run files without a valid config\.yaml"):
+        train(validate(yaml.safe_load(text), "config.yaml"), out=run, progress=False)
