@@ -26,8 +26,8 @@ TB = "tb"  #: TensorBoard event files
 #: Everything a run writes.
 RUN_FILES = (CONFIG, EPISODES, SUMMARY, MODEL, QTABLE, TB)
 #: Files made from a run's files (``harness report``, ``harness play --gif``) and a writer's temporary files.
-DERIVED_FILES = ("report.md", "steps_per_episode.png", "greedy_paths.png", "greedy_path.gif", f"{EPISODES}.tmp",
-                 f"{SUMMARY}.tmp")
+DERIVED_FILES = ("report.md", "steps_per_episode.png", "greedy_paths.png", "greedy_path.gif", f"{CONFIG}.tmp",
+                 f"{EPISODES}.tmp", f"{SUMMARY}.tmp")
 
 
 def read_config(run_dir: Path) -> ExperimentConfig:
@@ -38,9 +38,23 @@ def read_config(run_dir: Path) -> ExperimentConfig:
     return load_config(run_dir / CONFIG)
 
 
+def is_complete(run_dir: Path) -> bool:
+    """Whether the run finished writing its folder: ``summary.json`` is written last, atomically."""
+    return (run_dir / SUMMARY).is_file()
+
+
 def read_summary(run_dir: Path) -> dict[str, Any]:
-    """A run folder's ``summary.json``."""
-    return json.loads((run_dir / SUMMARY).read_text(encoding="utf-8"))
+    """A run folder's ``summary.json``; `ConfigError` naming the file when it is not a JSON object."""
+    path = run_dir / SUMMARY
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(str(path), "", "is not UTF-8 text: not a summary the harness wrote.") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(str(path), "", f"is damaged: not valid JSON at line {exc.lineno} ({exc.msg}).") from None
+    if not isinstance(summary, dict):
+        raise ConfigError(str(path), "", "is damaged: not a JSON object.")
+    return summary
 
 
 def read_episodes(run_dir: Path) -> pd.DataFrame:

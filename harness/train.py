@@ -24,8 +24,8 @@ from harness.interrupt import stop_on_sigint, stop_requested
 from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder, EpisodeWriter, Learner
 from harness.registry import ALGORITHMS
-from harness.run_folder import CONFIG, DERIVED_FILES, EPISODES, RUN_FILES, SUMMARY, TB, read_config
-from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
+from harness.run_folder import CONFIG, DERIVED_FILES, EPISODES, RUN_FILES, SUMMARY, TB, is_complete, read_config
+from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents, atomic_write
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,9 @@ def foreign_content(run_dir: Path, config: ExperimentConfig) -> str | None:
     try:
         saved = read_config(run_dir)
     except (OSError, UnicodeDecodeError, ValueError):  # ConfigError and YAMLError are ValueErrors
-        return "holds run files without a valid config.yaml."
+        # A run that stopped before its config was whole (a full disk, a kill) left only run files and no
+        # summary: its folder is re-run, as a sweep's resume needs. A finished run's damaged config is not.
+        return None if not is_complete(run_dir) else f"holds run files without a valid {CONFIG}."
     if saved == config:
         return None
     if saved.model_copy(update={"seed": config.seed}) == config:
@@ -165,7 +167,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     _prepare_run_dir(run_dir, config, overwrite, "--out" if out is not None else "run folder")
     tb_path = Path(tb_dir) if tb_dir is not None else run_dir / TB
     shutil.rmtree(tb_path, ignore_errors=True)  # a rerun's events replace the earlier run's
-    (run_dir / CONFIG).write_text(config.to_yaml(), encoding="utf-8")
+    atomic_write(run_dir / CONFIG, config.to_yaml())
     torch.set_num_threads(config.torch_threads)
     seed_everything(config.seed)
     env = make_env(config)

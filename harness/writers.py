@@ -35,10 +35,15 @@ HParam = float | int | str
 
 
 def atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file, so a reader never sees half a file."""
+    """Write ``text`` to ``path`` via a temporary file, so a reader never sees half a file: a full disk leaves
+    the earlier file (or none), never a truncated one."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 class EpisodesCsv:

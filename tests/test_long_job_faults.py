@@ -120,3 +120,69 @@ def test_a_second_spec_on_a_sweep_folder_is_refused_naming_the_spec_the_folder_h
     assert (out / "cells.yaml").read_bytes() == before
     again = _sweep(first, out, "--seeds", "1", "--set", "budget.episodes=2")  # the same sweep resumes
     assert again.returncode == 0, again.stderr[-1500:]
+
+
+def _fill(disk: Path) -> Path:
+    """Fill a filesystem to its last byte with one file; return that file (delete it to free the space)."""
+    filler = disk / "filler"
+    handle = filler.open("wb", buffering=0)
+    try:
+        while handle.write(b"\0" * 4096):
+            pass
+    except OSError:
+        pass
+    finally:
+        handle.close()
+    return filler
+
+
+def test_a_full_disk_while_writing_config_yaml_leaves_no_empty_file_and_the_rerun_succeeds(small_disk: Path):
+    """ENOSPC on a run's config.yaml used to leave it at 0 bytes, and every later resume refused the folder
+    ("holds run files without a valid config.yaml"). Every run file is written whole or not at all now, and a
+    folder that a run left incomplete (no summary.json) is re-run."""
+    from harness.train import train
+
+    out = small_disk / "run"
+    out.mkdir()
+    filler = _fill(small_disk)
+    config = REPO / "experiments" / "m1-qlearning.yaml"
+    with pytest.raises(OSError, match="No space left"):
+        train(config, out=out, overrides={"budget.episodes": 3}, progress=False)
+    assert sorted(p.name for p in out.iterdir()) in ([], ["tb"])  # no config.yaml of 0 bytes, no .tmp
+    filler.unlink()
+    result = train(config, out=out, overrides={"budget.episodes": 3}, progress=False)
+    assert result.summary["episodes"] == 3
+    assert (out / "config.yaml").stat().st_size > 0 and (out / "summary.json").is_file()
+
+
+def test_an_incomplete_run_folder_is_re_run_but_a_finished_run_with_a_damaged_config_is_refused(tmp_path: Path):
+    from harness.train import train
+
+    config, out = REPO / "experiments" / "m1-qlearning.yaml", tmp_path / "run"
+    train(config, out=out, overrides={"budget.episodes": 2}, progress=False)
+    (out / "config.yaml").write_text("", encoding="utf-8")  # a finished run's config, damaged afterwards
+    with pytest.raises(ConfigError, match=r"holds run files without a valid config\.yaml"):
+        train(config, out=out, overrides={"budget.episodes": 2}, progress=False)
+    (out / "summary.json").unlink()  # the run never finished: its folder is the resume's to re-run
+    (out / "config.yaml.tmp").write_text("name: half", encoding="utf-8")
+    assert train(config, out=out, overrides={"budget.episodes": 2}, progress=False).summary["episodes"] == 2
+    assert not (out / "config.yaml.tmp").exists()
+
+
+@pytest.mark.parametrize(("name", "damage", "problem"), [
+    ("summary.json", '{"episodes": 2, "final_gre', "is damaged: not valid JSON at line 1"),
+    ("summary.json", "[1, 2]", "is damaged: not a JSON object"),
+    ("config.yaml", "name: [unclosed", ""),
+    ("config.yaml", "\udcff", ""),
+])
+def test_harness_report_on_a_run_with_a_damaged_file_is_one_line_naming_it(tmp_path, capsys, name, damage, problem):
+    from harness.cli import main
+    from harness.train import train
+
+    out = tmp_path / "run"
+    train(REPO / "experiments" / "m1-qlearning.yaml", out=out, overrides={"budget.episodes": 2}, progress=False)
+    (out / name).write_bytes(damage.encode("utf-8", "surrogateescape"))
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {out / name}:") and problem in err[0], err
+    assert not (out / "report.md").exists()

@@ -227,20 +227,6 @@ def test_a_torn_journal_tail_is_set_aside_and_the_resume_reruns_only_the_lost_ru
     assert complete_pairs(list(after.values())) == all_pairs(cells=2, seeds=2)
 
 
-@pytest.fixture
-def small_disk(tmp_path: Path):
-    """A 1 MiB tmpfs: a real full disk (needs root and mount; skipped where the sandbox has neither)."""
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount)], capture_output=True,
-                          text=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({made.stderr.strip()}); "
-                    "test_a_torn_journal_tail_... covers the torn journal")
-    yield mount
-    subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
 def test_a_full_disk_ends_the_sweep_with_one_error_line_and_whole_records(small_disk: Path) -> None:
     spec = write_spec(small_disk.parent, "full")
     out = small_disk / "full"
