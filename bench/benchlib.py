@@ -1,4 +1,5 @@
-"""Helpers shared by the benchmarks in ``bench/``: spread statistics, timed subprocesses, JSON output, the machine.
+"""Helpers shared by the benchmarks in ``bench/``: the command line, spread statistics, timed subprocesses, JSON and
+Markdown output, the machine.
 
 Not a benchmark itself. Each ``bench/*.py`` script imports it as a sibling module (``python bench/NAME.py`` puts
 ``bench/`` first on ``sys.path``).
@@ -6,6 +7,7 @@ Not a benchmark itself. Each ``bench/*.py`` script imports it as a sibling modul
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -19,6 +21,29 @@ from typing import Any
 
 #: The repository root (the folder above ``bench/``).
 REPO = Path(__file__).resolve().parents[1]
+
+
+# --- the command line every benchmark shares ----------------------------------------------------------------------
+
+def arg_parser(doc: str) -> argparse.ArgumentParser:
+    """An argument parser whose description is the first paragraph of ``doc`` (the script's module docstring)."""
+    return argparse.ArgumentParser(description=doc.split("\n\n")[0])
+
+
+def add_tail(parser: argparse.ArgumentParser, *, timeout: tuple[float, str] | None = None) -> None:
+    """The options a measuring benchmark ends with: ``--timeout SECONDS`` (given ``timeout=(default, what)``,
+    "seconds WHAT may take") and ``--json PATH``."""
+    if timeout is not None:
+        default, what = timeout
+        parser.add_argument("--timeout", type=float, default=default, help=f"seconds {what} may take")
+    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON to PATH")
+
+
+def finish(args: argparse.Namespace, argv: Sequence[str] | None, benchmark: str, unit: str, config: dict[str, Any],
+           results: Any, **extra: Any) -> int:
+    """Write the results to ``--json`` (`write_json`, with the command that ran) and return the exit status, 0."""
+    write_json(args.json, benchmark, unit, config, results, command_line(argv), **extra)
+    return 0
 
 
 def spread(values: Sequence[float]) -> dict[str, Any]:
@@ -117,11 +142,22 @@ def machine() -> dict[str, Any]:
 
 def write_json(path: Path | None, benchmark: str, unit: str, config: dict[str, Any], results: Any,
                command: str, **extra: Any) -> None:
-    """Write one benchmark's results as JSON (nothing when ``path`` is None)."""
+    """Write one benchmark's results as JSON, with the machine (nothing when ``path`` is None)."""
     if path is None:
         return
-    payload = {"benchmark": benchmark, "unit": unit, "command": command, "config": config,
-               "machine": machine(), "results": results, **extra}
+    dump_json(path, {"benchmark": benchmark, "unit": unit, "command": command, "config": config,
+                     "machine": machine(), "results": results, **extra})
+
+
+def dump_json(path: Path, payload: Any) -> None:
+    """Write ``payload`` to ``path`` as indented JSON, making its folder, and say so."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
     print(f"wrote {path}")
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
+    """The lines of a Markdown table: ``header``, the rule, one line per row (cells through ``str``)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return lines

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from benchlib import REPO, command_line, timed_run, write_json
+from benchlib import REPO, add_tail, arg_parser, finish, timed_run
 
 #: make target -> (sweep spec, sweep folder name under runs/).
 TARGETS = {"smoke": ("sweeps/smoke.yaml", "smoke"), "sweep-m1": ("sweeps/m1.yaml", "sweep-m1"),
@@ -115,12 +115,11 @@ def format_table(records: list[dict[str, Any]]) -> str:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = arg_parser(__doc__)
     parser.add_argument("--full", action="store_true", help="also run make sweep-m1 / sweep-m2 live (~10 min each)")
     parser.add_argument("--targets", nargs="+", choices=list(TARGETS), default=list(TARGETS),
                         help="make targets to report (default all three)")
-    parser.add_argument("--timeout", type=float, default=3600, help="seconds one make target may take")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON to PATH")
+    add_tail(parser, timeout=(3600, "one make target"))
     return parser.parse_args(argv)
 
 
@@ -134,9 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         records.append(run_live(target, args.timeout) if live else read_recorded(target))
         print(f"  {target}: {records[-1]['source']}", flush=True)
     print(format_table(records))
-    write_json(args.json, "end_to_end", "seconds (wall)", {"full": args.full, "targets": args.targets}, records,
-               command_line(argv))
-    return 0
+    return finish(args, argv, "end_to_end", "seconds (wall)", {"full": args.full, "targets": args.targets}, records)
 
 
 if __name__ == "__main__":

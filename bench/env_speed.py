@@ -21,17 +21,16 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from benchlib import add_tail, arg_parser, dump_json
 
 import envs  # registers the GridNav environments
 from envs import random_map
@@ -170,12 +169,12 @@ def versions() -> dict[str, str]:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = arg_parser(__doc__)
     parser.add_argument("--steps", type=int, default=200_000, help="steps per measurement (default 200000)")
     parser.add_argument("--repeats", type=int, default=3, help="measurements per environment and mode (default 3)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random actions and of reset (default 0)")
     parser.add_argument("--warmup", type=int, default=1000, help="untimed steps per environment first (default 1000)")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON to PATH")
+    add_tail(parser)
     args = parser.parse_args(argv)
     if args.steps < 1 or args.repeats < 1 or args.warmup < 0:
         parser.error("--steps and --repeats must be >= 1 and --warmup >= 0")
@@ -194,7 +193,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           "ep len = steps per episode (make)")
     print(format_table(records))
     if args.json is not None:
-        result = {
+        # Not `write_json`: this file keeps its own shape (``platform``, no ``machine`` or ``command``).
+        dump_json(args.json, {
             "benchmark": "env_speed",
             "unit": "steps/s",
             "baseline": BASELINE if not missing else None,
@@ -203,10 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "system": platform.system(), **versions()},
             "gridnav_max_episode_steps": envs.MAX_EPISODE_STEPS,
             "results": records,
-        }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-        print(f"wrote {args.json}")
+        })
     return 0
 
 

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchlib import REPO, command_line, fmt_spread, spread, steady_rate, write_json
+from benchlib import REPO, add_tail, arg_parser, finish, fmt_spread, spread, steady_rate
 
 DENSITY = 0.2
 MAP_SEED = 0
@@ -156,7 +156,7 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = arg_parser(__doc__)
     parser.add_argument("--sizes", type=int, nargs="+", default=[9, 11, 21, 31, 41], help="map sides n")
     parser.add_argument("--timesteps", type=int, default=2000, help="training timesteps per size (default 2000)")
     parser.add_argument("--repeats", type=int, default=1, help="training runs per size (default 1)")
@@ -164,7 +164,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--config", type=Path, default=REPO / "experiments" / "m2.yaml",
                         help="experiment config whose env is replaced (default experiments/m2.yaml)")
     parser.add_argument("--png", type=Path, default=REPO / "bench" / "growth.png", help="plot path")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON to PATH")
+    add_tail(parser)
     args = parser.parse_args(argv)
     if min(args.sizes) < 2 or min(args.timesteps, args.repeats, args.evals) < 1:
         parser.error("--sizes must be >= 2 and --timesteps, --repeats, --evals >= 1")
@@ -182,9 +182,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     plot(results, args.png)
     config = {"sizes": args.sizes, "timesteps": args.timesteps, "repeats": args.repeats, "evals": args.evals,
               "density": DENSITY, "map_seed": MAP_SEED, "config": str(args.config), "png": str(args.png)}
-    write_json(args.json, "growth", "seconds per 1k timesteps; milliseconds per greedy evaluation", config,
-               results, command_line(argv))
-    return 0
+    return finish(args, argv, "growth", "seconds per 1k timesteps; milliseconds per greedy evaluation", config,
+                  results)
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from benchlib import REPO, command_line, python_command, write_json
+from benchlib import REPO, add_tail, arg_parser, finish, python_command
 
 MB = 1e6
 KB = 1024
@@ -230,7 +230,7 @@ def format_report(train: dict[str, Any], sweep: dict[str, Any]) -> str:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = arg_parser(__doc__)
     parser.add_argument("--config", type=Path, default=REPO / "experiments" / "m2.yaml",
                         help="experiment config (default experiments/m2.yaml)")
     parser.add_argument("--timesteps", type=int, default=3000, help="budget of the single run (default 3000)")
@@ -239,8 +239,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--sweep-seeds", type=int, default=2, help="seeds per cell (default 2)")
     parser.add_argument("--workers", type=int, default=2, help="sweep workers (default 2)")
     parser.add_argument("--interval", type=float, default=0.05, help="seconds between samples (default 0.05)")
-    parser.add_argument("--timeout", type=float, default=900, help="seconds one measurement may take")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON to PATH")
+    add_tail(parser, timeout=(900, "one measurement"))
     args = parser.parse_args(argv)
     if min(args.timesteps, args.sweep_episodes, args.sweep_cells, args.sweep_seeds, args.workers) < 1:
         parser.error("budgets, cells, seeds and workers must be >= 1")
@@ -260,9 +259,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = {"config": str(args.config), "timesteps": args.timesteps, "sweep_episodes": args.sweep_episodes,
               "sweep_cells": args.sweep_cells, "sweep_seeds": args.sweep_seeds, "workers": args.workers,
               "interval": args.interval}
-    write_json(args.json, "memory", "MB (10^6 bytes) of peak RSS", config, {"train": train, "sweep": sweep},
-               command_line(argv))
-    return 0
+    return finish(args, argv, "memory", "MB (10^6 bytes) of peak RSS", config, {"train": train, "sweep": sweep})
 
 
 if __name__ == "__main__":

@@ -6,59 +6,82 @@ cProfile's own overhead inflates the Python-heavy parts; the shares, not the sec
 
 from __future__ import annotations
 
-import argparse
 import cProfile
+import inspect
 import pstats
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
+from benchlib import arg_parser, md_table
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-import harness
+from envs.gridnav import GridNavEnv
+from harness.algos.dqn import PaperDQN, RecorderCallback, build_model
+from harness.recorder import EpisodeRecorder
+from harness.train import train
+from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
 
-#: (label, file suffix, function name) of the functions whose cumulative time is reported.
-PARTS = (
-    ("harness.train (whole run)", "harness/train.py", "train"),
-    ("SB3 learn()", "off_policy_algorithm.py", "learn"),
-    ("  PaperDQN.train (one gradient step per env step)", "harness/algos/dqn.py", "train"),
-    ("    replay buffer sample", "buffers.py", "sample"),
-    ("    optimizer.step (fused Adam)", "adam.py", "step"),
-    ("    loss.backward", "_tensor.py", "backward"),
-    ("  collect_rollouts", "off_policy_algorithm.py", "collect_rollouts"),
-    ("    action selection (_sample_action)", "off_policy_algorithm.py", "_sample_action"),
-    ("    env step (DummyVecEnv.step)", "base_vec_env.py", "step"),
-    ("      GridNavEnv.step", "envs/gridnav.py", "step"),
-    ("    replay buffer add", "buffers.py", "add"),
-    ("    harness callback (RecorderCallback._on_step)", "harness/algos/dqn.py", "_on_step"),
-    ("      EpisodeRecorder.end_episode", "harness/recorder.py", "end_episode"),
-    ("        greedy rollout (batched Q + table walk)", "harness/recorder.py", "greedy"),
-    ("        writers (TensorBoard events, progress)", "harness/writers.py", "episode"),
-    ("build_model (SB3 DQN construction)", "harness/algos/dqn.py", "build_model"),
+#: (label, the functions whose cumulative times are added up) of each reported part. Imported, not named by
+#: strings, so that a rename or a move fails here at import instead of reporting 0 s.
+PARTS: tuple[tuple[str, tuple[Callable[..., Any], ...]], ...] = (
+    ("harness.train (whole run)", (train,)),
+    ("SB3 learn()", (OffPolicyAlgorithm.learn,)),
+    ("  PaperDQN.train (one gradient step per env step)", (PaperDQN.train,)),
+    ("    replay buffer sample", (ReplayBuffer.sample,)),
+    ("    optimizer.step (fused Adam)", (torch.optim.Adam.step,)),
+    ("    loss.backward", (torch.Tensor.backward,)),
+    ("  collect_rollouts", (OffPolicyAlgorithm.collect_rollouts,)),
+    ("    action selection (_sample_action)", (PaperDQN._sample_action,)),
+    ("    env step (DummyVecEnv.step)", (VecEnv.step,)),
+    ("      GridNavEnv.step", (GridNavEnv.step,)),
+    ("    replay buffer add", (ReplayBuffer.add,)),
+    ("    harness callback (RecorderCallback._on_step)", (RecorderCallback._on_step,)),
+    ("      EpisodeRecorder.end_episode", (EpisodeRecorder.end_episode,)),
+    ("        greedy rollout (batched Q + table walk)", (EpisodeRecorder.greedy,)),
+    ("        writers (TensorBoard events, progress)",
+     (EpisodesCsv.episode, SummaryJson.episode, TensorBoardEvents.episode, ProgressBar.episode, LogLines.episode)),
+    ("build_model (SB3 DQN construction)", (build_model,)),
 )
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def profile_key(function: Callable[..., Any]) -> tuple[str, int, str]:
+    """cProfile's key of ``function``: (file, first line, name) of its code, under any ``functools.wraps``
+    decorators (torch wraps ``Optimizer.step`` twice; the profile sees the function inside)."""
+    code = inspect.unwrap(function).__code__
+    return code.co_filename, code.co_firstlineno, code.co_name
+
+
+def cumulative(stats: dict[tuple[str, int, str], Any], functions: Sequence[Callable[..., Any]]) -> float:
+    """Cumulative seconds of ``functions`` in ``stats`` (``pstats.Stats.stats``; 0 for one never called)."""
+    return sum(stats[key][3] for key in map(profile_key, functions) if key in stats)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = arg_parser(__doc__)
     parser.add_argument("config", nargs="?", default="experiments/m2.yaml")
     parser.add_argument("--timesteps", type=int, default=10000)
     parser.add_argument("--out", default="/tmp/profile-train-run", help="run folder")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
     profile = cProfile.Profile()
     profile.enable()
-    result = harness.train(args.config, out=args.out, progress=False,
-                           overrides={"budget.episodes": None, "budget.timesteps": args.timesteps})
+    result = train(args.config, out=args.out, progress=False,
+                   overrides={"budget.episodes": None, "budget.timesteps": args.timesteps})
     profile.disable()
     stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
-
-    def cumulative(suffix: str, function: str) -> float:
-        return sum(v[3] for k, v in stats.items() if k[0].endswith(suffix) and k[2] == function)
-
-    whole = cumulative("harness/train.py", "train")
+    whole = cumulative(stats, (train,))
     print(f"{result.summary['timesteps']} timesteps, {result.summary['episodes']} episodes under cProfile\n")
-    print("| part of the run | seconds | share |\n|---|---|---|")
-    for label, suffix, function in PARTS:
-        seconds = cumulative(suffix, function)
-        print(f"| {label} | {seconds:.2f} | {100 * seconds / whole:.1f}% |")
+    rows = []
+    for label, functions in PARTS:
+        seconds = cumulative(stats, functions)
+        rows.append([label, f"{seconds:.2f}", f"{100 * seconds / whole:.1f}%"])
+    print("\n".join(md_table(["part of the run", "seconds", "share"], rows)))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from benchlib import REPO, fmt_spread, machine
+from benchlib import REPO, arg_parser, fmt_spread, machine, md_table
 
 WHERE_HEADING = "## Where the time goes"
 WHERE_PLACEHOLDER = ("_To be written by hand from a profile (py-spy or cProfile of one `harness train` run and of "
@@ -112,12 +112,6 @@ def run_bench(bench: Bench, argv: list[str], json_path: Path) -> dict[str, Any]:
 
 
 # --- Markdown: one section per item -------------------------------------------------------------------------------
-
-def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
-    return lines
-
 
 def ratio(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.1f}x"
@@ -340,7 +334,7 @@ def render(results: dict[str, Any], args: argparse.Namespace, info: dict[str, An
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = arg_parser(__doc__)
     parser.add_argument("--quick", action="store_true", help="tiny settings, to check that everything runs")
     parser.add_argument("--full", action="store_true", help="also time make sweep-m1 / sweep-m2 live")
     parser.add_argument("--out", type=Path, default=REPO / "BENCHMARKS.md",

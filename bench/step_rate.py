@@ -7,11 +7,13 @@ then times ``learn(--steps)``. Run it from two checkouts to compare commits:
 
 from __future__ import annotations
 
-import argparse
+import sys
 import time
+from collections.abc import Sequence
 
 import gymnasium as gym
 import torch
+from benchlib import arg_parser
 
 import envs  # noqa: F401 - registers the environments
 from harness.algos.dqn import build_model
@@ -19,12 +21,12 @@ from harness.config import load_config
 from harness.schedules import EpisodeSchedule
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = arg_parser(__doc__)
     parser.add_argument("config", nargs="?", default="experiments/m2.yaml")
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--warmup", type=int, default=300)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
     config = load_config(args.config)
     model = build_model(config, gym.make(config.env.id, **config.env.kwargs), EpisodeSchedule(config.exploration))
@@ -33,7 +35,8 @@ def main() -> None:
     model.learn(args.steps, reset_num_timesteps=False)
     seconds = time.perf_counter() - start
     print(f"fps {args.steps / seconds:.0f} us/step {seconds / args.steps * 1e6:.0f}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

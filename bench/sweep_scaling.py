@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchlib import REPO, command_line, fmt_spread, python_command, spread, timed_run, write_json
+from benchlib import REPO, add_tail, arg_parser, finish, fmt_spread, python_command, spread, timed_run
 
 #: Learning rates of the cells, in order; ``--cells N`` takes the first N.
 LEARNING_RATES = (0.01, 0.005, 0.002, 0.001, 0.02, 0.05, 0.0005, 0.1)
@@ -110,7 +110,7 @@ def format_table(summary: dict[str, Any]) -> str:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = arg_parser(__doc__)
     parser.add_argument("--episodes", type=int, default=300, help="budget.episodes of every run (default 300)")
     parser.add_argument("--cells", type=int, default=4, help="cells of the sweep (default 4)")
     parser.add_argument("--seeds", type=int, default=2, help="seeds per cell (default 2)")
@@ -120,8 +120,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                         help="base experiment config (default experiments/m1.yaml)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="further override of every run's config (repeatable)")
-    parser.add_argument("--timeout", type=float, default=1200, help="seconds one sweep may take")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON to PATH")
+    add_tail(parser, timeout=(1200, "one sweep"))
     args = parser.parse_args(argv)
     if min(args.episodes, args.cells, args.seeds, args.repeats) < 1 or args.workers < 2:
         parser.error("--episodes, --cells, --seeds and --repeats must be >= 1 and --workers >= 2")
@@ -139,8 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_table(summary))
     config = {"episodes": args.episodes, "cells": args.cells, "seeds": args.seeds, "runs": runs,
               "workers": args.workers, "repeats": args.repeats, "base": str(args.base), "overrides": overrides}
-    write_json(args.json, "sweep_scaling", "seconds (wall); speed-up t1/tW", config, summary, command_line(argv))
-    return 0
+    return finish(args, argv, "sweep_scaling", "seconds (wall); speed-up t1/tW", config, summary)
 
 
 if __name__ == "__main__":

@@ -7,12 +7,14 @@ steady rate (from ``episodes.csv``, after the first episodes).
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
+
+from benchlib import arg_parser
 
 CHILD = """
 import sys, time, torch
@@ -44,19 +46,20 @@ def run(mode: str, config: str, timesteps: int) -> tuple[float, float]:
     return float(whole), float(steady)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = arg_parser(__doc__)
     parser.add_argument("--config", default="experiments/m2.yaml")
     parser.add_argument("--timesteps", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=2)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     started = time.perf_counter()
     for _ in range(args.repeats):
         for mode in ("on", "off"):
             whole, steady = run(mode, args.config, args.timesteps)
             print(f"tensorboard {mode:3}: {whole:7.1f} steps/s whole call, {steady:7.1f} steady")
     print(f"({time.perf_counter() - started:.0f} s)")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -41,7 +41,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchlib import REPO, command_line, fmt_spread, python_command, spread, steady_rate, timed_run, write_json
+from benchlib import REPO, add_tail, arg_parser, finish, fmt_spread, python_command, spread, steady_rate, timed_run
 
 VARIANTS = ("harness", "paper", "sb3")
 LABELS = {"harness": "harness.train (PaperDQN + recorder)", "paper": "bare PaperDQN.learn",
@@ -219,7 +219,7 @@ def format_table(summary: dict[str, Any]) -> str:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = arg_parser(__doc__)
     parser.add_argument("--timesteps", type=int, default=5000, help="timesteps per training run (default 5000)")
     parser.add_argument("--repeats", type=int, default=3, help="rounds of the three variants (default 3)")
     parser.add_argument("--config", type=Path, default=REPO / "experiments" / "m2.yaml",
@@ -227,8 +227,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--sb3-exploration", choices=("episode", "stock"), default="episode",
                         help="epsilon of the stock SB3 variant: the config's per-episode schedule (default) or "
                              "SB3's own linear one")
-    parser.add_argument("--timeout", type=float, default=600, help="seconds one training process may take")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON to PATH")
+    add_tail(parser, timeout=(600, "one training process"))
     parser.add_argument("--child", choices=VARIANTS, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.timesteps < 1 or args.repeats < 1:
@@ -250,9 +249,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_table(summary))
     config = {"timesteps": args.timesteps, "repeats": args.repeats, "config": str(args.config.relative_to(REPO))
               if args.config.is_relative_to(REPO) else str(args.config), "sb3_exploration": args.sb3_exploration}
-    write_json(args.json, "train_overhead", "steps/s", config, summary, command_line(argv),
-               timed="harness: whole harness.train() call; bare: gymnasium.make + model construction + learn()")
-    return 0
+    return finish(args, argv, "train_overhead", "steps/s", config, summary,
+                  timed="harness: whole harness.train() call; bare: gymnasium.make + model construction + learn()")
 
 
 if __name__ == "__main__":
