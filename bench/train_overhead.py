@@ -9,9 +9,10 @@ each in a fresh Python process (equal imports and warm-up), ``torch.set_num_thre
 - ``paper``: a bare script with the harness's own `harness.algos.dqn.PaperDQN`, built by
   ``harness.algos.dqn.build_model`` (the exact kwargs ``harness train`` passes), then ``model.learn(N)``.
 - ``sb3``: a bare script with stock ``stable_baselines3.DQN("MlpPolicy", ...)`` and the config's ``dqn`` values
-  (learning rate, gamma, buffer, batch, train frequency, gradient steps, learning starts, target update interval,
-  tau, max grad norm, n steps) and ``net_arch`` / activation, then ``model.learn(N)``. A config without gradient
-  clipping (``max_grad_norm: null``) gets an infinite bound: stock SB3 always clips, so it still computes the norm.
+  (learning rate, gamma, buffer, batch, train frequency and its unit, gradient steps, learning starts, target update
+  interval, tau, max grad norm, n steps, Adam's epsilon) and ``net_arch`` / activation, then ``model.learn(N)``. A
+  config without gradient clipping (``max_grad_norm: null``) gets an infinite bound: stock SB3 always clips, so it
+  still computes the norm.
 
 Both bare scripts drive epsilon by the config's per-episode schedule (`harness.schedules.EpisodeSchedule`,
 advanced by a small callback), because the share of greedy steps (a forward pass each) changes the cost of a
@@ -112,11 +113,14 @@ def run_bare(config_path: Path, timesteps: int, variant: str, exploration: str) 
     if variant == "paper":
         model = build_model(config, env, schedule)
     else:
-        dqn = config.dqn.model_dump(exclude={"loss"})
+        # SB3's keywords: train_freq is one (count, unit) pair; Adam's epsilon goes to the optimizer
+        dqn = config.dqn.model_dump(exclude={"loss", "train_freq_unit", "adam_eps"})
+        dqn["train_freq"] = (config.dqn.train_freq, config.dqn.train_freq_unit)
         if dqn["max_grad_norm"] is None:  # stock SB3 always clips; an infinite bound leaves the gradients as they are
             dqn["max_grad_norm"] = float("inf")
         policy_kwargs = {"net_arch": list(config.policy.net_arch),
-                         "activation_fn": ACTIVATIONS[config.policy.activation]}
+                         "activation_fn": ACTIVATIONS[config.policy.activation],
+                         "optimizer_kwargs": {"eps": config.dqn.adam_eps}}
         model = DQN("MlpPolicy", env, **dqn, policy_kwargs=policy_kwargs, seed=config.seed, device="cpu",
                     verbose=0)
         if exploration == "episode":
