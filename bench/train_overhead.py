@@ -9,9 +9,10 @@ each in a fresh Python process (equal imports and warm-up), ``torch.set_num_thre
 - ``paper``: a bare script with the harness's own `harness.algos.dqn.PaperDQN`, built by
   ``harness.algos.dqn.build_model`` (the exact kwargs ``harness train`` passes), then ``model.learn(N)``.
 - ``sb3``: a bare script with stock ``stable_baselines3.DQN("MlpPolicy", ...)`` and the config's ``dqn`` values
-  (learning rate, gamma, buffer, batch, train frequency, gradient steps, learning starts, target update interval,
-  tau, max grad norm, n steps) and ``net_arch`` / activation, then ``model.learn(N)``. A config without gradient
-  clipping (``max_grad_norm: null``) gets an infinite bound: stock SB3 always clips, so it still computes the norm.
+  (learning rate, gamma, buffer, batch, train frequency and its unit, gradient steps, learning starts, target update
+  interval, tau, max grad norm, n steps, Adam's epsilon) and ``net_arch`` / activation, then ``model.learn(N)``. A
+  config without gradient clipping (``max_grad_norm: null``) gets an infinite bound: stock SB3 always clips, so it
+  still computes the norm.
 
 Both bare scripts drive epsilon by the config's per-episode schedule (`harness.schedules.EpisodeSchedule`,
 advanced by a small callback), because the share of greedy steps (a forward pass each) changes the cost of a
@@ -41,7 +42,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchlib import REPO, command_line, fmt_spread, python_command, spread, steady_rate, timed_run, write_json
+from benchlib import REPO, add_tail, arg_parser, finish, fmt_spread, python_command, spread, steady_rate, timed_run
 
 VARIANTS = ("harness", "paper", "sb3")
 LABELS = {"harness": "harness.train (PaperDQN + recorder)", "paper": "bare PaperDQN.learn",
@@ -112,11 +113,14 @@ def run_bare(config_path: Path, timesteps: int, variant: str, exploration: str) 
     if variant == "paper":
         model = build_model(config, env, schedule)
     else:
-        dqn = config.dqn.model_dump(exclude={"loss"})
+        # SB3's keywords: train_freq is one (count, unit) pair; Adam's epsilon goes to the optimizer
+        dqn = config.dqn.model_dump(exclude={"loss", "train_freq_unit", "adam_eps"})
+        dqn["train_freq"] = (config.dqn.train_freq, config.dqn.train_freq_unit)
         if dqn["max_grad_norm"] is None:  # stock SB3 always clips; an infinite bound leaves the gradients as they are
             dqn["max_grad_norm"] = float("inf")
         policy_kwargs = {"net_arch": list(config.policy.net_arch),
-                         "activation_fn": ACTIVATIONS[config.policy.activation]}
+                         "activation_fn": ACTIVATIONS[config.policy.activation],
+                         "optimizer_kwargs": {"eps": config.dqn.adam_eps}}
         model = DQN("MlpPolicy", env, **dqn, policy_kwargs=policy_kwargs, seed=config.seed, device="cpu",
                     verbose=0)
         if exploration == "episode":
@@ -219,7 +223,7 @@ def format_table(summary: dict[str, Any]) -> str:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = arg_parser(__doc__)
     parser.add_argument("--timesteps", type=int, default=5000, help="timesteps per training run (default 5000)")
     parser.add_argument("--repeats", type=int, default=3, help="rounds of the three variants (default 3)")
     parser.add_argument("--config", type=Path, default=REPO / "experiments" / "m2.yaml",
@@ -227,8 +231,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--sb3-exploration", choices=("episode", "stock"), default="episode",
                         help="epsilon of the stock SB3 variant: the config's per-episode schedule (default) or "
                              "SB3's own linear one")
-    parser.add_argument("--timeout", type=float, default=600, help="seconds one training process may take")
-    parser.add_argument("--json", type=Path, metavar="PATH", help="also write the results as JSON to PATH")
+    add_tail(parser, timeout=(600, "one training process"))
     parser.add_argument("--child", choices=VARIANTS, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.timesteps < 1 or args.repeats < 1:
@@ -250,9 +253,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_table(summary))
     config = {"timesteps": args.timesteps, "repeats": args.repeats, "config": str(args.config.relative_to(REPO))
               if args.config.is_relative_to(REPO) else str(args.config), "sb3_exploration": args.sb3_exploration}
-    write_json(args.json, "train_overhead", "steps/s", config, summary, command_line(argv),
-               timed="harness: whole harness.train() call; bare: gymnasium.make + model construction + learn()")
-    return 0
+    return finish(args, argv, "train_overhead", "steps/s", config, summary,
+                  timed="harness: whole harness.train() call; bare: gymnasium.make + model construction + learn()")
 
 
 if __name__ == "__main__":
