@@ -5,8 +5,7 @@
 
 from gymnasium.envs.registration import register, registry
 
-from envs.generate import random_map
-from envs.gridmap import GridMap, MapError, builtin_map_path, load_map, parse_map
+from envs.gridmap import GridMap, MapError, builtin_map_path, load_map, parse_map, random_map
 from envs.gridnav import GridNavEnv
 
 __all__ = ["GridMap", "GridNavEnv", "MapError", "builtin_map_path", "load_map", "parse_map", "random_map"]

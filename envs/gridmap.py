@@ -1,4 +1,4 @@
-"""Grid maps: the text format, its validation, and the loaded `GridMap`.
+"""Grid maps: the text format, its validation, the loaded `GridMap`, and procedural maps (`random_map`).
 
 Map text format, one row per line, top row first:
 
@@ -33,6 +33,7 @@ _CHARS = {OBSTACLE_CHAR, FREE_CHAR, START_CHAR, GOAL_CHAR}
 #: Moves in action order: 0 up, 1 down, 2 left, 3 right, as (d_row, d_col).
 MOVES: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
 
+#: Names of the maps shipped in ``envs/maps/`` (`builtin_map_path`): the paper's M1 and M2.
 BUILTIN_MAPS = ("m1", "m2")
 
 #: Most cells a map may have (about 316x316); the paper's maps have 81 and 121. A run holds several arrays of
@@ -184,12 +185,38 @@ def parse_map(text: str, source: str = "<text>") -> GridMap:
     return GridMap(obstacles=obstacles, start=start, goal=goal, source=source)
 
 
+def random_map(height: int, width: int, density: float = 0.25, seed: int | None = None,
+               max_tries: int = 1000) -> GridMap:
+    """A random solvable map with S at the top-left and G at the bottom-right.
+
+    At most `MAX_MAP_CELLS` cells.
+    Each cell other than S and G is an obstacle with probability ``density`` (0 <= density < 1).
+    Draws are repeated from one ``numpy`` generator seeded by ``seed`` until G is reachable from S,
+    so the same arguments always give the same map.
+    """
+    if height < 2 or width < 2:
+        raise ValueError(f"random_map needs at least 2x2 cells, got {height}x{width}")
+    if height * width > MAX_MAP_CELLS:
+        raise ValueError(f"{height}x{width} = {height * width} cells; at most {MAX_MAP_CELLS} are allowed")
+    if not 0.0 <= density < 1.0:
+        raise ValueError(f"density must be in [0, 1), got {density}")
+    rng = np.random.default_rng(seed)
+    start, goal = (0, 0), (height - 1, width - 1)
+    for _ in range(max_tries):
+        obstacles = rng.random((height, width)) < density
+        obstacles[start] = obstacles[goal] = False
+        if reachable(obstacles, start, goal):
+            return GridMap(obstacles=obstacles, start=start, goal=goal,
+                           source=f"random_map({height}, {width}, {density}, seed={seed})")
+    raise ValueError(f"no solvable {height}x{width} map at density {density} in {max_tries} draws")
+
+
 def builtin_map_path(name: str) -> Path:
     """Path of a map shipped with the package (``"m1"`` or ``"m2"``)."""
     return Path(str(resources.files("envs") / "maps" / f"{name}.txt"))
 
 
-#: ``random:HxW:DENSITY:SEED``, a procedural map by `envs.generate.random_map`, e.g. ``random:21x21:0.25:3``.
+#: ``random:HxW:DENSITY:SEED``, a procedural map by `random_map`, e.g. ``random:21x21:0.25:3``.
 RANDOM_SPEC = re.compile(r"^random:(\d+)x(\d+):([0-9]*\.?[0-9]+):(\d+)$")
 
 
@@ -232,8 +259,6 @@ def _read_map_file(path: Path) -> str:
 
 
 def _random_from_spec(spec: str) -> GridMap:
-    from envs.generate import random_map  # generate builds on this module
-
     match = RANDOM_SPEC.match(spec)
     if match is None:
         raise MapError(f"{spec}: a random map is written random:HEIGHTxWIDTH:DENSITY:SEED, e.g. random:21x21:0.25:3.")

@@ -25,6 +25,7 @@ from pydantic import (
     model_validator,
 )
 
+from envs.gridmap import BUILTIN_MAPS
 from harness import limits, sections
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, DECIDED_AT_END
@@ -436,7 +437,7 @@ def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
 
 def resolved_map(spec: str, base_dir: Path) -> str:
     """A map file path made absolute against ``base_dir`` when the file exists there; other specs unchanged."""
-    if "\n" in spec or spec in ("m1", "m2") or spec.startswith("random:") or Path(spec).is_absolute():
+    if "\n" in spec or spec in BUILTIN_MAPS or spec.startswith("random:") or Path(spec).is_absolute():
         return spec
     candidate = base_dir / spec
     return str(candidate.resolve()) if candidate.exists() else spec
