@@ -21,20 +21,21 @@ from pydantic import (
     Field,
     ValidationError,
     ValidationInfo,
+    create_model,
     field_validator,
     model_validator,
 )
 
 from envs.gridmap import BUILTIN_MAPS
 from harness import limits, sections
+from harness.algos import ALGORITHMS, SB3_ALGORITHMS
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, DECIDED_AT_END
-from harness.registry import ACTIVATIONS, ALGORITHMS, LOSSES
-from harness.sections import SB3_ALGORITHMS
+from harness.registry import ACTIVATIONS, LOSSES
 
 
 def _registered(names: Collection[str], what: str) -> AfterValidator:
-    """A validator accepting only the names of a registry (`harness.registry`)."""
+    """A validator accepting only the names of a registry (`harness.registry`, `harness.algos.ALGORITHMS`)."""
 
     def check(value: str) -> str:
         if value not in names:
@@ -192,13 +193,8 @@ class ConvergenceConfig(_Strict):
     tolerance: float = Field(0.1, ge=0)
 
 
-class ExperimentConfig(_Strict):
-    """One training run: what to train, on what, for how long, and how to judge it.
-
-    ``algo`` names the learner: ``dqn`` (the paper's, section ``dqn``), ``qlearning``, or one of
-    `harness.sections.SB3_ALGORITHMS`, whose section holds that class's own constructor keywords (checked
-    against its signature; the library's defaults for the keys not given).
-    """
+class _RunHead(_Strict):
+    """The keys a config lists before the SB3 learners' sections (`ExperimentConfig` documents them all)."""
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     seed: int = Field(0, ge=0, le=2**32 - 1)  # numpy.random.seed takes 0 .. 2**32 - 1
@@ -206,20 +202,31 @@ class ExperimentConfig(_Strict):
     algo: Annotated[str, _registered(ALGORITHMS, "algorithm")] = "dqn"
     dqn: DQNConfig = Field(default_factory=DQNConfig)
     qlearning: QLearningConfig = Field(default_factory=QLearningConfig)
-    ppo: dict[str, Any] = Field(default_factory=dict)
-    a2c: dict[str, Any] = Field(default_factory=dict)
-    dqn_sb3: dict[str, Any] = Field(default_factory=dict)
-    qrdqn: dict[str, Any] = Field(default_factory=dict)
-    maskable_ppo: dict[str, Any] = Field(default_factory=dict)
-    trpo: dict[str, Any] = Field(default_factory=dict)
-    ars: dict[str, Any] = Field(default_factory=dict)
+
+
+#: `_RunHead` and one section per SB3 learner of the table (`harness.algos.SB3_ALGORITHMS`, in its order), named
+#: as the learner and holding its class's constructor keywords: a learner added to the table gets its section
+#: here. Built by ``create_model`` because the names are the table's data; a base class so that a resolved
+#: config lists its keys in the same order as before (the head, the sections, then `ExperimentConfig`'s own).
+_WithSections = create_model("_WithSections", __base__=_RunHead, __module__=__name__,
+                             **{name: (dict[str, Any], Field(default_factory=dict)) for name in SB3_ALGORITHMS})
+
+
+class ExperimentConfig(_WithSections):
+    """One training run: what to train, on what, for how long, and how to judge it.
+
+    ``algo`` names the learner (`harness.algos.ALGORITHMS`): ``dqn`` (the paper's, section ``dqn``),
+    ``qlearning``, or one of `harness.algos.SB3_ALGORITHMS`, whose section (``ppo:`` ...) holds that class's own
+    constructor keywords (checked against its signature; the library's defaults for the keys not given).
+    """
+
     policy: PolicyConfig = Field(default_factory=PolicyConfig)
     exploration: ExplorationConfig = Field(default_factory=ExplorationConfig)
     aids: AidsConfig = Field(default_factory=AidsConfig)
     budget: BudgetConfig = Field(default_factory=BudgetConfig)
     convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
     early_stop: bool = False
-    torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.environment.check_resources`
+    torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.preflight.check_threads`
 
     @field_validator("early_stop")
     @classmethod
@@ -233,12 +240,12 @@ class ExperimentConfig(_Strict):
     @property
     def section(self) -> dict[str, Any]:
         """The configured SB3 algorithm's section (empty for ``dqn`` and ``qlearning``)."""
-        return getattr(self, self.algo) if self.algo in SB3_ALGORITHMS else {}
+        return getattr(self, self.algo) if ALGORITHMS[self.algo].sb3 else {}
 
     @property
     def gamma(self) -> float:
         """The discount factor of the configured algorithm (1 for ARS, which does not discount)."""
-        if self.algo in ("dqn", "qlearning"):
+        if not ALGORITHMS[self.algo].sb3:  # the harness's own learners: their typed section's gamma
             return self.dqn.gamma if self.algo == "dqn" else self.qlearning.gamma
         return float(sections.default(self.algo, "gamma", self.section, fallback=1.0))
 
@@ -411,19 +418,19 @@ def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
                 sections.checked_section(name, section)
             except sections.SectionError as exc:
                 return f"{name}.{exc.key}", exc.problem
-    algo = config.algo
-    if algo in ("dqn", "qlearning"):
+    algo, algorithm = config.algo, ALGORITHMS[config.algo]
+    if not algorithm.sb3:
         if config.env.n_envs > 1:
             return "env.n_envs", f"{algo} steps one environment (Algorithm 1); n_envs > 1 is for the SB3 learners."
         return None
-    if config.aids.action_masking and algo != "maskable_ppo":
+    if config.aids.action_masking and not algorithm.masked:
         return "aids.action_masking", f"does not apply to {algo}: {_VALUE_AIDS}; choose maskable_ppo for masks."
     if config.aids.mask_target:
         return "aids.mask_target", f"does not apply to {algo}: the masked TD target is the paper's DQN and " \
             "Q-learning option."
     if config.exploration != ExplorationConfig():
         own = " (its own exploration_fraction, exploration_initial_eps, exploration_final_eps)" \
-            if algo in sections.VALUE_BASED else ""
+            if algorithm.value_based else ""
         how = f"explores by its own section's keys{own}" if own else "does not explore by epsilon"
         return "exploration", f"is the epsilon schedule of dqn and qlearning; {algo} {how}, so leave exploration " \
             "at its defaults."

@@ -1,5 +1,8 @@
 """Building the configured environment, and turning what can go wrong into a `ConfigError`.
 
+Environments only: the checks of the machine and of the learner before a run (`harness.preflight`) build on
+this module, not it on them.
+
 An ``env.id`` must name an environment registered after ``import envs`` (or after importing a module the user
 listed with ``--gym-packages``): Gymnasium's ``module:id`` form would import ``module`` first, so a config could
 run code; the id is looked up in the registry, and refused there, before ``gymnasium.make`` sees it.
@@ -10,7 +13,6 @@ from __future__ import annotations
 import importlib
 import inspect
 from collections.abc import Sequence
-from typing import Any
 
 import gymnasium as gym
 from gymnasium.envs.registration import EnvSpec, load_env_creator
@@ -18,7 +20,6 @@ from gymnasium.envs.registration import EnvSpec, load_env_creator
 import envs  # noqa: F401 - registers the GridNav environments
 from envs import GridNavEnv, MapError
 from envs.wrappers import PotentialShaping
-from harness import limits, sections
 from harness.config import ExperimentConfig
 from harness.errors import ConfigError
 
@@ -83,51 +84,3 @@ def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:
     if config.aids.shaping:
         env = PotentialShaping(env, gamma=config.gamma, scale=config.aids.shaping_scale)
     return env
-
-
-def check_threads(config: ExperimentConfig, source: str) -> None:
-    """Refuse more torch threads than this process has CPU cores: they only slow torch down, and 10**5 of them
-    crash it. A check of the machine, not of the config, so that a run folder made on a larger machine still
-    loads (``harness report``) on a smaller one."""
-    cores = limits.cpu_cores()
-    if config.torch_threads > cores:
-        raise ConfigError(source, "torch_threads", f"is {config.torch_threads} but this machine has {cores} CPU "
-                          "cores for this process.")
-
-
-def check_memory(config: ExperimentConfig, observation_shape: Sequence[int], source: str) -> None:
-    """Refuse a DQN run whose replay buffer and networks (`limits.dqn_memory_bytes`) would take more than
-    `limits.MEMORY_FRACTION` of this machine's memory, before anything is allocated."""
-    if config.algo not in ("dqn", *sections.VALUE_BASED):
-        return  # a Q-table is 4 values per state, bounded by the map's size; on-policy buffers are n_steps long
-    buffer_size = config.dqn.buffer_size if config.algo == "dqn" else \
-        int(sections.default(config.algo, "buffer_size", config.section))
-    need = limits.dqn_memory_bytes(observation_shape, buffer_size, config.policy.net_arch)
-    have = limits.memory_bytes()
-    if need > limits.MEMORY_FRACTION * have:
-        network = limits.dqn_memory_bytes(observation_shape, 0, config.policy.net_arch)
-        section = "dqn" if config.algo == "dqn" else config.algo
-        key = "policy.net_arch" if network > need / 2 else f"{section}.buffer_size"  # blame the larger part
-        raise ConfigError(source, key, f"the replay buffer and network would take about "
-                          f"{limits.human_bytes(need)} (buffer_size {buffer_size}, net_arch "
-                          f"{_short(config.policy.net_arch)}, observation {tuple(observation_shape)}); at most "
-                          f"{limits.MEMORY_FRACTION:.0%} of this machine's {limits.human_bytes(have)} is allowed.")
-
-
-def _short(values: Sequence[Any]) -> str:
-    return str(list(values)) if len(values) <= 6 else f"[{', '.join(map(str, values[:6]))}, ...]"
-
-
-def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
-    """Build the environment once and close it (and an SB3 learner's model on it), so that a bad option, map,
-    thread count, memory estimate or constructor value fails before any run folder exists."""
-    check_threads(config, source)
-    env = make_env(config, source)
-    try:
-        check_memory(config, env.observation_space.shape, source)
-        if config.algo in sections.SB3_ALGORITHMS:
-            from harness.algos.sb3 import check_build  # the algorithms build on this module
-
-            check_build(config, env, source)
-    finally:
-        env.close()

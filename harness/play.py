@@ -20,13 +20,14 @@ import numpy as np
 from envs.gridmap import Cell
 from envs.gridnav import GridNavEnv
 from envs.planning import optimum
+from harness.algos import ALGORITHMS
 from harness.algos.qlearning import tie_keys
 from harness.config import ExperimentConfig, load_config, validate
 from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.recorder import argmax_actions
-from harness.sections import SB3_ALGORITHMS, algorithm_class
+from harness.sections import algorithm_class
 
 #: Frames per second of an animation; its last frame is held for `HOLD_LAST_MS`.
 FPS = 6
@@ -109,7 +110,7 @@ def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
         data["env"]["kwargs"] = {**data["env"]["kwargs"], "render_mode": render_mode}
         config = validate(data, str(run_dir / "config.yaml"))
     env = make_env(config, str(run_dir / "config.yaml"))
-    if (run_dir / "model.zip").exists() and config.algo in SB3_ALGORITHMS:
+    if (run_dir / "model.zip").exists() and ALGORITHMS[config.algo].sb3:
         model: Any = algorithm_class(config.algo).load(run_dir / "model.zip", device="cpu")
     elif (run_dir / "model.zip").exists():
         from harness.algos.dqn import PaperDQN

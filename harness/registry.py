@@ -1,4 +1,5 @@
-"""Explicit registries: every name a config may use resolves here, never through eval or import strings."""
+"""Explicit registries: every name a config may use resolves here (the learners of ``algo`` in their own table,
+`harness.algos.ALGORITHMS`), never through eval or import strings."""
 
 from __future__ import annotations
 
@@ -21,8 +22,3 @@ LOSSES: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {
     "mse": F.mse_loss,  # the paper's section 3.7
     "huber": F.smooth_l1_loss,  # Stable-Baselines3's DQN default
 }
-
-#: ``algo`` values: the paper's DQN, tabular Q-learning, and the SB3 / sb3-contrib learners
-#: (`harness.sections.SB3_ALGORITHMS`). The training functions live in `harness.algos`; this is the name list
-#: the config checks.
-ALGORITHMS: tuple[str, ...] = ("dqn", "qlearning", "ppo", "a2c", "dqn_sb3", "qrdqn", "maskable_ppo", "trpo", "ars")

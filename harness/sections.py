@@ -1,4 +1,4 @@
-"""The Stable-Baselines3 and sb3-contrib algorithms a config may name, and their config sections.
+"""The config sections of the Stable-Baselines3 and sb3-contrib learners (`harness.algos.SB3_ALGORITHMS`).
 
 Each algorithm's section (``ppo:``, ``a2c:`` ...) holds keywords of that class's own constructor, forwarded as
 they are; every key is checked against the class's signature (`inspect.signature`) and its value against the
@@ -14,6 +14,7 @@ a Q-learning or DQN config does not import sb3-contrib.
 
 from __future__ import annotations
 
+import importlib
 import inspect
 import sys
 import typing
@@ -22,21 +23,8 @@ from typing import Any
 
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 
-#: ``algo`` name -> (library, class): the zoo's names, with ``dqn_sb3`` for plain SB3 DQN (``dqn`` is the paper's).
-SB3_ALGORITHMS: dict[str, tuple[str, str]] = {
-    "ppo": ("stable_baselines3", "PPO"),
-    "a2c": ("stable_baselines3", "A2C"),
-    "dqn_sb3": ("stable_baselines3", "DQN"),
-    "qrdqn": ("sb3_contrib", "QRDQN"),
-    "maskable_ppo": ("sb3_contrib", "MaskablePPO"),
-    "trpo": ("sb3_contrib", "TRPO"),
-    "ars": ("sb3_contrib", "ARS"),
-}
-#: Learners that act greedily on values and explore by their own epsilon schedule (their section's
-#: ``exploration_*`` keys); the others are policy-gradient or evolution-strategy learners.
-VALUE_BASED = frozenset({"dqn_sb3", "qrdqn"})
-#: On-policy learners whose defaults assume several environments stepping at once (``env.n_envs``).
-ON_POLICY = frozenset({"ppo", "a2c", "maskable_ppo", "trpo"})
+from harness.algos import ALGORITHMS
+
 #: Constructor keywords the harness sets itself; a section may not hold them.
 HARNESS_KEYWORDS: dict[str, str] = {
     "policy": "the harness builds the MLP policy; set its network under policy:",
@@ -51,12 +39,11 @@ HARNESS_KEYWORDS: dict[str, str] = {
 
 
 def algorithm_class(name: str) -> type[Any]:
-    """The class of an SB3 algorithm name (`SB3_ALGORITHMS`), imported from its library's public API."""
-    if name in ("ppo", "a2c", "dqn_sb3"):
-        import stable_baselines3 as library
-    else:
-        import sb3_contrib as library
-    return getattr(library, SB3_ALGORITHMS[name][1])
+    """The class of an SB3 learner (`harness.algos.Algorithm`: ``class_name`` from ``library``'s public API),
+    its library imported now, not when a config is read."""
+    algorithm = ALGORITHMS[name]
+    assert algorithm.library is not None and algorithm.class_name is not None, f"{name} is not an SB3 learner"
+    return getattr(importlib.import_module(algorithm.library), algorithm.class_name)
 
 
 @cache
@@ -148,7 +135,7 @@ def checked_section(name: str, section: dict[str, Any]) -> dict[str, Any]:
     annotation asks for a tuple); `SectionError` for the first key the class does not take or whose value is
     not of the annotated type."""
     params = parameters(name)
-    cls_name = SB3_ALGORITHMS[name][1]
+    cls_name = ALGORITHMS[name].class_name
     checked: dict[str, Any] = {}
     for key, value in section.items():
         if key == "policy_kwargs":

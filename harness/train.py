@@ -15,7 +15,8 @@ import pandas as pd
 import torch
 
 from envs.planning import optimum
-from harness.algos import RUNNERS
+from harness.algos import ALGORITHMS
+from harness.algos.runners import RUNNERS
 from harness.config import (
     ExperimentConfig,
     apply_overrides,
@@ -25,13 +26,13 @@ from harness.config import (
     validate,
     validate_overridden,
 )
-from harness.environment import check_env_config, make_env
+from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_on_sigint, stop_requested
+from harness.preflight import check_env_config
 from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder, EpisodeWriter, Learner
-from harness.registry import ALGORITHMS
 from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
 
 #: Files a run folder holds; an earlier run's copies are removed before a new run writes them.

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import inspect
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 import yaml
 from stable_baselines3 import DQN
 
+from harness.algos import ALGORITHMS, SB3_ALGORITHMS
+from harness.algos.runners import RUNNER_KINDS, RUNNERS
 from harness.config import (
     ExperimentConfig,
     apply_overrides,
@@ -20,6 +24,7 @@ from harness.config import (
     validate,
 )
 from harness.errors import ConfigError
+from harness.sections import algorithm_class
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
@@ -274,3 +279,40 @@ def test_load_config_leaves_builtin_names_and_map_text_alone(tmp_path):
     for spec in ("m2", "S.G\n..."):
         path = _write(tmp_path / "c.yaml", {"name": "x", "env": {"id": "GridNav-v0", "kwargs": {"map": spec}}})
         assert load_config(path).env.kwargs["map"] == spec
+
+
+# --- the table of learners --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_every_learner_of_the_table_has_a_config_section_and_a_runner(name):
+    """One entry of `harness.algos.ALGORITHMS` is all a learner needs: ``algo`` takes its name, the config has
+    its section (an SB3 one: its class's keywords, as given) and the runners its training function."""
+    algorithm = ALGORITHMS[name]
+    section = {"learning_rate": 0.01} if algorithm.sb3 else {}
+    config = validate({"name": "x", "algo": name, **({name: section} if section else {})}, "exp.yaml")
+    assert name in ExperimentConfig.model_fields
+    assert config.section == section
+    assert RUNNERS[name] is RUNNER_KINDS[algorithm.runner]
+    assert (name in SB3_ALGORITHMS) == algorithm.sb3
+
+
+@pytest.mark.parametrize("name", SB3_ALGORITHMS)
+def test_an_sb3_learner_of_the_table_names_its_library_s_class(name):
+    cls = algorithm_class(name)
+    assert cls.__name__ == ALGORITHMS[name].class_name
+    assert cls.__module__.split(".")[0] == ALGORITHMS[name].library
+
+
+def test_the_sb3_sections_follow_the_paper_s_learners_in_the_table_s_order():
+    fields = list(ExperimentConfig.model_fields)
+    assert fields[fields.index("qlearning") + 1:fields.index("policy")] == list(SB3_ALGORITHMS)
+
+
+def test_reading_a_config_does_not_import_sb3_contrib():
+    code = ("import sys; from harness.config import load_config; "
+            "load_config('experiments/m1-qlearning.yaml'); load_config('experiments/sota/m1-ppo.yaml'); "
+            "print('sb3_contrib' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], cwd=EXPERIMENTS.parent, capture_output=True, text=True,
+                          timeout=120, check=True)
+    assert done.stdout.strip() == "False"

@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from harness.algos import SB3_ALGORITHMS
 from harness.cli import main
 from harness.config import validate
 from harness.errors import ConfigError
@@ -18,7 +19,7 @@ from harness.greedy import GreedyEvaluator
 from harness.metrics import CONVERGENCE_DEFINITIONS
 from harness.play import load_run
 from harness.recorder import EPISODE_COLUMNS
-from harness.sections import SB3_ALGORITHMS, algorithm_class
+from harness.sections import algorithm_class
 from harness.train import run_hparams
 
 #: Small rollouts and an early start for the learners whose defaults need thousands of steps before learning.

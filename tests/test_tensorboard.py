@@ -13,8 +13,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from tensorboard.backend.event_processing.plugin_event_multiplexer import EventMultiplexer
 from tensorboard.plugins.hparams import plugin_data_pb2
 
+from harness.algos import ALGORITHMS
 from harness.config import apply_overrides, flat_config, validate
-from harness.registry import ALGORITHMS
 from harness.sweep import run_sweep
 from harness.train import RunResult, run_hparams, train
 

@@ -130,7 +130,7 @@ def test_every_shipped_tuning_spec_builds_at_both_ends_of_its_space(spec: str) -
     """Each learner's search (issue 12) is 4 keys on the comparison's step budget, on seeds away from it; the
     config at the low end and at the high end of every key (a list's first and last value) validates and builds
     its model."""
-    from harness.environment import check_env_config
+    from harness.preflight import check_env_config
     from harness.sweep.spec import Range, cell_config, load_sweep
 
     path = REPO / "sweeps" / "tune-sota" / spec

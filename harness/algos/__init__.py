@@ -1,25 +1,75 @@
-"""Training algorithms, by the name a config's ``algo`` key gives.
+"""The learners a config's ``algo`` key may name: one table (`ALGORITHMS`) that the config, the SB3 sections,
+the pre-flight checks and the runners all read, so that a learner is added in one place.
 
-Each is ``run(config, env, evaluator, record, run_dir) -> parameter count``: it builds its learner, gets its
-recorder from ``record(learner)`` (`harness.recorder.Learner`: the greedy action of every state of
-``evaluator``, epsilon, training scalars), trains until the recorder says stop, and saves its model into ``run_dir``.
+This module holds data only and imports nothing heavy: `harness.config` reads it to build its sections, and
+reading a config must not import Stable-Baselines3's classes or sb3-contrib (`harness.sections` imports a class
+only when a section is checked). The training functions that the table's ``runner`` names are dispatched by
+`harness.algos.runners`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from pathlib import Path
+from dataclasses import dataclass
+from typing import Literal
 
-import gymnasium as gym
+#: Training functions: ``dqn`` the paper's DQN (`harness.algos.dqn`), ``qlearning`` tabular Q-learning (Eq. 1,
+#: `harness.algos.qlearning`), ``sb3`` a Stable-Baselines3 / sb3-contrib class trained as its library trains it
+#: (`harness.algos.sb3`).
+RunnerKind = Literal["dqn", "qlearning", "sb3"]
 
-from harness.algos import dqn, qlearning, sb3
-from harness.config import ExperimentConfig
-from harness.greedy import GreedyEvaluator
-from harness.recorder import EpisodeRecorder, Learner
-from harness.sections import SB3_ALGORITHMS
 
-#: Builds the run's recorder around the algorithm's learner.
-RecorderFactory = Callable[[Learner], EpisodeRecorder]
-Runner = Callable[[ExperimentConfig, gym.Env, GreedyEvaluator, RecorderFactory, Path], int]
+@dataclass(frozen=True)
+class Algorithm:
+    """One learner of the table.
 
-RUNNERS: dict[str, Runner] = {"dqn": dqn.run, "qlearning": qlearning.run, **{name: sb3.run for name in SB3_ALGORITHMS}}
+    Attributes:
+        name: the config's ``algo`` value, and the name of its config section (``dqn:``, ``ppo:`` ...).
+        runner: the training function that runs it (`RunnerKind`).
+        library: for an ``sb3`` runner, the package whose public API holds the class (``stable_baselines3`` or
+            ``sb3_contrib``), imported only when the class is needed; None for the harness's own learners.
+        class_name: the class in ``library`` (``PPO``); its constructor's keywords are the section's keys.
+        value_based: acts greedily on values and explores by epsilon (Q-learning, the DQNs); an SB3 one by its
+            own section's ``exploration_*`` keys. The others are policy-gradient or evolution-strategy learners.
+        replay_buffer: keeps a replay buffer (``buffer_size`` transitions) beside its network, which the
+            pre-flight memory check bounds; a Q-table (4 values per state) and on-policy rollouts are small.
+        on_policy: an on-policy learner whose defaults assume several environments stepping at once
+            (``env.n_envs``).
+        masked: takes the environment's ``action_masks()`` in its greedy choice by itself (MaskablePPO).
+    """
+
+    name: str
+    runner: RunnerKind
+    library: Literal["stable_baselines3", "sb3_contrib"] | None = None
+    class_name: str | None = None
+    value_based: bool = False
+    replay_buffer: bool = False
+    on_policy: bool = False
+    masked: bool = False
+
+    def __post_init__(self) -> None:
+        if self.sb3 != (self.library is not None and self.class_name is not None):
+            raise ValueError(f"{self.name}: an sb3 runner needs a library and a class name, and only it has them")
+
+    @property
+    def sb3(self) -> bool:
+        """True for a Stable-Baselines3 or sb3-contrib learner, whose section is that class's keywords."""
+        return self.runner == "sb3"
+
+
+_TABLE = (
+    Algorithm("dqn", "dqn", value_based=True, replay_buffer=True),  # the paper's
+    Algorithm("qlearning", "qlearning", value_based=True),
+    # The zoo's names, with dqn_sb3 for plain SB3 DQN (dqn is the paper's).
+    Algorithm("ppo", "sb3", "stable_baselines3", "PPO", on_policy=True),
+    Algorithm("a2c", "sb3", "stable_baselines3", "A2C", on_policy=True),
+    Algorithm("dqn_sb3", "sb3", "stable_baselines3", "DQN", value_based=True, replay_buffer=True),
+    Algorithm("qrdqn", "sb3", "sb3_contrib", "QRDQN", value_based=True, replay_buffer=True),
+    Algorithm("maskable_ppo", "sb3", "sb3_contrib", "MaskablePPO", on_policy=True, masked=True),
+    Algorithm("trpo", "sb3", "sb3_contrib", "TRPO", on_policy=True),
+    Algorithm("ars", "sb3", "sb3_contrib", "ARS"),
+)
+
+#: ``algo`` name -> its learner, in the order a config lists their sections.
+ALGORITHMS: dict[str, Algorithm] = {algorithm.name: algorithm for algorithm in _TABLE}
+#: The Stable-Baselines3 and sb3-contrib learners, whose config sections hold their class's own keywords.
+SB3_ALGORITHMS: tuple[str, ...] = tuple(name for name, algorithm in ALGORITHMS.items() if algorithm.sb3)

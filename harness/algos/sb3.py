@@ -1,4 +1,4 @@
-"""Every Stable-Baselines3 and sb3-contrib learner (`harness.sections.SB3_ALGORITHMS`), trained as the library
+"""Every Stable-Baselines3 and sb3-contrib learner (`harness.algos.SB3_ALGORITHMS`), trained as the library
 trains it and measured as the paper's DQN is.
 
 The model is the library's own class, built from the config's section (its constructor keywords, as they are)
@@ -25,6 +25,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from harness.algos import ALGORITHMS
 from harness.config import ExperimentConfig
 from harness.environment import make_env
 from harness.errors import ConfigError
@@ -32,7 +33,7 @@ from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_requested
 from harness.recorder import EpisodeRecorder
 from harness.registry import ACTIVATIONS
-from harness.sections import SB3_ALGORITHMS, algorithm_class, checked_section
+from harness.sections import algorithm_class, checked_section
 
 
 class StopTraining(Exception):  # noqa: N818 - a signal, not an error
@@ -159,12 +160,12 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
         record: Callable[[PolicyLearner], EpisodeRecorder], run_dir: Path) -> int:
     """Train the configured SB3 learner until the recorder stops it or ``budget.timesteps`` environment steps
     have run; save ``model.zip``; return the parameter count."""
-    assert config.algo in SB3_ALGORITHMS
+    assert ALGORITHMS[config.algo].sb3
     feed = EpisodeFeed()
     extra = [make_env(config) for _ in range(config.env.n_envs - 1)]
     envs = DummyVecEnv([(lambda e=e: RecordEpisodes(e, feed)) for e in (env, *extra)])
     model = build_model(config, envs)
-    masked = config.algo == "maskable_ppo"
+    masked = ALGORITHMS[config.algo].masked
     feed.recorder = record(PolicyLearner(model, evaluator, masked))
     model.set_logger(Logger(folder=None, output_formats=[]))  # the recorder does the logging
     try:

@@ -40,8 +40,8 @@ from harness.config import (
     resolved_map,
     validate,
 )
-from harness.environment import check_env_config
 from harness.errors import ConfigError
+from harness.preflight import check_env_config
 
 #: The dotted key of a map; a relative file path under it in a spec is relative to the spec file.
 MAP_KEY = "env.kwargs.map"
