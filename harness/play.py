@@ -20,6 +20,7 @@ import numpy as np
 from envs.gridmap import Cell
 from envs.gridnav import GridNavEnv
 from envs.planning import optimum
+from harness.algos import ALGORITHMS
 from harness.algos.qlearning import tie_keys
 from harness.config import ExperimentConfig
 from harness.environment import make_env
@@ -27,7 +28,7 @@ from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.recorder import argmax_actions
 from harness.run_folder import CONFIG, MODEL, QTABLE, read_config
-from harness.sections import SB3_ALGORITHMS, algorithm_class
+from harness.sections import algorithm_class
 
 #: Frames per second of an animation; its last frame is held for `HOLD_LAST_MS`.
 FPS = 6
@@ -103,7 +104,7 @@ def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
         env_config = config.env.model_copy(update={"kwargs": {**config.env.kwargs, "render_mode": render_mode}})
         config = config.model_copy(update={"env": env_config})
     env = make_env(config, str(run_dir / CONFIG))
-    if (run_dir / MODEL).exists() and config.algo in SB3_ALGORITHMS:
+    if (run_dir / MODEL).exists() and ALGORITHMS[config.algo].sb3:
         model: Any = algorithm_class(config.algo).load(run_dir / MODEL, device="cpu")
     elif (run_dir / MODEL).exists():
         from harness.algos.dqn import PaperDQN

@@ -15,15 +15,16 @@ import pandas as pd
 import torch
 
 from envs.planning import optimum
-from harness.algos import RUNNERS
+from harness.algos import ALGORITHMS
+from harness.algos.runners import RUNNERS
 from harness.config import ExperimentConfig, apply_overrides, flat_config, load_config, validate_overridden
-from harness.environment import check_env_config, make_env
+from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_on_sigint, stop_requested
+from harness.preflight import check_env_config
 from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder, EpisodeWriter, Learner
-from harness.registry import ALGORITHMS
 from harness.run_folder import CONFIG, DERIVED_FILES, EPISODES, RUN_FILES, SUMMARY, TB, is_complete, read_config
 from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents, atomic_write
 
