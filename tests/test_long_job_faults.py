@@ -186,3 +186,43 @@ def test_harness_report_on_a_run_with_a_damaged_file_is_one_line_naming_it(tmp_p
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: {out / name}:") and problem in err[0], err
     assert not (out / "report.md").exists()
+
+
+@pytest.fixture
+def read_only_disk(tmp_path: Path):
+    """A read-only tmpfs (needs root and mount; skipped where the sandbox has neither)."""
+    mount = tmp_path / "ro"
+    mount.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m,ro", "tmpfs", str(mount)], capture_output=True,
+                          text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here ({made.stderr.strip()})")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def _one_error_line(done: subprocess.CompletedProcess[str]) -> str:
+    assert done.returncode == 1, done.stderr[-2000:]
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr[-2000:]
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", ["train", "sweep", "tune"])
+def test_an_out_folder_on_a_read_only_filesystem_is_one_line_naming_it(tmp_path, read_only_disk, command):
+    source = {"train": REPO / "experiments" / "m1-qlearning.yaml", "sweep": write_spec(tmp_path, "ro"),
+              "tune": TUNE_SPEC}[command]
+    extra = ["--trials", "1"] if command == "tune" else []
+    out = read_only_disk / "out"
+    done = subprocess.run([sys.executable, "-m", "harness", command, str(source), "--out", str(out), *extra],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert _one_error_line(done) == f"error: {out}: Read-only file system (the filesystem is read-only; choose " \
+        "another --out)."
+
+
+def test_an_out_path_over_the_name_limit_is_one_line_naming_it(tmp_path):
+    out = tmp_path / ("x" * 300)
+    done = subprocess.run([sys.executable, "-m", "harness", "train", str(REPO / "experiments" / "m1-qlearning.yaml"),
+                           "--out", str(out)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    line = _one_error_line(done)
+    assert line.startswith(f"error: {out}: File name too long (a name in the path is longer than"), line
