@@ -67,7 +67,7 @@ ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 see
 	$(SWEEP_CMD) sweeps/ablation-m2.yaml && $(HARNESS) report runs/ablation-m2
 	$(SWEEP_CMD) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
 	$(SWEEP_CMD) sweeps/robust.yaml && $(HARNESS) report runs/robust
-	$(PY) results/assemble.py
+	$(HARNESS) analyze ablation
 
 # Tables 3 and 4 re-run under the choice and definition that come closest to the paper's final-setting episode
 # (results/audit.md, "Verdicts", from the two stages): M1 exploration floor 0.1 judged by first_success, M2
@@ -94,9 +94,9 @@ audit-tables-qlearning: install  ## issue 17: Tables 3 and 4 with the learning r
 	-$(SWEEP_CMD) sweeps/tables-m2-qlearning.yaml
 
 audit-report: install  ## issue 9: results/audit.md from the run folders of the four targets above
-	$(PY) results/audit.py runs/audit-m1 runs/audit-m2 --grid runs/audit-grid-m1 runs/audit-grid-m2 \
+	$(HARNESS) analyze audit runs/audit-m1 runs/audit-m2 --grid runs/audit-grid-m1 runs/audit-grid-m2 \
 	  --tables runs/tables-m1-closest runs/tables-m2-closest
-	$(PY) results/audit.py --qlearning-tables runs/tables-m1-qlearning runs/tables-m2-qlearning \
+	$(HARNESS) analyze audit --qlearning-tables runs/tables-m1-qlearning runs/tables-m2-qlearning \
 	  --out results/audit-qlearning.md
 
 audit: audit-m1 audit-m2 audit-grid audit-tables audit-tables-qlearning audit-report  ## issue 9, all of it (~3 h on 2 cores)
@@ -113,9 +113,9 @@ XC_SEEDS = $(shell sed -n 's/^seeds: *//p' sweeps/crosscheck-$(1).yaml)
 crosscheck: install  ## issue 17: harness vs independent reference learners on both maps -> results/crosscheck.md (~2 h)
 	@set -e; $(foreach p,$(XC_PAIRS),\
 	  $(SWEEP_CMD) sweeps/crosscheck-$(p).yaml --out runs/crosscheck-$(p); \
-	  $(PY) -m harness.crosscheck reference tests/reference/$(call XC_LEARNER,$(p)).py --env-id $(call XC_ENV,$(p)) \
+	  $(HARNESS) analyze crosscheck-reference tests/reference/$(call XC_LEARNER,$(p)).py --env-id $(call XC_ENV,$(p)) \
 	    --seeds $(call XC_SEEDS,$(p)) --out runs/crosscheck-ref/$(p) --workers $(WORKERS);)
-	$(PY) -m harness.crosscheck report $(foreach p,$(XC_PAIRS),$(p)=runs/crosscheck-$(p),runs/crosscheck-ref/$(p)) \
+	$(HARNESS) analyze crosscheck $(foreach p,$(XC_PAIRS),$(p)=runs/crosscheck-$(p),runs/crosscheck-ref/$(p)) \
 	  --out results/crosscheck.md --figure results/figures/crosscheck.png --findings results/crosscheck-findings.md
 
 sota-m1: install  ## issue 12: 9 learners x 10 seeds x 15,000 environment steps on M1 -> runs/sota-m1 (~14 min)
@@ -135,7 +135,7 @@ sota-qlearning: install  ## issue 17: the tabular learners of make sota again, a
 	-$(SWEEP_CMD) sweeps/sota-qlearning-m2.yaml
 	-$(SWEEP_CMD) sweeps/sota-qlearning-tuned-m1.yaml
 	-$(SWEEP_CMD) sweeps/sota-qlearning-tuned-m2.yaml
-	$(PY) results/sota.py runs/sota-qlearning-m1 runs/sota-qlearning-m2 \
+	$(HARNESS) analyze sota runs/sota-qlearning-m1 runs/sota-qlearning-m2 \
 	  --tuned runs/sota-qlearning-tuned-m1 runs/sota-qlearning-tuned-m2 --out results/sota-qlearning.md \
 	  --note "Issue 17: the tabular learners of results/sota.md again, after the tie-break fix (qlearning.tie_break: random), by make sota-qlearning. No other learner is re-run here (their code did not change): compare with results/sota.md, whose other rows stand."
 
@@ -143,13 +143,13 @@ TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
 TUNE_DIRS := $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)
 
 sota: sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2  ## issue 12: all four, then results/sota.md and its figures (~47 min)
-	$(PY) results/sota.py runs/sota-m1 runs/sota-m2 --tuned runs/sota-tuned-m1 runs/sota-tuned-m2 \
+	$(HARNESS) analyze sota runs/sota-m1 runs/sota-m2 --tuned runs/sota-tuned-m1 runs/sota-tuned-m2 \
 	  $(if $(wildcard $(TUNE_DIRS)),--tuning $(wildcard $(TUNE_DIRS)))
 
 tune-sota: install  ## issue 12: one equal TPE search (16 trials x 2 seeds on M2) per learner -> experiments/sota/tuned/ (~33 min)
 	for learner in $(TUNE_SOTA); do \
 	  $(HARNESS) tune sweeps/tune-sota/m2-$$learner.yaml --trials 16 --workers 2 || exit $$?; done
-	$(PY) results/tuned_configs.py $(foreach l,$(TUNE_SOTA),sweeps/tune-sota/m2-$(l).yaml)
+	$(HARNESS) analyze tuned-configs $(foreach l,$(TUNE_SOTA),sweeps/tune-sota/m2-$(l).yaml)
 
 bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
 	$(PY) bench/run_all.py

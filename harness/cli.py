@@ -1,4 +1,4 @@
-"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``."""
+"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``, ``analyze``."""
 
 from __future__ import annotations
 
@@ -67,6 +67,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from harness import __version__
+    from harness.analysis.commands import add_parser as add_analyze_parser
 
     parser = argparse.ArgumentParser(prog="harness", description="Experiment harness for grid-world path planning.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -111,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     video.add_argument("--mp4", default=None, metavar="FILE", help="write the animation as an MP4 (imageio-ffmpeg)")
     p = sub.add_parser("report", help="write report.md and figures for a sweep or run folder")
     p.add_argument("dir", help="a sweep folder (runs/<name>/) or a run folder (with summary.json)")
+    add_analyze_parser(sub)
     return parser
 
 
@@ -235,8 +237,14 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from harness.analysis.commands import run
+
+    return run(args)
+
+
 COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "tune": _cmd_tune,
-            "play": _cmd_play, "report": _cmd_report}
+            "play": _cmd_play, "report": _cmd_report, "analyze": _cmd_analyze}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

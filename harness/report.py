@@ -16,7 +16,6 @@ Animations (GIF, `harness.play`): the robot along the final greedy path, ``greed
 
 from __future__ import annotations
 
-import json
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -32,19 +31,12 @@ import yaml
 from envs.gridmap import GridMap
 from envs.planning import fewest_turn_shortest_path
 from harness.config import ExperimentConfig
-from harness.environment import make_env
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.survival import StepCurve, converged_fraction_curve
+from harness.sweep.folder import SUMMARY_FILE, SWEEP_FILE, is_sweep_folder, map_of, read_episodes, read_summary
 
 SMOOTH_EPISODES = 10
-
-
-def _map_of(config: ExperimentConfig) -> GridMap:
-    env = make_env(config)
-    grid = env.unwrapped.grid
-    env.close()
-    return grid
 
 
 def _smooth(values: np.ndarray, window: int = SMOOTH_EPISODES) -> np.ndarray:
@@ -139,14 +131,14 @@ def _save(fig: Any, path: Path) -> None:
 
 def run_report(run_dir: Path) -> Path:
     """Figures and ``report.md`` for one run folder."""
-    summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    summary = read_summary(run_dir)
     config = ExperimentConfig.model_validate(yaml.safe_load((run_dir / "config.yaml").read_text(encoding="utf-8")))
-    episodes = pd.read_csv(run_dir / "episodes.csv")
+    episodes = read_episodes(run_dir)
     fig, (ax,) = _figure(1)
     plot_steps(ax, [episodes["steps"].tolist()], f"{config.name} seed {config.seed}")
     _save(fig, run_dir / "steps_per_episode.png")
     fig, (ax,) = _figure(1)
-    grid = _map_of(config)
+    grid = map_of(config)
     plot_paths(ax, grid, [summary["final_greedy"]["path"]], f"{config.name}: final greedy path")
     _save(fig, run_dir / "greedy_paths.png")
     animated = write_path_gif(grid, summary["final_greedy"]["path"], run_dir / "greedy_path.gif")
@@ -225,14 +217,14 @@ def sweep_report(sweep_dir: Path) -> Path:
     _cell_figure(sweep, sweep_dir / "steps_per_episode.png", lambda cell, ax, title: plot_steps(
         ax, [c["steps"] for c in of_cell(curves, cell) if c.get("steps")], title))
     _cell_figure(sweep, sweep_dir / "greedy_paths.png", lambda cell, ax, title: plot_paths(
-        ax, _map_of(cell.config), [s["final_greedy"]["path"] for s in of_cell(summaries, cell)], title))
+        ax, map_of(cell.config), [s["final_greedy"]["path"] for s in of_cell(summaries, cell)], title))
     definitions = ", ".join(dict.fromkeys(f"`{cell.config.convergence.definition}`" for cell in sweep.cells))
     km_figure(sweep, summaries, sweep_dir / "convergence_km.png")
     animations = []
     for cell in sweep.cells:
         first = of_cell(summaries, cell)[:1]
         name = f"greedy_cell-{cell.index}.gif"
-        if first and write_path_gif(_map_of(cell.config), first[0]["final_greedy"]["path"], sweep_dir / name):
+        if first and write_path_gif(map_of(cell.config), first[0]["final_greedy"]["path"], sweep_dir / name):
             animations.append(f"**{cell.title}**\n\n![{cell.title}]({name})\n")
     done = len(summaries)
     total = len(run.targets(sweep))
@@ -274,8 +266,9 @@ the band is the pointwise 95% interval. The KM median of the tables is where a c
 def write_report(directory: str | Path) -> Path:
     """Write ``report.md`` and the figures into a sweep folder or a run folder; return the report's path."""
     directory = Path(directory)
-    if (directory / "sweep.json").exists():
+    if is_sweep_folder(directory):
         return sweep_report(directory)
-    if (directory / "summary.json").exists():
+    if (directory / SUMMARY_FILE).exists():
         return run_report(directory)
-    raise ConfigError(str(directory), "", "neither a sweep folder (no sweep.json) nor a run folder (no summary.json).")
+    raise ConfigError(str(directory), "", f"neither a sweep folder (no {SWEEP_FILE}) nor a run folder (no "
+                      f"{SUMMARY_FILE}).")

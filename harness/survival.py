@@ -9,7 +9,7 @@ Units and conventions, for every function here:
 - A run is one seed. Its *convergence episode* is an episode counted from 1 (``harness.metrics``), or None for
   a run that never converged. Its *censoring point* is the last episode it was observed through: the budget in
   episodes, or the run's own number of recorded episodes (`censoring_point`). Times may be in any one unit (the
-  functions never look at what the numbers mean); ``results/sota.py`` passes environment steps to `logrank`.
+  functions never look at what the numbers mean); `harness.analysis.sota` passes environment steps to `logrank`.
 - A convergence at or before the censoring point is an event at that episode; a run with None, or with an
   episode after its censoring point, is censored at the censoring point.
 - S(e), the KM survival function, is the estimated fraction of runs *not yet converged* after episode e;

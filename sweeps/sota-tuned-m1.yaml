@@ -2,7 +2,7 @@
 # (sweeps/tune-sota/, `make tune-sota`: 4 keys, 16 trials x 2 seeds on M2, seeds 100-101), under the comparison's
 # budget of 15,000 environment steps and its 10 seeds. The values were tuned on M2: on M1 they show how far each
 # learner's tuning carries.
-# `make sota` runs it; results/sota.py reads it beside runs/sota-m1 (learners named "<learner> (tuned)").
+# `make sota` runs it; `harness analyze sota` reads it beside runs/sota-m1 (learners named "<learner> (tuned)").
 name: sota-tuned-m1
 mode: configs
 configs:

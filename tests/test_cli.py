@@ -263,3 +263,52 @@ def test_train_prints_a_line_every_n_episodes_when_stdout_is_not_a_terminal(tmp_
                                f"epsilon {float(row['epsilon']):.3f} success_rate(100) ")
     assert lines[2].startswith(f"{out}: convergence_episode=")
     assert len(lines) == 3
+
+
+# --- harness analyze: the reports that were scripts under results/ ----------------------------------------
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["audit", "a", "b", "--grid", "g", "--tables", "t", "--qlearning-tables", "q", "--definition", "first_success",
+      "--out", "o.md", "--note", "n"],
+     {"audits": [Path("a"), Path("b")], "grid": [Path("g")], "tables": [Path("t")], "qlearning_tables": [Path("q")],
+      "definition": "first_success", "out": Path("o.md"), "note": "n"}),
+    (["sota", "s1", "s2", "--tuned", "t1", "t2", "--tuning", "x", "--definition", "first_success", "--out", "o.md",
+      "--note", "n"],
+     {"sweeps": [Path("s1"), Path("s2")], "tuned": [Path("t1"), Path("t2")], "tuning": [Path("x")],
+      "definition": "first_success", "out": Path("o.md"), "note": "n"}),
+    (["sota", "s1"], {"tuned": [], "tuning": [], "definition": "greedy_window", "out": Path("results/sota.md")}),
+    (["ablation"], {"runs": Path("runs"), "out": Path("results/ablation.md")}),
+    (["crosscheck-reference", "r.py", "--env-id", "GridNav-M1-v0", "--seeds", "3", "--out", "o", "--episodes", "9",
+      "--workers", "2"],
+     {"script": Path("r.py"), "env_id": "GridNav-M1-v0", "seeds": 3, "out": Path("o"), "episodes": 9, "workers": 2}),
+    (["crosscheck", "m1=h,r", "--command-line", "c", "--findings", "f.md"],
+     {"out": Path("results/crosscheck.md"), "figure": Path("results/figures/crosscheck.png"), "command_line": "c",
+      "findings": Path("f.md")}),
+    (["tuned-configs", "a.yaml", "b.yaml"],
+     {"specs": [Path("a.yaml"), Path("b.yaml")], "runs": Path("runs"), "out": Path("experiments/sota/tuned")}),
+])
+def test_analyze_subcommands_take_the_options_of_the_scripts_they_replace(argv, expected):
+    from harness.cli import build_parser
+
+    args = vars(build_parser().parse_args(["analyze", *argv]))
+    assert {key: args[key] for key in expected} == expected
+
+
+def test_analyze_crosscheck_reads_name_equals_sweep_comma_reference_pairs(capsys):
+    from harness.cli import build_parser
+
+    (pair,) = build_parser().parse_args(["analyze", "crosscheck", "m1-dqn=runs/a,runs/b"]).pairs
+    assert (pair.name, pair.harness_dir, pair.reference_dir) == ("m1-dqn", Path("runs/a"), Path("runs/b"))
+    with pytest.raises(SystemExit) as stop:
+        build_parser().parse_args(["analyze", "crosscheck", "m1-dqn=runs/a"])
+    assert stop.value.code == 2
+    assert "expected NAME=SWEEP_DIR,REFERENCE_DIR, got 'm1-dqn=runs/a'" in capsys.readouterr().err
+
+
+def test_analyze_tuned_configs_without_a_search_is_one_error_line(tmp_path, capsys):
+    spec = ROOT / "sweeps" / "tune-sota" / "m2-qlearning.yaml"
+    assert main(["analyze", "tuned-configs", str(spec), "--runs", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    tune_dir = tmp_path / "tune-sota-m2-qlearning-tune"
+    assert capsys.readouterr().err.strip() == (f"error: {tune_dir}: no best.json (run `harness tune {spec}` "
+                                               "first).")

@@ -22,8 +22,8 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from harness.algos.dqn import build_model
 from harness.algos.qlearning import eq1, greedy_move, td_target
+from harness.analysis.crosscheck import Check, Pair, Runs, compare, report, run_reference
 from harness.config import ConvergenceConfig, read_yaml, validate
-from harness.crosscheck import Check, Pair, Runs, compare, report, run_reference
 from harness.environment import make_env
 from harness.recorder import argmax_actions
 from harness.schedules import EpisodeSchedule, epsilon_after

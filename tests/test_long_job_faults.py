@@ -11,6 +11,7 @@ import pytest
 from sweep_helpers import REPO, write_spec
 
 from harness.errors import ConfigError
+from harness.sweep.folder import CELLS_FILE
 from harness.sweep.spec import check_seeds
 
 TUNE_SPEC = REPO / "sweeps" / "tune-m2.yaml"
@@ -112,11 +113,11 @@ def test_a_second_spec_on_a_sweep_folder_is_refused_naming_the_spec_the_folder_h
     first = write_spec(tmp_path, "first")
     done = _sweep(first, out, "--seeds", "1", "--set", "budget.episodes=2")
     assert done.returncode == 0, done.stderr[-1500:]
-    before = (out / "cells.yaml").read_bytes()
+    before = (out / CELLS_FILE).read_bytes()
     second = _sweep(write_spec(tmp_path, "second"), out, "--seeds", "1", "--set", "budget.episodes=2")
     assert second.returncode == 2
     assert second.stderr.strip() == (f"error: --out: {out} holds the results of 'first' (sweep.json), not of "
                                      "'second': choose another folder.")
-    assert (out / "cells.yaml").read_bytes() == before
+    assert (out / CELLS_FILE).read_bytes() == before
     again = _sweep(first, out, "--seeds", "1", "--set", "budget.episodes=2")  # the same sweep resumes
     assert again.returncode == 0, again.stderr[-1500:]

@@ -1,48 +1,33 @@
-"""results/sota.py (issue 12): the statistics on known values, and the report from real (tiny) sweeps, with the
-tuned learners beside the untuned ones."""
+"""``harness analyze sota`` (issue 12, `harness.analysis.sota`): the statistics on known values, and the report
+from real (tiny) sweeps, with the tuned learners beside the untuned ones."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import pytest
 import scipy.stats
 import yaml
 
+from harness.analysis import sota
+from harness.cli import main
 from harness.sweep import run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def load_script(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, REPO / "results" / f"{name}.py")
-    assert spec and spec.loader
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-@pytest.fixture(scope="module")
-def sota() -> ModuleType:
-    return load_script("sota")
-
-
-def test_iqm_is_the_mean_of_the_middle_half(sota: ModuleType) -> None:
+def test_iqm_is_the_mean_of_the_middle_half() -> None:
     assert float(sota.iqm(np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 100.0]))) == pytest.approx(3.5)
 
 
-def test_probability_of_improvement_counts_pairs_where_fewer_steps_win(sota: ModuleType) -> None:
+def test_probability_of_improvement_counts_pairs_where_fewer_steps_win() -> None:
     assert sota.improvement([0.1, 0.2], [0.5, 0.6]) == 1.0  # every x below every y
     assert sota.improvement([1.0, 1.0], [1.0, 1.0]) == 0.5  # ties count half
     assert sota.improvement([0.1, 0.9], [0.5, 0.5]) == 0.5
 
 
-def test_stratified_interval_brackets_the_pooled_iqm(sota: ModuleType) -> None:
+def test_stratified_interval_brackets_the_pooled_iqm() -> None:
     rng = np.random.default_rng(1)
     maps = [rng.uniform(0.0, 0.4, 10), rng.uniform(0.5, 1.0, 10)]
     low, high = sota.stratified_interval(maps, sota.pooled_iqm)
@@ -50,14 +35,14 @@ def test_stratified_interval_brackets_the_pooled_iqm(sota: ModuleType) -> None:
     assert 0.0 <= low < point < high <= 1.0
 
 
-def test_tuned_learners_are_named_apart(sota: ModuleType) -> None:
+def test_tuned_learners_are_named_apart() -> None:
     assert sota.display_name("m2-maskable-ppo") == "MaskablePPO"
     assert sota.display_name("m2-maskable-ppo", tuned=True) == "MaskablePPO (tuned)"
     assert sota.display_name("m2-maskable-ppo-tuned", tuned=True) == "MaskablePPO (tuned)"
     assert sota.display_name("m1-paper-tuned", tuned=True) == "paper's DQN (tuned)"
 
 
-def learner(sota: ModuleType, name: str, converged_at: list[int | None], episodes: list[int | None],
+def learner(name: str, converged_at: list[int | None], episodes: list[int | None],
             censored_at: list[int]) -> object:
     """A learner of 1,000 steps with the given runs (steps to converge, convergence episode, censoring episode)."""
     runs = sota.Learner(name, "GridNav-M1-v0", 1000)
@@ -69,9 +54,9 @@ def learner(sota: ModuleType, name: str, converged_at: list[int | None], episode
     return runs
 
 
-def test_learner_table_gives_the_km_median_episode_and_the_log_rank_against_the_paper(sota: ModuleType) -> None:
-    paper = learner(sota, "paper literal", [None, None, 900, None], [None, None, 40, None], [44, 45, 40, 46])
-    fast = learner(sota, "PPO", [100, 150, 200, None], [12, 20, 31, None], [12, 20, 31, 140])
+def test_learner_table_gives_the_km_median_episode_and_the_log_rank_against_the_paper() -> None:
+    paper = learner("paper literal", [None, None, 900, None], [None, None, 40, None], [44, 45, 40, 46])
+    fast = learner("PPO", [100, 150, 200, None], [12, 20, 31, None], [12, 20, 31, 140])
     lines = sota.learner_table([paper, fast], {"path_length": 3, "turns": 0}, paper)
     assert "| KM median episode [95% CI] | log-rank p vs paper literal (steps) |" in lines[0]
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
@@ -95,13 +80,13 @@ def tiny_sweep(folder: Path, name: str, configs: list[Path]) -> Path:
     return out
 
 
-def test_the_report_puts_tuned_learners_beside_the_map_s_others(tmp_path: Path, sota: ModuleType) -> None:
+def test_the_report_puts_tuned_learners_beside_the_map_s_others(tmp_path: Path) -> None:
     """One real sweep read twice: as the map's learners and as its tuned ones (named apart by --tuned)."""
     base = tiny_sweep(tmp_path, "sota-m1", [REPO / "experiments" / "m1-qlearning.yaml",
                                             REPO / "experiments" / "sota" / "m1-qlearning-masked.yaml"])
     out = tmp_path / "report" / "sota.md"
     out.parent.mkdir()
-    assert sota.main([str(base), "--tuned", str(base), "--out", str(out)]) == 0
+    assert main(["analyze", "sota", str(base), "--tuned", str(base), "--out", str(out)]) == 0
     text = out.read_text()
     rows = [line.split(" | ")[0] for line in text.splitlines() if line.startswith("| Q-learning")]
     both = ["| Q-learning", "| Q-learning (masked)", "| Q-learning (tuned)", "| Q-learning (masked) (tuned)"]
@@ -112,13 +97,13 @@ def test_the_report_puts_tuned_learners_beside_the_map_s_others(tmp_path: Path, 
         assert (out.parent / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_the_report_refuses_a_tuned_folder_per_map_mismatch(tmp_path: Path, sota: ModuleType,
+def test_the_report_refuses_a_tuned_folder_per_map_mismatch(tmp_path: Path,
                                                             capsys: pytest.CaptureFixture[str]) -> None:
-    assert sota.main([str(tmp_path / "a"), str(tmp_path / "b"), "--tuned", str(tmp_path / "c")]) == 2
+    assert main(["analyze", "sota", str(tmp_path / "a"), str(tmp_path / "b"), "--tuned", str(tmp_path / "c")]) == 2
     assert "one per map" in capsys.readouterr().err
 
 
-def test_the_tuning_table_reads_a_real_search(tmp_path: Path, sota: ModuleType) -> None:
+def test_the_tuning_table_reads_a_real_search(tmp_path: Path) -> None:
     from harness.sweep.tune import tune
 
     spec = tmp_path / "tune-sota-m2-qlearning.yaml"

@@ -3,18 +3,15 @@ answers are worked out by hand (Greenwood's variance, the log-rank's observed mi
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.stats
 
+from harness.analysis import audit
 from harness.survival import KMMedian, censoring_point, converged_fraction_curve, km_median, logrank
 
-REPO = Path(__file__).resolve().parents[1]
 Z = scipy.stats.norm.ppf(0.975)
 
 
@@ -136,15 +133,10 @@ def test_logrank_is_none_where_it_is_undefined() -> None:
     assert logrank([None, None], 100, [10, None], 100) is not None  # one group all censored is fine
 
 
-# --- results/audit.py's table cell --------------------------------------------------------------------------
+# --- harness analyze audit's table cell (harness.analysis.audit) ------------------------------------------------
 
 
 def test_audit_cells_give_the_km_median_beside_the_median_over_converged_seeds() -> None:
-    spec = importlib.util.spec_from_file_location("audit", REPO / "results" / "audit.py")
-    assert spec and spec.loader
-    audit = importlib.util.module_from_spec(spec)
-    sys.modules["audit"] = audit  # dataclasses look their module up
-    spec.loader.exec_module(audit)
     cell = audit.CellResult("literal", {}, "GridNav-M1-v0", None)
     cell.episodes["greedy_window"] = [100, 200, None, 300, 400]
     cell.episodes["first_success"] = [None] * 5

@@ -16,6 +16,8 @@ from optuna.distributions import CategoricalDistribution
 from optuna.trial import TrialState
 from sweep_helpers import all_pairs, run_sweep_cli, summary_line, write_spec
 
+from harness.config import validate
+from harness.sweep import folder
 from harness.sweep.dashboard import storage_of
 from harness.sweep.study import open_storage, pair_of
 
@@ -69,6 +71,27 @@ def test_workers_auto_uses_the_usable_cores(finished: tuple[Path, str]) -> None:
     out, _ = finished
     timing = json.loads((out / "timing.json").read_text(encoding="utf-8"))
     assert timing["workers"] == len(os.sched_getaffinity(0))
+
+
+def test_the_folder_reader_reads_back_what_the_sweep_wrote(finished: tuple[Path, str]) -> None:
+    """`harness.sweep.folder`, the one reader of a sweep folder, on the folder a real sweep wrote."""
+    out, _ = finished
+    meta = folder.read_meta(out)
+    assert (meta["name"], meta["seeds"], meta["overrides"]) == ("outputs", 2, {"budget.episodes": 3})
+    cells = folder.read_cells(out)
+    assert [(c.index, c.values) for c in cells] == [(0, {"dqn.learning_rate": 0.01}), (1, {"dqn.learning_rate": 0.001})]
+    assert [c.config["dqn"]["learning_rate"] for c in cells] == [0.01, 0.001]
+    assert [c.paper["convergence_episode"] for c in cells] == [640, None]
+    assert folder.read_timing(out)["complete"] == 4
+    assert folder.read_timing(out / "cell-0") == {}  # no timing.json there
+    for cell in cells:
+        seeds = folder.finished_seed_dirs(out, cell.index)
+        assert list(seeds) == list(folder.seed_dirs(out, cell.index)) == [0, 1]
+        for seed, path in seeds.items():
+            assert path == folder.seed_dir(out, cell.index, seed) == out / f"cell-{cell.index}" / f"seed-{seed}"
+            assert folder.read_summary(path)["episodes"] == len(folder.read_episodes(path)) == 3
+    grid = folder.map_of(validate(cells[0].config, "cells"))
+    assert (grid.shape, grid.start, grid.goal) == ((9, 9), (0, 0), (8, 8))
 
 
 def test_optuna_dashboard_shows_the_sweeps_search_space_metric_and_importances(finished: tuple[Path, str]) -> None:

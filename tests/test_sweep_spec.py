@@ -94,7 +94,7 @@ def test_cells_keep_the_base_configs_other_keys(tmp_path: Path) -> None:
 
 
 def test_cells_mode_has_one_cell_per_mapping_of_overrides(tmp_path: Path) -> None:
-    sweep = load_sweep(write_spec(tmp_path / "cells.yaml", f"""\
+    sweep = load_sweep(write_spec(tmp_path / "oat.yaml", f"""\
 name: oat
 base: {M1_BASE}
 mode: cells

@@ -12,6 +12,7 @@ from typing import Any
 
 from harness.errors import ConfigError
 from harness.sweep import study as st
+from harness.sweep.folder import SWEEP_FILE, TIMING_FILE
 from harness.sweep.run import Interrupted, SweepRun, check_out_folder, execute, stop_signals, write_file
 from harness.sweep.spec import Sweep, check_seeds, load_sweep
 from harness.sweep.table import comparison_markdown, comparison_table, to_csv_frame, to_markdown, trend_table
@@ -69,7 +70,7 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
         raise ConfigError(str(spec_path), "first_seed", "only moves harness tune's seeds; a sweep runs seeds "
                           "0 .. seeds-1.")
     sweep_dir = Path(out) if out is not None else Path("runs") / loaded.spec.name
-    check_out_folder(sweep_dir, "sweep.json", loaded.spec.name, legacy=("study.journal",))
+    check_out_folder(sweep_dir, SWEEP_FILE, loaded.spec.name, legacy=("study.journal",))
     run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage,
                    seeds if seeds is not None else loaded.spec.seeds)
     with stop_signals():
@@ -114,5 +115,5 @@ def _run(run: SweepRun, loaded: Sweep, workers: int, progress: bool | None) -> t
               "wall_seconds": round(time.perf_counter() - clock, 1), "workers": workers,
               "runs": len(run.targets(loaded)), "ran": final.complete - before, "complete": final.complete,
               "failed": final.failed, "unfinished": final.unfinished}
-    write_file(sweep_dir / "timing.json", json.dumps(timing, indent=2) + "\n")
+    write_file(sweep_dir / TIMING_FILE, json.dumps(timing, indent=2) + "\n")
     return run, final

@@ -15,6 +15,7 @@ from pathlib import Path
 from optuna.storages import BaseStorage
 
 from harness.errors import ConfigError
+from harness.sweep.folder import SWEEP_FILE
 from harness.sweep.run import SweepRun
 from harness.sweep.study import open_storage
 
@@ -22,8 +23,8 @@ from harness.sweep.study import open_storage
 def storage_of(sweep_dir: str | Path) -> BaseStorage:
     """The Optuna storage that holds the study of the sweep folder ``sweep_dir``."""
     sweep_dir = Path(sweep_dir)
-    if not (sweep_dir / "sweep.json").is_file():
-        raise ConfigError(str(sweep_dir), "", "is not a sweep folder (it has no sweep.json).")
+    if not (sweep_dir / SWEEP_FILE).is_file():
+        raise ConfigError(str(sweep_dir), "", f"is not a sweep folder (it has no {SWEEP_FILE}).")
     run = SweepRun.from_folder(sweep_dir)
     return open_storage(run.storage_url, sweep_dir)
 

@@ -31,6 +31,7 @@ from optuna.trial import FrozenTrial, TrialState
 from harness.errors import ConfigError
 from harness.progress import progress_bar
 from harness.sweep import study as st
+from harness.sweep.folder import CELLS_FILE, SWEEP_FILE, read_meta, seed_dir
 from harness.sweep.spec import Sweep, load_sweep
 
 #: Seconds a worker with nothing to claim waits before looking again (for retries of dead workers' trials).
@@ -70,7 +71,7 @@ class SweepRun:
     def from_folder(cls, sweep_dir: str | Path) -> SweepRun:
         """The sweep that ``sweep_dir`` holds, from the ``sweep.json`` its last invocation wrote (a masked
         password there is read by the driver from ``PGPASSWORD`` or ``~/.pgpass``)."""
-        meta = json.loads((Path(sweep_dir) / "sweep.json").read_text(encoding="utf-8"))
+        meta = read_meta(sweep_dir)
         return cls(meta["spec"], meta["overrides"], str(sweep_dir), st.url_to_open(meta["storage"]), meta["seeds"])
 
     def load(self) -> Sweep:
@@ -141,7 +142,7 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
     from harness.train import train
 
     cell = sweep.cells[claim.cell]
-    out = Path(run.sweep_dir) / f"cell-{claim.cell}" / f"seed-{claim.seed}"
+    out = seed_dir(run.sweep_dir, claim.cell, claim.seed)
     with study.heartbeat(claim):
         try:
             result = train(cell.config, seed=claim.seed, out=out, progress=False,
@@ -218,10 +219,10 @@ def prepare(run: SweepRun, sweep: Sweep) -> st.SweepStudy:
     study = run.open(sweep)
     meta = {"name": sweep.spec.name, "spec": str(Path(run.spec_path).resolve()), "storage": st.url_to_save(
         run.storage_url), "seeds": run.seeds, "overrides": run.overrides, "fingerprint": sweep.fingerprint()}
-    write_file(sweep_dir / "sweep.json", json.dumps(meta, indent=2) + "\n")
+    write_file(sweep_dir / SWEEP_FILE, json.dumps(meta, indent=2) + "\n")
     cells = [{"cell": c.index, "values": c.values, "paper": c.paper, "config": c.config.model_dump(mode="json")}
              for c in sweep.cells]
-    write_file(sweep_dir / "cells.yaml", yaml.safe_dump(cells, sort_keys=False))
+    write_file(sweep_dir / CELLS_FILE, yaml.safe_dump(cells, sort_keys=False))
     targets = run.targets(sweep)
     study.store_pending(targets, space_of(sweep))
     study.enqueue_missing(targets, retry_failed=True)

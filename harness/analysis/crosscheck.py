@@ -7,15 +7,14 @@ judged by one set of convergence definitions (`harness.metrics`). Convergence wi
 data: each side gets its Kaplan-Meier median convergence episode with its 95% interval, and a log-rank test of
 harness vs reference gives the verdict, "agree" where p >= `ALPHA`, "differ" below.
 
-    python -m harness.crosscheck reference tests/reference/dqn.py --env-id GridNav-M1-v0 --seeds 10 \\
+    harness analyze crosscheck-reference tests/reference/dqn.py --env-id GridNav-M1-v0 --seeds 10 \\
         --out runs/crosscheck-ref/m1-dqn --workers 2
-    python -m harness.crosscheck report m1-dqn=runs/crosscheck-m1-dqn,runs/crosscheck-ref/m1-dqn ... \\
+    harness analyze crosscheck m1-dqn=runs/crosscheck-m1-dqn,runs/crosscheck-ref/m1-dqn ... \\
         --out results/crosscheck.md
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -28,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import yaml
 
 from harness.config import ConvergenceConfig
 from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.survival import converged_fraction_curve, km_median, logrank
+from harness.sweep import folder
 
 #: The definition the figure draws beside the configs' own.
 EARLIEST = "first_success"
@@ -88,33 +87,34 @@ def run_reference(script: Path, env_id: str, seeds: int, out: Path, workers: int
     with ThreadPoolExecutor(max_workers=workers) as pool:
         list(pool.map(one, missing))
     wall = time.perf_counter() - started
-    (out / "timing.json").write_text(json.dumps({"wall_seconds": round(wall, 1), "workers": workers, "runs": seeds,
-                                                 "ran": len(missing), "script": str(script)}, indent=2) + "\n")
+    timing = {"wall_seconds": round(wall, 1), "workers": workers, "runs": seeds, "ran": len(missing),
+              "script": str(script)}
+    (out / folder.TIMING_FILE).write_text(json.dumps(timing, indent=2) + "\n")
     return wall
 
 
 # --- reading both sides --------------------------------------------------------------------------------------
 
 
-def _timing(folder: Path) -> tuple[float | None, int | None, int | None]:
+def _timing(folder_path: Path) -> tuple[float | None, int | None, int | None]:
     """The last invocation's wall seconds, workers and runs it ran (``timing.json``; Nones where absent)."""
-    path = folder / "timing.json"
-    if not path.exists():
-        return None, None, None
-    timing = json.loads(path.read_text())
+    timing = folder.read_timing(folder_path)
     return timing.get("wall_seconds"), timing.get("workers"), timing.get("ran", timing.get("runs"))
 
 
 def harness_runs(sweep_dir: Path) -> tuple[Runs, dict]:
     """The seeds of a one-cell cross-check sweep folder, and that cell's resolved config (as a dict)."""
-    cells = yaml.safe_load((sweep_dir / "cells.yaml").read_text(encoding="utf-8"))
+    cells = folder.read_cells(sweep_dir)
     if len(cells) != 1:
-        raise ConfigError(str(sweep_dir / "cells.yaml"), "", f"a cross-check sweep has one cell, not {len(cells)}.")
-    config = cells[0]["config"]
-    episodes = {int(p.parent.name.removeprefix("seed-")): pd.read_csv(p)
-                for p in sorted((sweep_dir / "cell-0").glob("seed-*/episodes.csv"))}
+        raise ConfigError(str(sweep_dir / folder.CELLS_FILE), "",
+                          f"a cross-check sweep has one cell, not {len(cells)}.")
+    config = cells[0].config
+    seeds = folder.seed_dirs(sweep_dir, cells[0].index)
+    episodes = {seed: folder.read_episodes(path) for seed, path in seeds.items()
+                if (path / folder.EPISODES_FILE).exists()}
     wall, workers, ran = _timing(sweep_dir)
-    seconds = sum(json.loads(p.read_text())["wall_seconds"] for p in (sweep_dir / "cell-0").glob("seed-*/summary.json"))
+    seconds = sum(folder.read_summary(path)["wall_seconds"] for path in seeds.values()
+                  if (path / folder.SUMMARY_FILE).exists())
     return Runs("harness", episodes, int(config["budget"]["episodes"]), wall, workers, seconds, ran), config
 
 
@@ -315,53 +315,3 @@ def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str, note: s
         f"![converged fraction]({os.path.relpath(figure, out.parent)})", ""])
     out.write_text(text, encoding="utf-8")
     return text
-
-
-def _pair(text: str) -> Pair:
-    name, _, folders = text.partition("=")
-    harness_dir, _, reference_dir = folders.partition(",")
-    if not (name and harness_dir and reference_dir):
-        raise argparse.ArgumentTypeError(f"expected NAME=SWEEP_DIR,REFERENCE_DIR, got {text!r}")
-    return Pair(name, Path(harness_dir), Path(reference_dir))
-
-
-def _workers(text: str) -> int:
-    if text == "auto":
-        return len(os.sched_getaffinity(0))
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1 or 'auto', got {text!r}")
-    return int(text)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m harness.crosscheck", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    ref = sub.add_parser("reference", help="run a reference learner on seeds 0 .. n-1")
-    ref.add_argument("script", type=Path)
-    ref.add_argument("--env-id", required=True)
-    ref.add_argument("--seeds", type=int, required=True)
-    ref.add_argument("--out", type=Path, required=True)
-    ref.add_argument("--episodes", type=int, default=None, help="the script's episode budget (default: its own)")
-    ref.add_argument("--workers", type=_workers, default=1, help="processes at a time, or 'auto' for the usable cores")
-    rep = sub.add_parser("report", help="write the cross-check report")
-    rep.add_argument("pairs", nargs="+", type=_pair, help="NAME=SWEEP_DIR,REFERENCE_DIR")
-    rep.add_argument("--out", type=Path, default=Path("results/crosscheck.md"))
-    rep.add_argument("--figure", type=Path, default=Path("results/figures/crosscheck.png"))
-    rep.add_argument("--command-line", default="make crosscheck", help="the command to name in the report")
-    rep.add_argument("--findings", type=Path, default=None,
-                     help="a Markdown file of what was found, printed under the verdicts")
-    args = parser.parse_args(argv)
-    try:
-        if args.command == "reference":
-            run_reference(args.script, args.env_id, args.seeds, args.out, args.workers, args.episodes)
-        else:
-            findings = args.findings.read_text(encoding="utf-8").strip() if args.findings else ""
-            report(args.pairs, args.out, args.figure, args.command_line, findings)
-    except ConfigError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,16 +1,14 @@
-"""Assemble ``results/ablation.md`` from the ablation and robustness sweeps (issue 5).
+"""The ablation report (issue 5): ``results/ablation.md`` from the ablation and robustness sweeps.
 
 Reads the finished sweeps ``runs/best``, ``runs/ablation-m1``, ``runs/ablation-m2`` and ``runs/robust`` (run
 them with ``make ablation``), copies their figures into ``results/figures/`` and writes one Markdown report: the
 goal of issue 5 on the -best configs, what each aid contributes per map, then convergence against map size.
 
-Usage: python results/assemble.py [--runs runs] [--out results/ablation.md]
+Usage: harness analyze ablation [--runs runs] [--out results/ablation.md]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import platform
 import shutil
 import subprocess
@@ -19,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.sweep import SweepRun, collect
+from harness.sweep import SweepRun, collect, folder
 from harness.sweep.spec import Sweep
 from harness.sweep.table import comparison_markdown, comparison_table, to_markdown, trend_table
 
@@ -45,7 +43,7 @@ def ablation_section(sweep_dir: Path, figures: Path) -> str:
     """One map's ablation table, with readable row names, and its figures."""
     run, sweep, summaries = _load(sweep_dir)
     text = to_markdown(trend_table(sweep, summaries), ["setting"])
-    timing = json.loads((sweep_dir / "timing.json").read_text()) if (sweep_dir / "timing.json").exists() else {}
+    timing = folder.read_timing(sweep_dir)
     images = "\n\n".join(_figures(sweep_dir, figures, sweep.spec.name))
     return (f"### {sweep.spec.name} ({len(sweep.cells)} settings x {run.seeds} seeds, "
             f"sweep wall time {timing.get('wall_seconds', '?')} s with {timing.get('workers', '?')} workers)\n\n"
@@ -78,17 +76,16 @@ def robust_section(sweep_dir: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", default="runs", type=Path)
-    parser.add_argument("--out", default=Path("results") / "ablation.md", type=Path)
-    args = parser.parse_args()
-    figures = args.out.parent / "figures"
+def write_ablation(runs: Path, out: Path) -> Path:
+    """Write the ablation report to ``out`` (``harness analyze ablation``) from the sweep folders ``best``,
+    ``ablation-m1``, ``ablation-m2`` and ``robust`` under ``runs``, their figures copied into ``figures/``
+    beside it."""
+    figures = out.parent / "figures"
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     parts = [
         "# Ablation: what makes the paper's DQN converge (issue 5)\n",
         f"Produced by `make ablation` (the sweeps `sweeps/best.yaml`, `sweeps/ablation-m1.yaml`, "
-        f"`sweeps/ablation-m2.yaml`, `sweeps/robust.yaml` with `--workers 2`, then `python results/assemble.py`) "
+        f"`sweeps/ablation-m2.yaml`, `sweeps/robust.yaml` with `--workers 2`, then `harness analyze ablation`) "
         f"at commit {commit}, on "
         f"{platform.node()} ({platform.processor() or platform.machine()}, 2 cores). Convergence: the first episode "
         "after which the greedy policy reaches the goal 20 times in a row. Wall seconds are measured with both "
@@ -96,18 +93,14 @@ def main() -> None:
         "## The goal, on the -best settings\n",
         "Goal: 10/10 seeds converge, median convergence episode at most 64, the final greedy path a shortest path "
         "with the fewest turns among shortest paths (16 steps and 2 turns on M1, 20 and 6 on M2).\n",
-        goal_section(args.runs / "best"),
+        goal_section(runs / "best"),
         "## What each aid contributes\n",
         "Every row runs with early stop at convergence, so its final greedy path is the one at convergence, not "
         "after the full budget.\n",
     ]
     for name in ("ablation-m1", "ablation-m2"):
-        parts.append(ablation_section(args.runs / name, figures))
+        parts.append(ablation_section(runs / name, figures))
     parts.append("## Robustness: experiments/m2-best.yaml on procedural maps (density 0.25, 10 maps per size)\n")
-    parts.append(robust_section(args.runs / "robust"))
-    args.out.write_text("\n".join(parts), encoding="utf-8")
-    print(f"wrote {args.out}")
-
-
-if __name__ == "__main__":
-    main()
+    parts.append(robust_section(runs / "robust"))
+    out.write_text("\n".join(parts), encoding="utf-8")
+    return out

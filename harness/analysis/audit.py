@@ -1,8 +1,8 @@
 """Issue 9's audit report: every convergence definition for every cell of the audit sweeps -> results/audit.md.
 
-Usage (``make audit`` runs the first form after the two sweeps)::
+Usage (``make audit-report`` runs it after the sweeps)::
 
-    python results/audit.py runs/audit-m1 runs/audit-m2 [--grid DIR ...] [--tables DIR ...] [--out results/audit.md]
+    harness analyze audit runs/audit-m1 runs/audit-m2 [--grid DIR ...] [--tables DIR ...] [--out results/audit.md]
 
 Each DIR is a sweep folder. The convergence episodes are recomputed here from every run's ``episodes.csv`` by
 `harness.metrics.convergence_episodes`, so each run is judged by all five definitions at once, with the parameters
@@ -13,19 +13,18 @@ under the closest choices, judged row by row against the paper's trend.
 
 from __future__ import annotations
 
-import argparse
-import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 import yaml
 
 from harness.config import ConvergenceConfig
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.survival import KMMedian, censoring_point, km_median
+from harness.sweep import folder
 from harness.sweep.spec import cell_label
 from harness.sweep.table import median_interval
 
@@ -78,34 +77,27 @@ class CellResult:
 
 def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellResult], dict[str, Any]]:
     """Every cell of a sweep folder with every definition recomputed from its runs' episodes.csv."""
-    cells_meta = yaml.safe_load((sweep_dir / "cells.yaml").read_text(encoding="utf-8"))
-    meta = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
-    timing_path = sweep_dir / "timing.json"
-    timing = json.loads(timing_path.read_text(encoding="utf-8")) if timing_path.exists() else {}
     results = []
-    for cell in cells_meta:
-        label = cell_label(cell["values"], base="literal (Table 2)")
-        result = CellResult(label, cell["values"], cell["config"]["env"]["id"], cell.get("paper"),
-                            cell["config"].get("convergence", {}).get("definition", "greedy_window"))
-        budget = cell["config"].get("budget", {}).get("episodes")
+    for cell in folder.read_cells(sweep_dir):
+        label = cell_label(cell.values, base="literal (Table 2)")
+        result = CellResult(label, cell.values, cell.config["env"]["id"], cell.paper,
+                            cell.config.get("convergence", {}).get("definition", "greedy_window"))
+        budget = cell.config.get("budget", {}).get("episodes")
         # Every finished seed folder: a sweep resumed with fewer --seeds keeps the runs it had.
-        runs = sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*"), key=lambda d: int(d.name[5:]))
-        for run in runs:
-            if not (run / "summary.json").exists():
-                continue
-            rows = pd.read_csv(run / "episodes.csv")
+        for run in folder.finished_seed_dirs(sweep_dir, cell.index).values():
+            rows = folder.read_episodes(run)
             columns = {key: rows[key].astype(int if key == "steps" else bool).tolist()
                        for key in ("steps", "success", "greedy_success")}
             for definition, episode in convergence_episodes(columns, params).items():
                 result.episodes[definition].append(episode)
-            summary = json.loads((run / "summary.json").read_text(encoding="utf-8"))
+            summary = folder.read_summary(run)
             result.censored_at.append(censoring_point(budget, summary.get("episodes", len(rows))))
             final = summary["final_greedy"]
             result.seconds.append(float(summary["wall_seconds"]))
             result.greedy_success.append(bool(final["success"]))
             result.turns.append(final["turns"] if final["success"] else None)
         results.append(result)
-    return results, {**meta, **timing}
+    return results, {**folder.read_meta(sweep_dir), **folder.read_timing(sweep_dir)}
 
 
 def _num(value: float | None) -> str:
@@ -256,7 +248,7 @@ def section(sweep_dir: Path, cells: list[CellResult], meta: dict[str, Any]) -> l
             definitions_table(cells)]
 
 
-def qlearning_tables(sweep_dirs: list[Path], params: ConvergenceConfig) -> list[str]:
+def qlearning_tables(sweep_dirs: Sequence[Path], params: ConvergenceConfig) -> list[str]:
     """Tables 3 and 4 read with the paper's "learning rate" as tabular Q-learning's alpha: every definition's
     cells, then the rows judged against the paper's trend under each definition in turn."""
     if not sweep_dirs:
@@ -273,23 +265,12 @@ def qlearning_tables(sweep_dirs: list[Path], params: ConvergenceConfig) -> list[
     return out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("audits", nargs="*", type=Path, help="stage-1 audit sweep folders (one per map)")
-    parser.add_argument("--grid", nargs="*", type=Path, default=[], help="stage-2 grid sweep folders")
-    parser.add_argument("--tables", nargs="*", type=Path, default=[], help="Tables 3/4 re-run, closest choices")
-    parser.add_argument("--qlearning-tables", nargs="*", type=Path, default=[],
-                        help="Tables 3/4 with the learning rate read as tabular Q-learning's alpha (issue 17)")
-    parser.add_argument("--definition", default=None,
-                        help="definition for --tables (default: the one each re-run's config names)")
-    parser.add_argument("--out", type=Path, default=Path("results/audit.md"))
-    parser.add_argument("--note", default=None, help="a paragraph on how this run was made, printed under the title")
-    args = parser.parse_args()
-    params = ConvergenceConfig()
+def preamble(params: ConvergenceConfig, audit: bool, note: str | None) -> list[str]:
+    """The title and the paragraphs on how every cell is judged; ``audit``: the report has stage-1 folders."""
     why = ("Why do our convergence episodes differ from the paper's? Every choice the paper leaves open (README, "
            "\"The paper's unstated choices\") is varied one at a time from the literal setting (Table 2), and every "
-           "run is judged" if args.audits else "Every run is judged")
-    out = ["# Reproduction audit (issue 9)" if args.audits else "# Tables 3 and 4 under tabular Q-learning (issue 17)",
+           "run is judged" if audit else "Every run is judged")
+    out = ["# Reproduction audit (issue 9)" if audit else "# Tables 3 and 4 under tabular Q-learning (issue 17)",
            "", why + " by every convergence definition the paper's text allows (README, \"The measures, defined "
            "once\"): `first_success`, `first_greedy_success`, `greedy_window` (W = "
            f"{params.window}), `training_window` (W = {params.window}, p = {params.fraction}), `stable_steps` "
@@ -300,13 +281,18 @@ def main() -> None:
            "budget, with its Brookmeyer-Crowley interval (\"-\": a bound not reached within the budget; \"KM not "
            "reached\": fewer than half converged). A claim counts as reproduced where at least half of the "
            "seeds converge and the paper's episode lies in the bootstrap interval.", ""]
-    if args.note:
-        out += [args.note, ""]
+    return out + ([note, ""] if note else [])
+
+
+def stages(audits: Sequence[Path], grid: Sequence[Path], params: ConvergenceConfig) -> list[str]:
+    """Each stage-1 and stage-2 folder's section, then the verdicts on the paper's claims, both stages of a map
+    pooled."""
+    out: list[str] = []
     by_map: dict[str, list[CellResult]] = {}  # both stages of a map, pooled for its verdict
-    for sweep_dir in [*args.audits, *args.grid]:
+    for sweep_dir in [*audits, *grid]:
         cells, meta = read_sweep(sweep_dir, params)
         out += section(sweep_dir, cells, meta)
-        if sweep_dir in args.audits:
+        if sweep_dir in audits:
             ranked = effects(cells)
             out += ["Choices that moved convergence most (change in converged seeds, summed over the five "
                     "definitions): " + ", ".join(f"{label} ({moved})" for label, moved in ranked[:4]) + ".", ""]
@@ -321,20 +307,29 @@ def main() -> None:
                 verdicts.append(f"- {claim['map']}: closest to the paper's {claim['convergence_episode']}: "
                                 f"{best[0].label} under {best[1]} ({cell_text(*best)}); Table {claim['table']} "
                                 "below is re-run under it.")
-    if verdicts:
-        out += ["## Verdicts", "", *verdicts, ""]
-    if args.tables:
-        out += ["## Tables 3 and 4 under the closest choices", ""]
-    for sweep_dir in args.tables:
+    return out + (["## Verdicts", "", *verdicts, ""] if verdicts else [])
+
+
+def closest_tables(tables: Sequence[Path], definition: str | None, params: ConvergenceConfig) -> list[str]:
+    """Tables 3 and 4 re-run under the closest choices, row by row under ``definition`` (default: the one each
+    re-run's config names)."""
+    out = ["## Tables 3 and 4 under the closest choices", ""] if tables else []
+    for sweep_dir in tables:
         cells, meta = read_sweep(sweep_dir, params)
-        definition = args.definition or cells[0].definition
+        judged_by = definition or cells[0].definition
         out += section(sweep_dir, cells, meta)
-        out += [f"Row by row under `{definition}` (the definition this re-run's config names):", "",
-                *trend_rows(cells, definition), ""]
-    out += qlearning_tables(args.qlearning_tables, params)
-    args.out.write_text("\n".join(out), encoding="utf-8")
-    print(f"wrote {args.out}")
+        out += [f"Row by row under `{judged_by}` (the definition this re-run's config names):", "",
+                *trend_rows(cells, judged_by), ""]
+    return out
 
 
-if __name__ == "__main__":
-    main()
+def write_audit(out: Path, audits: Sequence[Path] = (), grid: Sequence[Path] = (), tables: Sequence[Path] = (),
+                qlearning: Sequence[Path] = (), definition: str | None = None, note: str | None = None) -> Path:
+    """Write the audit report to ``out`` (``harness analyze audit``): ``audits`` are the stage-1 sweep folders
+    (one per map), ``grid`` the stage-2 ones, ``tables`` Tables 3/4 re-run under the closest choices (judged by
+    ``definition``), ``qlearning`` Tables 3/4 under tabular Q-learning; ``note`` goes under the title."""
+    params = ConvergenceConfig()
+    text = [*preamble(params, bool(audits), note), *stages(audits, grid, params),
+            *closest_tables(tables, definition, params), *qlearning_tables(qlearning, params)]
+    out.write_text("\n".join(text), encoding="utf-8")
+    return out

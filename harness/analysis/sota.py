@@ -2,7 +2,7 @@
 
 Usage (``make sota`` runs it after the two sweeps)::
 
-    python results/sota.py runs/sota-m1 runs/sota-m2 [--tuned runs/sota-tuned-m1 runs/sota-tuned-m2]
+    harness analyze sota runs/sota-m1 runs/sota-m2 [--tuned runs/sota-tuned-m1 runs/sota-tuned-m2]
         [--definition greedy_window] [--out results/sota.md]
 
 Each DIR is a sweep folder of ``sweeps/sota-m*.yaml`` (``mode: configs``, one cell per learner, every learner
@@ -33,9 +33,7 @@ positional argument``), the pandas this project installs.
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,12 +46,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import scipy.stats
-import yaml
 
+from envs.planning import optimum
 from harness.config import ConvergenceConfig, validate
-from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
-from harness.report import _map_of, plot_paths
+from harness.errors import ConfigError
+from harness.metrics import convergence_episodes
+from harness.report import plot_paths
 from harness.survival import censoring_point, km_median, logrank
+from harness.sweep import folder
 
 #: Resamples of every bootstrap, and its generator's seed (the report is reproducible).
 RESAMPLES = 2000
@@ -117,27 +117,25 @@ def display_name(config_name: str, tuned: bool = False) -> str:
 
 def read_sweep(sweep_dir: Path, definition: str, tuned: bool = False) -> tuple[list[Learner], Any, dict[str, Any]]:
     """Every learner (cell) of a sweep folder, the map, and the sweep's timing."""
-    cells = yaml.safe_load((sweep_dir / "cells.yaml").read_text(encoding="utf-8"))
-    timing_path = sweep_dir / "timing.json"
-    timing = json.loads(timing_path.read_text(encoding="utf-8")) if timing_path.exists() else {}
     learners, grid = [], None
-    for cell in cells:
-        config = validate(cell["config"], str(sweep_dir / "cells.yaml"))
-        grid = grid or _map_of(config)
+    for cell in folder.read_cells(sweep_dir):
+        config = validate(cell.config, str(sweep_dir / folder.CELLS_FILE))
+        grid = grid or folder.map_of(config)
         params = config.convergence.model_copy(update={"definition": definition})
-        source = cell["values"].get("config")  # configs mode: the experiment file of the cell
+        source = cell.values.get("config")  # configs mode: the experiment file of the cell
         name = display_name(Path(source).stem if source else config.name, tuned)
         learner = Learner(name, config.env.id, int(config.budget.timesteps), config.budget.episodes)
-        for seed_dir in sorted((sweep_dir / f"cell-{cell['cell']}").glob("seed-*")):
-            if (seed_dir / "summary.json").exists():
-                read_run(seed_dir, learner, params)
+        # By folder name (seed-10 before seed-2): the order this report's bootstrap draws have always resampled.
+        for seed_dir in sorted(folder.finished_seed_dirs(sweep_dir, cell.index).values()):
+            read_run(seed_dir, learner, params)
         learners.append(learner)
-    return learners, grid, timing
+    return learners, grid, folder.read_timing(sweep_dir)
 
 
 def read_run(seed_dir: Path, learner: Learner, params: ConvergenceConfig) -> None:
-    summary = json.loads((seed_dir / "summary.json").read_text(encoding="utf-8"))
-    rows = pd.read_csv(seed_dir / "episodes.csv")
+    """Add one finished run of ``learner`` (its seed folder), judged by ``params``."""
+    summary = folder.read_summary(seed_dir)
+    rows = folder.read_episodes(seed_dir)
     episode = convergence_episodes(rows, params)[params.definition] if len(rows) else None
     at = int(rows["timesteps"].iloc[episode - 1]) if episode else None
     if at is not None and at > learner.budget:  # dqn and qlearning finish the episode that crosses the budget
@@ -373,52 +371,51 @@ def tuning_table(tune_dirs: Sequence[Path]) -> list[str]:
     return lines
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("sweeps", nargs="+", type=Path, help="sweep folders of sweeps/sota-m*.yaml")
-    parser.add_argument("--tuned", nargs="*", type=Path, default=[],
-                        help="sweep folders of sweeps/sota-tuned-m*.yaml, one per map in the same order")
-    parser.add_argument("--tuning", nargs="*", type=Path, default=[],
-                        help="harness tune folders of sweeps/tune-sota/*.yaml, for the table of how each was tuned")
-    parser.add_argument("--definition", default="greedy_window", choices=sorted(CONVERGENCE_DEFINITIONS))
-    parser.add_argument("--out", type=Path, default=Path("results/sota.md"))
-    parser.add_argument("--note", default="", help="a sentence on how the runs were made")
-    args = parser.parse_args(argv)
-    from envs.planning import optimum
+def map_section(sweep_dir: Path, learners: list[Learner], grid_map: Any, timing: dict[str, Any],
+                baseline: Learner | None, out: Path) -> list[str]:
+    """One sweep folder's section of the report, and its figure beside ``out`` (``<folder name>.png``)."""
+    env_id = learners[0].env_id
+    png = out.with_name(f"{sweep_dir.name}.png")
+    figure(learners, grid_map, f"{env_id}: {len(learners)} learners, {learners[0].budget} steps each", png)
+    total = sum(sum(learner.seconds) for learner in learners)
+    wall = timing.get("wall_seconds")
+    return [f"### {sweep_dir.name} ({env_id})", "",
+            f"Command: `harness sweep sweeps/{sweep_dir.name}.yaml --workers 2`; "
+            f"{sum(len(lr.steps) for lr in learners)} runs; their training time adds up to {total:.0f} s "
+            f"(from each run's summary.json)" + (f"; the sweep's wall time {wall:.0f} s (timing.json)."
+                                                   if wall else "."), "",
+            *learner_table(learners, optimum(grid_map), baseline), "", f"![{sweep_dir.name}]({png.name})", ""]
 
-    if args.tuned and len(args.tuned) != len(args.sweeps):
-        print(f"error: --tuned: {len(args.tuned)} folders for {len(args.sweeps)} maps; give one per map.",
-              file=sys.stderr)
-        return 2
-    maps: list[list[Learner]] = [[] for _ in args.sweeps]
+
+def write_sota(out: Path, sweeps: Sequence[Path], tuned: Sequence[Path] = (), tuning: Sequence[Path] = (),
+               definition: str = "greedy_window", note: str = "") -> Path:
+    """Write the comparison report to ``out`` and its figures beside it (``harness analyze sota``): ``sweeps`` are
+    the sweep folders of ``sweeps/sota-m*.yaml``, ``tuned`` those of ``sweeps/sota-tuned-m*.yaml`` (one per map,
+    in the same order), ``tuning`` the ``harness tune`` folders for the table of how each was tuned.
+
+    Raises:
+        ConfigError: ``tuned`` does not give one folder per map, a folder is not a sweep folder, or a tuned
+            folder runs on another map than its map's first.
+    """
+    if tuned and len(tuned) != len(sweeps):
+        raise ConfigError("--tuned", "", f"{len(tuned)} folders for {len(sweeps)} maps; give one per map.")
+    maps: list[list[Learner]] = [[] for _ in sweeps]
     sections: list[str] = []
-    folders = [(i, d, False) for i, d in enumerate(args.sweeps)] + [(i, d, True) for i, d in enumerate(args.tuned)]
-    for index, sweep_dir, tuned in folders:
-        if not (sweep_dir / "cells.yaml").exists():
-            print(f"error: {sweep_dir}: not a sweep folder (no cells.yaml).", file=sys.stderr)
-            return 2
-        learners, grid_map, timing = read_sweep(sweep_dir, args.definition, tuned)
+    folders = [(i, d, False) for i, d in enumerate(sweeps)] + [(i, d, True) for i, d in enumerate(tuned)]
+    for index, sweep_dir, is_tuned in folders:
+        if not (sweep_dir / folder.CELLS_FILE).exists():
+            raise ConfigError(str(sweep_dir), "", f"not a sweep folder (no {folder.CELLS_FILE}).")
+        learners, grid_map, timing = read_sweep(sweep_dir, definition, is_tuned)
         if maps[index] and maps[index][0].env_id != learners[0].env_id:
-            print(f"error: {sweep_dir}: runs on {learners[0].env_id}, but its map's first folder on "
-                  f"{maps[index][0].env_id}; give --tuned in the maps' order.", file=sys.stderr)
-            return 2
+            raise ConfigError(str(sweep_dir), "", f"runs on {learners[0].env_id}, but its map's first folder on "
+                              f"{maps[index][0].env_id}; give --tuned in the maps' order.")
         maps[index] += learners
         baseline = next((learner for learner in maps[index] if learner.name == BASELINE), None)
-        env_id = learners[0].env_id
-        png = args.out.with_name(f"{sweep_dir.name}.png")
-        figure(learners, grid_map, f"{env_id}: {len(learners)} learners, {learners[0].budget} steps each", png)
-        total = sum(sum(learner.seconds) for learner in learners)
-        wall = timing.get("wall_seconds")
-        sections += [f"### {sweep_dir.name} ({env_id})", "",
-                     f"Command: `harness sweep sweeps/{sweep_dir.name}.yaml --workers 2`; "
-                     f"{sum(len(lr.steps) for lr in learners)} runs; their training time adds up to {total:.0f} s "
-                     f"(from each run's summary.json)" + (f"; the sweep's wall time {wall:.0f} s (timing.json)."
-                                                            if wall else "."), "",
-                     *learner_table(learners, optimum(grid_map), baseline), "", f"![{sweep_dir.name}]({png.name})", ""]
-    profile = args.out.with_name(f"{args.out.stem}-profiles.png")
+        sections += map_section(sweep_dir, learners, grid_map, timing, baseline, out)
+    profile = out.with_name(f"{out.stem}-profiles.png")
     profile_figure(maps, profile)
     text = ["# The paper's learner against the state of the art (issue 12)", "",
-            f"Every learner trains under the same budget of environment steps; convergence is `{args.definition}` "
+            f"Every learner trains under the same budget of environment steps; convergence is `{definition}` "
             "(README, \"The measures, defined once\"), recomputed from each run's episodes.csv. Steps to converge "
             "are a share of the budget (1.00: never converged). Intervals: 95% percentile bootstrap (scipy; "
             "stratified by map where maps are pooled), 2000 resamples. The KM median episode (Kaplan-Meier, "
@@ -426,15 +423,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             "at their own episode count: the budget is in steps), with its 95% Brookmeyer-Crowley interval "
             "(\"-\": a bound not reached); the log-rank p-value tests each learner's steps to converge against "
             f"{BASELINE}'s on the same map, runs that did not converge censored at the step budget.", "",
-            *([args.note, ""] if args.note else []),
+            *([note, ""] if note else []),
             "## Both maps", "", *aggregate_table(maps), "",
-            *(["## How each learner was tuned", "", TUNING_TEXT, "", *tuning_table(args.tuning), ""]
-              if args.tuning else []),
+            *(["## How each learner was tuned", "", TUNING_TEXT, "", *tuning_table(tuning), ""]
+              if tuning else []),
             f"![performance profiles]({profile.name})", "", "## Per map", "", *sections]
-    args.out.write_text("\n".join(text) + "\n", encoding="utf-8")
-    print(f"wrote {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    out.write_text("\n".join(text) + "\n", encoding="utf-8")
+    return out

@@ -2,7 +2,7 @@
 
 Usage (``make tune-sota`` runs it after the searches)::
 
-    python results/tuned_configs.py sweeps/tune-sota/*.yaml [--runs runs] [--out experiments/sota/tuned]
+    harness analyze tuned-configs sweeps/tune-sota/*.yaml [--runs runs] [--out experiments/sota/tuned]
 
 For each tuning spec ``sweeps/tune-sota/m2-<learner>.yaml`` it reads the search's ``best.json`` from
 ``<runs>/<spec name>-tune/`` and writes ``<out>/m2-<learner>.yaml``: the spec's base experiment file with the
@@ -14,19 +14,18 @@ search, trial and score it came from.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
-import sys
 import textwrap
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from harness.config import apply_overrides, read_yaml, validate
+from harness.errors import ConfigError
 from harness.sweep.spec import SweepSpec, load_sweep
 from harness.sweep.tune import STOPPED_ATTR
 
@@ -53,7 +52,7 @@ def header(spec: SweepSpec, spec_path: Path, trials: list[dict[str, str]], best:
     states = Counter(row["state"] for row in trials)
     counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(states.items()))
     asked = sum(1 for row in trials if not row.get(f"user_attrs_{STOPPED_ATTR}"))
-    lines = [f"Written by results/tuned_configs.py from `harness tune {spec_path} --trials {asked} "
+    lines = [f"Written by `harness analyze tuned-configs` from `harness tune {spec_path} --trials {asked} "
              f"--workers 2` ({counts}): trial #{best['trial']}, median score {best['value']:.0f} over its "
              f"{spec.seeds} seeds (the convergence step; a run that never converged scores between one and two "
              f"budgets of {spec.set['budget.timesteps']:,} steps, the more the less often its greedy policy "
@@ -68,29 +67,24 @@ def _trials(tune_dir: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(handle))
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("specs", nargs="+", type=Path, help="tuning specs (sweeps/tune-sota/*.yaml)")
-    parser.add_argument("--runs", type=Path, default=Path("runs"), help="where the tuning folders are")
-    parser.add_argument("--out", type=Path, default=Path("experiments/sota/tuned"))
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    for spec_path in args.specs:
-        spec = load_sweep(spec_path).spec
-        tune_dir = args.runs / f"{spec.name}-tune"
-        if not (tune_dir / "best.json").exists():
-            print(f"error: {tune_dir}: no best.json (run `harness tune {spec_path}` first).", file=sys.stderr)
-            return 2
-        best = json.loads((tune_dir / "best.json").read_text(encoding="utf-8"))
-        trials = _trials(tune_dir)
-        for prefix, env_id in (TUNED_ON, CARRIED_TO):
-            data = tuned_data(spec, spec_path, best, prefix, env_id)
-            out = args.out / f"{data['name'].removesuffix('-tuned')}.yaml"
-            out.write_text(header(spec, spec_path, trials, best, prefix) + yaml.safe_dump(data, sort_keys=False),
-                           encoding="utf-8")
-            print(f"wrote {out}")
-    return 0
+def write_tuned_configs(spec_path: Path, runs: Path, out: Path) -> Iterator[Path]:
+    """Write the two tuned configs of one tuning spec (``harness analyze tuned-configs``), yielding each path once
+    written: ``<out>/m2-<learner>.yaml`` and ``<out>/m1-<learner>.yaml``, from the search's ``best.json`` in
+    ``<runs>/<spec name>-tune/``.
 
-
-if __name__ == "__main__":
-    sys.exit(main())
+    Raises:
+        ConfigError: the search folder has no ``best.json`` (the search has not run).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    spec = load_sweep(spec_path).spec
+    tune_dir = runs / f"{spec.name}-tune"
+    if not (tune_dir / "best.json").exists():
+        raise ConfigError(str(tune_dir), "", f"no best.json (run `harness tune {spec_path}` first).")
+    best = json.loads((tune_dir / "best.json").read_text(encoding="utf-8"))
+    trials = _trials(tune_dir)
+    for prefix, env_id in (TUNED_ON, CARRIED_TO):
+        data = tuned_data(spec, spec_path, best, prefix, env_id)
+        path = out / f"{data['name'].removesuffix('-tuned')}.yaml"
+        path.write_text(header(spec, spec_path, trials, best, prefix) + yaml.safe_dump(data, sort_keys=False),
+                        encoding="utf-8")
+        yield path

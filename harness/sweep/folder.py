@@ -1,0 +1,116 @@
+"""A sweep folder on disk: its file names, and the one reader of what `harness sweep` writes there.
+
+A sweep folder (``runs/<name>/``, or ``--out``) holds:
+
+- ``sweep.json`` (`SWEEP_FILE`): the last invocation's spec path, storage, seeds and overrides (`read_meta`);
+- ``cells.yaml`` (`CELLS_FILE`): every cell's index, swept values, paper numbers and effective config
+  (`read_cells`);
+- ``timing.json`` (`TIMING_FILE`): the last invocation's wall seconds, workers and run counts (`read_timing`);
+- ``cell-<i>/seed-<s>/`` (`seed_dir`): one run folder per (cell, seed), with the run's ``summary.json`` and
+  ``episodes.csv`` (`read_summary`, `read_episodes`; `harness.train` writes them).
+
+The writers (`harness.sweep.run.prepare`, `harness.sweep.run_sweep`) name these files by the constants here; every
+report (`harness.report`, `harness.analysis`) reads them through the functions here.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+
+from envs.gridmap import GridMap
+from harness.config import ExperimentConfig
+from harness.environment import make_env
+
+#: The last invocation's spec, storage, seeds and overrides; also the marker of a sweep folder.
+SWEEP_FILE = "sweep.json"
+#: Every cell's index, values, paper numbers and effective config.
+CELLS_FILE = "cells.yaml"
+#: The last invocation's wall time, workers and run counts.
+TIMING_FILE = "timing.json"
+#: A run folder's summary and per-episode rows (written by `harness.train`).
+SUMMARY_FILE = "summary.json"
+EPISODES_FILE = "episodes.csv"
+#: Prefixes of the folders ``cell-<i>`` and ``cell-<i>/seed-<s>``.
+CELL_PREFIX = "cell-"
+SEED_PREFIX = "seed-"
+
+
+@dataclass(frozen=True)
+class CellEntry:
+    """One cell as ``cells.yaml`` holds it: its index, swept values, the paper's numbers for it (or None) and its
+    effective config as a plain dict (``ExperimentConfig.model_dump(mode="json")``)."""
+
+    index: int
+    values: dict[str, Any]
+    paper: dict[str, Any] | None
+    config: dict[str, Any]
+
+
+def cell_dir(sweep_dir: str | Path, cell: int) -> Path:
+    """``<sweep_dir>/cell-<cell>``: the folder of one cell's runs."""
+    return Path(sweep_dir) / f"{CELL_PREFIX}{cell}"
+
+
+def seed_dir(sweep_dir: str | Path, cell: int, seed: int) -> Path:
+    """``<sweep_dir>/cell-<cell>/seed-<seed>``: the run folder of one (cell, seed)."""
+    return cell_dir(sweep_dir, cell) / f"{SEED_PREFIX}{seed}"
+
+
+def is_sweep_folder(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a sweep (its `SWEEP_FILE`)."""
+    return (Path(folder) / SWEEP_FILE).exists()
+
+
+def read_meta(sweep_dir: str | Path) -> dict[str, Any]:
+    """``sweep.json``: the last invocation's name, spec (absolute path), storage (password masked), seeds,
+    overrides and fingerprint."""
+    return json.loads((Path(sweep_dir) / SWEEP_FILE).read_text(encoding="utf-8"))
+
+
+def read_cells(sweep_dir: str | Path) -> list[CellEntry]:
+    """``cells.yaml``: every cell of the sweep, in index order."""
+    cells = yaml.safe_load((Path(sweep_dir) / CELLS_FILE).read_text(encoding="utf-8"))
+    return [CellEntry(cell["cell"], cell["values"], cell.get("paper"), cell["config"]) for cell in cells]
+
+
+def read_timing(folder: str | Path) -> dict[str, Any]:
+    """``timing.json`` of a sweep folder (or of a cross-check reference folder, which writes one alike); ``{}``
+    where the folder has none (no invocation finished)."""
+    path = Path(folder) / TIMING_FILE
+    return json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+
+
+def seed_dirs(sweep_dir: str | Path, cell: int) -> dict[int, Path]:
+    """Every ``seed-<s>`` folder of a cell, finished or not, by seed number in ascending order. A sweep resumed
+    with fewer ``--seeds`` keeps the folders of the seeds it had."""
+    found = cell_dir(sweep_dir, cell).glob(f"{SEED_PREFIX}*")
+    return dict(sorted((int(path.name.removeprefix(SEED_PREFIX)), path) for path in found))
+
+
+def finished_seed_dirs(sweep_dir: str | Path, cell: int) -> dict[int, Path]:
+    """The `seed_dirs` of a cell whose run finished (it wrote its `SUMMARY_FILE`)."""
+    return {seed: path for seed, path in seed_dirs(sweep_dir, cell).items() if (path / SUMMARY_FILE).exists()}
+
+
+def read_summary(run_dir: str | Path) -> dict[str, Any]:
+    """A run folder's ``summary.json``."""
+    return json.loads((Path(run_dir) / SUMMARY_FILE).read_text(encoding="utf-8"))
+
+
+def read_episodes(run_dir: str | Path) -> pd.DataFrame:
+    """A run folder's ``episodes.csv``: one row per training episode."""
+    return pd.read_csv(Path(run_dir) / EPISODES_FILE)
+
+
+def map_of(config: ExperimentConfig) -> GridMap:
+    """The grid map a config's environment runs on (a cell's map, for drawing its paths and its optimum)."""
+    env = make_env(config)
+    grid = env.unwrapped.grid
+    env.close()
+    return grid
