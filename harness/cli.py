@@ -132,7 +132,7 @@ def workers_count(text: str) -> int:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from harness.sweep import Interrupted, run_sweep
-    from harness.sweep.study import SweepError
+    from harness.sweep.storage import SweepError
 
     try:
         run, final = run_sweep(args.spec, seeds=args.seeds, workers=args.workers, storage=args.storage,
@@ -202,7 +202,7 @@ def _tune_command(args: argparse.Namespace, tune_dir: Path | None) -> str:
     """The command that resumes a search (the storage URL with its password masked)."""
     import shlex
 
-    from harness.sweep.study import mask_url
+    from harness.sweep.storage import mask_url
 
     words = ["harness", "tune", args.spec, "--trials", str(args.trials), "--workers", str(args.workers)]
     words += ["--seeds", str(args.seeds)] if args.seeds is not None else []

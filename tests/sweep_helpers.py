@@ -10,7 +10,8 @@ from pathlib import Path
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
-from harness.sweep.study import open_storage, pair_of
+from harness.sweep.storage import open_storage
+from harness.sweep.study import pair_of
 
 REPO = Path(__file__).resolve().parents[1]
 

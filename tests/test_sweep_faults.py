@@ -26,7 +26,8 @@ from sweep_helpers import (
     write_spec,
 )
 
-from harness.sweep.study import JOURNAL_FILE, pair_of
+from harness.sweep.storage import JOURNAL_FILE
+from harness.sweep.study import pair_of
 
 
 def worker_pids(parent: int) -> set[int]:

@@ -17,7 +17,8 @@ from optuna.trial import TrialState
 from sweep_helpers import all_pairs, run_sweep_cli, summary_line, write_spec
 
 from harness.sweep.dashboard import storage_of
-from harness.sweep.study import open_storage, pair_of
+from harness.sweep.storage import open_storage
+from harness.sweep.study import pair_of
 
 RUN_LINE = re.compile(r"run cell (\d) \(dqn\.learning_rate=([0-9.]+)\) seed (\d): (converged at episode \d+|no "
                       r"convergence), (\d+\.\d) s; (\d) runs left")

@@ -22,7 +22,8 @@ from optuna.trial import TrialState
 from sweep_helpers import all_pairs, complete_pairs, summary_line, sweep_command, write_spec
 
 from harness.cli import main
-from harness.sweep.study import open_storage, pair_of
+from harness.sweep.storage import open_storage
+from harness.sweep.study import pair_of
 
 # Optuna marks RDBStorage's heartbeat_interval experimental; the sweep relies on it on purpose.
 pytestmark = pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")
@@ -330,7 +331,7 @@ def test_processes_opening_a_fresh_database_at_once_all_succeed(tmp_path: Path, 
     go = tmp_path / "go"
     # Each process imports everything, says so, and waits for the go file, so that all create Optuna's tables
     # at the same moment (without this test's fix, most of 6 such processes fail with an IntegrityError).
-    code = ("import sys, os; from pathlib import Path; from harness.sweep.study import open_storage; "
+    code = ("import sys, os; from pathlib import Path; from harness.sweep.storage import open_storage; "
             "print('ready', flush=True)\n"
             "while not os.path.exists(sys.argv[2]): pass\n"
             "open_storage(sys.argv[1], Path('.'))")

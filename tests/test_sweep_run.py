@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shutil
 import signal
 import subprocess
@@ -25,7 +26,9 @@ from sweep_helpers import (
     write_spec,
 )
 
-from harness.sweep.study import JOURNAL_FILE, pair_of
+from harness.sweep.spec import load_sweep
+from harness.sweep.storage import JOURNAL_FILE
+from harness.sweep.study import pair_of
 from harness.sweep.table import TABLE_COLUMNS
 
 TINY = ("--workers", "2", "--set", "budget.episodes=3")
@@ -41,6 +44,14 @@ def three_seeds(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     assert result.returncode == 0, result.stderr
     assert summary_line(result.stdout, out).startswith(f"{out}: 6 runs complete, 0 failed;")
     return spec, out
+
+
+def test_the_loaded_sweep_survives_the_pickling_that_hands_it_to_a_spawned_worker(tmp_path: Path) -> None:
+    sweep = load_sweep(write_spec(tmp_path, "pickled"), {"budget.episodes": 3})
+    handed = pickle.loads(pickle.dumps(sweep))
+    assert handed == sweep
+    assert handed.fingerprint() == sweep.fingerprint()
+    assert [cell.config.budget.episodes for cell in handed.cells] == [3, 3]
 
 
 def test_two_workers_run_every_pair_exactly_once(three_seeds: tuple[Path, Path]) -> None:

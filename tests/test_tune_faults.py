@@ -16,7 +16,7 @@ import optuna
 import yaml
 from optuna.trial import FrozenTrial, TrialState
 
-from harness.sweep.study import open_storage
+from harness.sweep.storage import open_storage
 from harness.sweep.tune import STOPPED_ATTR, WORKER_ATTR
 
 REPO = Path(__file__).resolve().parents[1]

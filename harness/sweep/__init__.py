@@ -12,9 +12,11 @@ from typing import Any
 
 from harness.errors import ConfigError
 from harness.sweep import study as st
-from harness.sweep.run import Interrupted, SweepRun, check_out_folder, execute, stop_signals, write_file
+from harness.sweep.run import execute
 from harness.sweep.spec import Sweep, check_seeds, load_sweep
+from harness.sweep.storage import JOURNAL_FILE, SweepError, check_out_folder, repair_journal, write_file
 from harness.sweep.table import comparison_markdown, comparison_table, to_csv_frame, to_markdown, trend_table
+from harness.sweep.workers import SWEEP_MARKER, Interrupted, SweepRun, stop_signals
 
 __all__ = ["Interrupted", "Sweep", "SweepRun", "load_sweep", "run_sweep", "write_tables"]
 
@@ -69,13 +71,13 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
         raise ConfigError(str(spec_path), "first_seed", "only moves harness tune's seeds; a sweep runs seeds "
                           "0 .. seeds-1.")
     sweep_dir = Path(out) if out is not None else Path("runs") / loaded.spec.name
-    check_out_folder(sweep_dir, "sweep.json", loaded.spec.name, legacy=("study.journal",))
+    check_out_folder(sweep_dir, SWEEP_MARKER, loaded.spec.name, legacy=("study.journal",))
     run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage,
                    seeds if seeds is not None else loaded.spec.seeds)
     with stop_signals():
         try:
             return _run(run, loaded, workers, progress)
-        except (Interrupted, st.SweepError) as exc:
+        except (Interrupted, SweepError) as exc:
             exc.run = run  # type: ignore[attr-defined]  # for the one line that says how to resume
             exc.progress = _progress_or_none(run, loaded)  # type: ignore[attr-defined]
             raise
@@ -96,9 +98,9 @@ def _run(run: SweepRun, loaded: Sweep, workers: int, progress: bool | None) -> t
     created = not sweep_dir.exists()
     sweep_dir.mkdir(parents=True, exist_ok=True)
     if run.storage_url is None:
-        torn = st.repair_journal(sweep_dir)
+        torn = repair_journal(sweep_dir)
         if torn is not None:
-            print(f"warning: {sweep_dir / st.JOURNAL_FILE}: its last record was torn (a crash or a full disk); "
+            print(f"warning: {sweep_dir / JOURNAL_FILE}: its last record was torn (a crash or a full disk); "
                   f"the whole records are kept, the original is saved as {torn.name}", file=sys.stderr)
     try:
         before = len(run.open(loaded).completed(run.targets(loaded)))

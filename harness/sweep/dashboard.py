@@ -15,14 +15,14 @@ from pathlib import Path
 from optuna.storages import BaseStorage
 
 from harness.errors import ConfigError
-from harness.sweep.run import SweepRun
-from harness.sweep.study import open_storage
+from harness.sweep.storage import open_storage
+from harness.sweep.workers import SWEEP_MARKER, SweepRun
 
 
 def storage_of(sweep_dir: str | Path) -> BaseStorage:
     """The Optuna storage that holds the study of the sweep folder ``sweep_dir``."""
     sweep_dir = Path(sweep_dir)
-    if not (sweep_dir / "sweep.json").is_file():
+    if not (sweep_dir / SWEEP_MARKER).is_file():
         raise ConfigError(str(sweep_dir), "", "is not a sweep folder (it has no sweep.json).")
     run = SweepRun.from_folder(sweep_dir)
     return open_storage(run.storage_url, sweep_dir)

@@ -24,8 +24,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import multiprocessing
-import multiprocessing.connection
 import os
 import signal
 import socket
@@ -43,36 +41,14 @@ from optuna.trial import FrozenTrial, TrialState
 
 from harness.config import BudgetConfig, ExperimentConfig
 from harness.errors import ConfigError
-from harness.sweep import study as st
-from harness.sweep.run import (
-    STOP_SECONDS,
-    Interrupted,
-    check_out_folder,
-    describe_exit,
-    die_with_parent,
-    install_stop_handlers,
-    stop_signals,
-    write_file,
-)
 from harness.sweep.spec import Range, Sweep, cell_config, check_seeds, load_sweep
+from harness.sweep.storage import check_out_folder, fail_trial, name_metric, open_storage, write_file
+from harness.sweep.workers import Interrupted, SweepRun, Workers, describe_exit, stop_signals, worker_process
 
 #: Episodes between two reports of the pruning curve under an episode budget.
 REPORT_EVERY = 10
 #: Environment steps between two reports of the pruning curve under a budget of steps alone.
 REPORT_EVERY_STEPS = 500
-
-
-@dataclass(frozen=True)
-class TuneRun:
-    """What every tuning worker needs to rebuild the search."""
-
-    spec_path: str
-    overrides: dict[str, Any]
-    tune_dir: str
-    storage_url: str | None
-    seeds: int
-    trials: int
-    first_seed: int = 0
 
 
 def _base(sweep: Sweep) -> dict[str, Any]:
@@ -151,7 +127,7 @@ def pruning_hook(trial: optuna.Trial, window: int, *, steps: bool = False) -> Ca
 #: The trial's user attribute naming the worker that runs it (``host:pid``), and the one that says why a trial
 #: was stopped from outside (an interrupt, its worker's death): such a trial is failed and does not count.
 WORKER_ATTR = "worker"
-#: The file that marks a tuning folder and names its spec (`harness.sweep.run.check_out_folder`).
+#: The file that marks a tuning folder and names its spec (`harness.sweep.storage.check_out_folder`).
 TUNE_MARKER = "tune.json"
 STOPPED_ATTR = "stopped"
 
@@ -161,7 +137,7 @@ def worker_name(pid: int | None = None) -> str:
     return f"{socket.gethostname()}:{os.getpid() if pid is None else pid}"
 
 
-def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float]:
+def make_objective(run: SweepRun, sweep: Sweep) -> Callable[[optuna.Trial], float]:
     """The objective of one trial: sample, train every seed, return the median score."""
     from harness.train import train
 
@@ -175,9 +151,9 @@ def make_objective(run: TuneRun, sweep: Sweep) -> Callable[[optuna.Trial], float
         scores = []
         steps = in_steps(config.budget)
         try:
-            for seed in range(run.first_seed, run.first_seed + run.seeds):
+            for seed in run.seed_range():
                 hook = pruning_hook(trial, config.convergence.window, steps=steps) if seed == run.first_seed else None
-                out = Path(run.tune_dir) / f"trial-{trial.number}" / f"seed-{seed}"
+                out = Path(run.sweep_dir) / f"trial-{trial.number}" / f"seed-{seed}"
                 result = train(config, seed=seed, out=out, progress=False, on_episode=hook)
                 scores.append(trial_score(result.summary, result.episodes, config))
         except KeyboardInterrupt as exc:  # Interrupted (SIGINT, SIGTERM) included; Optuna fails the trial
@@ -195,18 +171,18 @@ METRIC_NAME = "median_convergence_episode"
 METRIC_NAME_STEPS = "median_convergence_timesteps"
 
 
-def _open(run: TuneRun, sweep: Sweep, seed: int | None = None) -> optuna.Study:
+def _open(run: SweepRun, sweep: Sweep, seed: int | None = None) -> optuna.Study:
     """Create or load the study; ``seed`` seeds this process's sampler (every worker gets its own)."""
     budget = BudgetConfig.model_validate(_base(sweep)["budget"])
     steps = in_steps(budget)
     warmup = int(budget.timesteps or 0) // 5 if steps else REPORT_EVERY
-    storage = st.open_storage(run.storage_url, Path(run.tune_dir))
+    storage = open_storage(run.storage_url, Path(run.sweep_dir))
     study = optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
                                 sampler=optuna.samplers.TPESampler(seed=seed),
                                 pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=warmup),
                                 load_if_exists=True)
     if study.metric_names is None:
-        st.name_metric(study, METRIC_NAME_STEPS if steps else METRIC_NAME)
+        name_metric(study, METRIC_NAME_STEPS if steps else METRIC_NAME)
     return study
 
 
@@ -230,24 +206,16 @@ class _NoInterruptTraceback(logging.Filter):
         return True
 
 
-def _work(run: TuneRun, share: int, seed: int) -> None:
+def _work(run: SweepRun, sweep: Sweep, share: int, seed: int) -> None:
     """A worker: run up to ``share`` trials, fewer once the study counts ``run.trials``."""
-    import torch
-
-    die_with_parent()
-    install_stop_handlers()
-    logging.getLogger("optuna.study._optimize").addFilter(_NoInterruptTraceback())
-    torch.set_num_threads(1)
-    sweep = load_sweep(run.spec_path, run.overrides)
-    study = _open(run, sweep, seed)
-    objective = make_objective(run, sweep)
-    try:
+    with worker_process():
+        logging.getLogger("optuna.study._optimize").addFilter(_NoInterruptTraceback())
+        study = _open(run, sweep, seed)
+        objective = make_objective(run, sweep)
         for _ in range(share):
             if counted(study) >= run.trials:
                 break
             study.optimize(objective, n_trials=1, catch=(Exception,))
-    except KeyboardInterrupt as exc:
-        sys.exit(exc.exit_code if isinstance(exc, Interrupted) else 128 + signal.SIGINT)
 
 
 def shares(remaining: int, workers: int) -> list[int]:
@@ -259,17 +227,16 @@ def shares(remaining: int, workers: int) -> list[int]:
 class _Searcher:
     """The parent's view of its workers: each one's process and share of the trials."""
 
-    run: TuneRun
+    run: SweepRun
+    sweep: Sweep
     study: optuna.Study
-    procs: dict[int, tuple[Any, int]] = field(default_factory=dict)  # sentinel -> (process, share)
+    workers: Workers = field(default_factory=Workers)
     started: int = 0
 
     def start(self, share: int) -> None:
         seed = int(np.random.SeedSequence([len(self.study.trials), self.started]).generate_state(1)[0])
         self.started += 1
-        proc = multiprocessing.get_context("spawn").Process(target=_work, args=(self.run, share, seed))
-        proc.start()
-        self.procs[proc.sentinel] = (proc, share)
+        self.workers.start(_work, self.run, self.sweep, share, seed, share=share)
 
     def done_by(self, pid: int) -> int:
         """How many trials that count (`counts`) worker ``pid`` ran."""
@@ -279,21 +246,23 @@ class _Searcher:
 
     def fail_running(self, pid: int, reason: str) -> None:
         """Fail the trials that worker ``pid`` left running (killed before Optuna could fail them)."""
-        st.fail_running(self.study, WORKER_ATTR, worker_name(pid), {STOPPED_ATTR: reason})
+        name = worker_name(pid)
+        for trial in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            if trial.user_attrs.get(WORKER_ATTR) == name:
+                fail_trial(self.study._storage, trial, {STOPPED_ATTR: reason})
 
     def wait(self) -> None:
         """Until every worker has ended: a worker that died has its running trial failed and (once per worker)
         a replacement for the rest of its share."""
-        restarts = len(self.procs)
-        while self.procs:
-            for sentinel in multiprocessing.connection.wait(list(self.procs)):
-                proc, share = self.procs.pop(sentinel)
-                proc.join()
+        restarts = len(self.workers.running)
+        while self.workers.running:
+            for worker in self.workers.wait(None):
+                proc = worker.process
                 if proc.exitcode == 0:
                     continue
                 how = describe_exit(proc.exitcode)
                 self.fail_running(proc.pid, f"its worker (pid {proc.pid}) {how}")
-                left = share - self.done_by(proc.pid)
+                left = worker.share - self.done_by(proc.pid)
                 if restarts > 0 and left > 0:
                     restarts -= 1
                     print(f"warning: tuning worker {proc.pid} {how}; starting a new worker for its {left} "
@@ -303,18 +272,10 @@ class _Searcher:
                     print(f"warning: tuning worker {proc.pid} {how}; no restarts left", file=sys.stderr)
 
     def stop(self, reason: str) -> None:
-        """SIGTERM every worker, SIGKILL those alive after `STOP_SECONDS`; fail what they left running."""
-        for proc, _ in self.procs.values():
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, signal.SIGTERM)
-        for proc, _ in self.procs.values():
-            proc.join(STOP_SECONDS)
-            if proc.is_alive():
-                proc.kill()
-                proc.join()
+        """Stop every worker (`Workers.stop`); fail what they left running."""
+        for pid in self.workers.stop():
             with contextlib.suppress(Exception):
-                self.fail_running(proc.pid, reason)
-        self.procs.clear()
+                self.fail_running(pid, reason)
 
 
 class TuneInterrupted(Interrupted):
@@ -349,10 +310,10 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     write_file(tune_dir / TUNE_MARKER, json.dumps({"name": sweep.spec.name,
                                                    "spec": str(Path(spec_path).resolve())}, indent=2) + "\n")
     per_trial = sweep.spec.seeds if seeds is None else seeds
-    run = TuneRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, per_trial, trials,
-                  sweep.spec.first_seed)
+    run = SweepRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, per_trial, trials=trials,
+                   first_seed=sweep.spec.first_seed)
     study = _open(run, sweep)  # create the study once, before the workers race to
-    searcher = _Searcher(run, study)
+    searcher = _Searcher(run, sweep, study)  # the workers are handed the sweep loaded here
     with stop_signals():
         try:
             for share in shares(trials - counted(study), workers):

@@ -1,0 +1,476 @@
+"""The storage of a sweep's (or a search's) Optuna study, and the folder it lives in.
+
+Everything here is plumbing below the claim protocol (`harness.sweep.study`) and ``harness tune``:
+
+* **URLs.** A PostgreSQL URL's password is masked wherever the harness writes or prints it (`mask_url`,
+  `url_to_save`, `scrub`); a masked URL read back is opened without it (`url_to_open`).
+* **Whole journal records.** The journal file is appended in whole records only (`WholeRecordJournal`); a torn
+  tail left by a crash is set aside on the next start (`repair_journal`). A full disk is `DiskFullError`.
+* **Retry.** With an RDB storage, a call that fails because the server is unreachable is retried with backoff for
+  `Timing.retry_seconds`; then `StorageUnavailableError` (`storage_call`, `open_storage`).
+* **Studies and trials.** Joining a study that must hold one sweep (`join_study`), naming its objective
+  (`name_metric`), failing a trial (`fail_trial`).
+* **The output folder.** Files written whole or not at all (`write_file`); ``--out`` refused unless new, empty or
+  the same sweep's or search's (`check_out_folder`).
+
+Timing knobs come from the environment so that tests (and operators) can shorten them; see `Timing`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import errno
+import json
+import os
+import re
+import shutil
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+import optuna
+from optuna.storages import BaseStorage, JournalStorage, RDBStorage
+from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+from optuna.trial import FrozenTrial, TrialState
+
+from harness.errors import ConfigError, storage_problem
+
+JOURNAL_FILE = "study.journal"
+#: The journal lock is taken away from a holder that kept it this many seconds (a dead process).
+JOURNAL_LOCK_GRACE_SECONDS = 5
+
+T = TypeVar("T")
+
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+# While the server is away, Optuna's RDB storage logs each failed query (many lines, the SQL included) before it
+# raises; the retry here reports the outage in one line instead.
+optuna.logging.get_logger("optuna.storages._rdb.storage").setLevel(optuna.logging.ERROR)
+
+
+class SweepError(RuntimeError):
+    """A fault of the sweep's surroundings (storage, disk) that ends it: one line, ``error: WHERE: problem``."""
+
+    def __init__(self, where: str, problem: str) -> None:
+        self.where, self.problem = where, problem
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        return f"error: {self.where}: {self.problem}"
+
+
+class StorageUnavailableError(SweepError):
+    """The study's storage did not answer within the retry bound."""
+
+
+class DiskFullError(SweepError):
+    """A write of the sweep (journal, run folder, table) found no space left on the device."""
+
+
+def _env_seconds(name: str, default: float) -> float:
+    raw = os.environ.get(name)
+    if raw is None or raw == "":
+        return default
+    try:
+        value = float(raw)
+    except ValueError:
+        raise ConfigError(name, "", f"must be a number of seconds, not {raw!r}.") from None
+    if not value > 0 or value == float("inf"):
+        raise ConfigError(name, "", f"must be a positive number of seconds, not {raw!r}.")
+    return value
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Seconds that govern fault handling, from the environment (defaults in brackets).
+
+    Attributes:
+        heartbeat_seconds: between two heartbeats of a running trial, RDB storage
+            (``GRIDNAV_HEARTBEAT_SECONDS``, 10).
+        grace_seconds: without a heartbeat after which a RUNNING trial counts as dead; on this host also the age
+            after which a trial claimed without recording its worker counts as dead
+            (``GRIDNAV_HEARTBEAT_GRACE_SECONDS``, 60).
+        retry_seconds: how long a storage call that cannot reach the server is retried
+            (``GRIDNAV_STORAGE_RETRY_SECONDS``, 60).
+    """
+
+    heartbeat_seconds: int
+    grace_seconds: int
+    retry_seconds: float
+
+    @classmethod
+    def from_env(cls) -> Timing:
+        # Optuna takes whole seconds for heartbeats; round up so that a 0.5 s setting still beats.
+        timing = cls(heartbeat_seconds=max(1, round(_env_seconds("GRIDNAV_HEARTBEAT_SECONDS", 10))),
+                     grace_seconds=max(1, round(_env_seconds("GRIDNAV_HEARTBEAT_GRACE_SECONDS", 60))),
+                     retry_seconds=_env_seconds("GRIDNAV_STORAGE_RETRY_SECONDS", 60))
+        if timing.heartbeat_seconds >= timing.grace_seconds:  # every healthy trial would be declared dead
+            raise ConfigError("GRIDNAV_HEARTBEAT_SECONDS", "", f"must be less than GRIDNAV_HEARTBEAT_GRACE_SECONDS "
+                              f"({timing.heartbeat_seconds} s >= {timing.grace_seconds} s, whole seconds): a "
+                              "healthy trial would miss its grace between two heartbeats and be failed.")
+        return timing
+
+
+# --- URLs and their passwords ---------------------------------------------------------------------------------
+
+def mask_url(url: str | None) -> str:
+    """``url`` with its password (if any) replaced by ``***``, as SQLAlchemy renders it with ``hide_password``."""
+    if url is None:
+        return "journal file"
+    try:
+        import sqlalchemy
+
+        parsed = sqlalchemy.engine.make_url(url)
+    except Exception:  # not a URL SQLAlchemy parses: mask a "user:password@" part by hand
+        return re.sub(r"(://[^/:@]*:)[^@/]*@", r"\1***@", url)
+    return parsed.render_as_string(hide_password=True) if parsed.password is not None else url
+
+
+def _password(url: str | None) -> str | None:
+    if url is None:
+        return None
+    try:
+        import sqlalchemy
+
+        password = sqlalchemy.engine.make_url(url).password
+    except Exception:
+        found = re.search(r"://[^/:@]*:([^@/]*)@", url)
+        password = found.group(1) if found else None
+    return None if password in (None, "", "***") else str(password)
+
+
+def url_to_save(url: str | None) -> str | None:
+    """The form of ``url`` written into ``sweep.json``: the password masked, never stored."""
+    return None if url is None else mask_url(url)
+
+
+def url_to_open(saved: str | None) -> str | None:
+    """A URL read back from ``sweep.json``: a masked password is dropped, so that the driver reads it from where
+    PostgreSQL users keep it (``PGPASSWORD`` or ``~/.pgpass``)."""
+    if saved is None or _password(saved) is not None or ":***@" not in saved:
+        return saved
+    import sqlalchemy
+
+    return sqlalchemy.engine.make_url(saved).set(password=None).render_as_string(hide_password=False)
+
+
+def scrub(text: str, url: str | None) -> str:
+    """``text`` with the password of ``url`` masked wherever it occurs (driver messages may quote the URL)."""
+    password = _password(url)
+    if password and password in text:
+        text = text.replace(password, "***")
+    return text
+
+
+# --- the journal file -----------------------------------------------------------------------------------------
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` says the device (or the user's quota) has no space left."""
+    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
+class WholeRecordJournal(JournalFileBackend):
+    """Optuna's journal file, appended in whole records only.
+
+    Optuna writes a batch of records with one ``write`` and no undo: a full disk leaves a torn last line, and the
+    next append lands on it, which makes every later record unreadable. Here a failed append (any error, a full
+    disk included) cuts the file back to its length before the append, under the same lock.
+    """
+
+    def append_logs(self, logs: list[dict[str, Any]]) -> None:
+        data = ("\n".join(json.dumps(log, separators=(",", ":")) for log in logs) + "\n").encode("utf-8")
+        with _locked(self._lock):
+            # Unbuffered, so that nothing is left in a buffer to be flushed (torn) when the file is closed.
+            fd = os.open(self._file_path, os.O_WRONLY | os.O_APPEND)
+            try:
+                size = os.fstat(fd).st_size
+                try:
+                    view = memoryview(data)
+                    while view:
+                        view = view[os.write(fd, view):]
+                    os.fsync(fd)
+                except BaseException:
+                    os.ftruncate(fd, size)  # truncating frees space, so it works on a full disk
+                    raise
+            finally:
+                os.close(fd)
+
+
+@contextlib.contextmanager
+def _locked(lock: Any) -> Iterator[None]:
+    lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def _journal_lock(path: Path) -> JournalFileOpenLock:
+    return JournalFileOpenLock(str(path), grace_period=JOURNAL_LOCK_GRACE_SECONDS)
+
+
+def _complete_records(data: bytes) -> tuple[list[bytes], bool]:
+    """The journal's whole records (each a line of JSON ending in a newline), and whether anything was dropped.
+
+    A line that does not parse is a torn record; if an older writer appended onto it, the intact record that
+    follows the torn bytes on the same line is kept.
+    """
+    kept: list[bytes] = []
+    dropped = False
+    for line in data.splitlines(keepends=True):
+        record = _parse_record(line)
+        if record is None:
+            dropped = True
+            start = line.rfind(b'{"op_code"')
+            record = _parse_record(line[start:]) if start > 0 else None
+        if record is not None:
+            kept.append(record)
+    return kept, dropped
+
+
+def _parse_record(line: bytes) -> bytes | None:
+    if not line.endswith(b"\n"):
+        return None
+    try:
+        json.loads(line)
+    except ValueError:
+        return None
+    return line
+
+
+def repair_journal(sweep_dir: Path) -> Path | None:
+    """Set a torn journal aside: keep a copy as ``study.journal.torn-<UTC time>`` and cut the journal to its whole
+    records. Returns the copy's path, or None when the journal was whole. Runs under the journal's lock, so a
+    record another process is appending is never mistaken for a torn one."""
+    path = sweep_dir / JOURNAL_FILE
+    if not path.exists():
+        return None
+    with _locked(_journal_lock(path)):
+        data = path.read_bytes()
+        records, dropped = _complete_records(data)
+        if not dropped:
+            return None
+        stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%S%fZ")
+        copy = path.with_name(f"{JOURNAL_FILE}.torn-{stamp}")
+        tmp = path.with_name(f"{JOURNAL_FILE}.repair")
+        try:
+            shutil.copyfile(path, copy)
+            tmp.write_bytes(b"".join(records))
+            os.replace(tmp, path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            if is_disk_full(exc):
+                copy.unlink(missing_ok=True)
+                raise DiskFullError(str(path), "its last record is torn and there is no space left on the device to "
+                                    "set it aside; free some space") from None
+            raise
+    return copy
+
+
+# --- opening the storage --------------------------------------------------------------------------------------
+
+def is_unreachable(exc: BaseException) -> bool:
+    """True when ``exc`` (or what caused it) says the database server could not be reached or dropped the
+    connection, as opposed to a bad request; Optuna wraps such errors in a StorageInternalError."""
+    import sqlalchemy
+
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, sqlalchemy.exc.OperationalError | sqlalchemy.exc.InterfaceError):
+            return True
+        if isinstance(exc, sqlalchemy.exc.DBAPIError) and exc.connection_invalidated:
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _is_creation_race(exc: BaseException) -> bool:
+    """Two processes creating Optuna's tables on a fresh database at once: one loses with an IntegrityError
+    (PostgreSQL's catalog) or a ProgrammingError (the table exists already)."""
+    import sqlalchemy
+
+    return isinstance(exc, sqlalchemy.exc.IntegrityError | sqlalchemy.exc.ProgrammingError)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{exc.__class__.__name__}: {text[0]}" if text else exc.__class__.__name__
+
+
+def _cause_line(exc: BaseException) -> str:
+    """The first line of what made the server unreachable (Optuna's StorageInternalError wraps it in a message
+    about invalid data that would mislead here)."""
+    import sqlalchemy
+
+    cause: BaseException | None = exc
+    while cause is not None:
+        if isinstance(cause, sqlalchemy.exc.DBAPIError):
+            return _first_line(cause)
+        cause = cause.__cause__ or cause.__context__
+    return _first_line(exc)
+
+
+def _retrying(call: Callable[[], T], *, url: str | None, seconds: float, what: str,
+              retry_if: Callable[[BaseException], bool] = is_unreachable) -> T:
+    """``call()``, again with backoff (0.25 s doubling to 5 s) while it raises an error ``retry_if`` accepts, for
+    at most ``seconds``; then `StorageUnavailableError`."""
+    deadline = time.monotonic() + seconds
+    wait = 0.25
+    while True:
+        try:
+            return call()
+        except Exception as exc:
+            if not retry_if(exc):
+                raise
+            if time.monotonic() + wait > deadline:
+                raise StorageUnavailableError("--storage: " + mask_url(url), scrub(
+                    f"the study storage did not answer for {seconds:g} s while {what} ({_cause_line(exc)})",
+                    url)) from None
+            time.sleep(wait)
+            wait = min(2 * wait, 5.0)
+
+
+def open_storage(url: str | None, sweep_dir: Path, *, timing: Timing | None = None,
+                 wait_for_server: bool = False) -> BaseStorage:
+    """The study's storage: a journal file in ``sweep_dir`` by default, or an RDB URL (PostgreSQL).
+
+    An unreachable server is a `ConfigError` at once (a wrong URL is the likely cause) unless ``wait_for_server``
+    (a worker joining a sweep whose server answered a moment ago), which retries for ``timing.retry_seconds``.
+    A fresh database that another process is initialising at the same moment is always retried.
+    """
+    timing = timing or Timing.from_env()
+    if url is None:
+        path = str(sweep_dir / JOURNAL_FILE)
+        try:
+            return JournalStorage(WholeRecordJournal(path, lock_obj=_journal_lock(Path(path))))
+        except OSError as exc:
+            if is_disk_full(exc):
+                raise DiskFullError(path, "no space left on the device; free some space") from None
+            raise
+    if url.startswith("sqlite"):
+        raise ConfigError("--storage", mask_url(url), "SQLite is not safe for parallel workers; use the default "
+                          "journal file or a postgresql+psycopg2:// URL.")
+
+    def connect() -> RDBStorage:
+        with warnings.catch_warnings():  # heartbeats are "experimental" in Optuna; we rely on them knowingly
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return RDBStorage(url, heartbeat_interval=timing.heartbeat_seconds, grace_period=timing.grace_seconds,
+                              engine_kwargs={"pool_pre_ping": True})
+
+    def retry_if(exc: BaseException) -> bool:
+        return _is_creation_race(exc) or (wait_for_server and is_unreachable(exc))
+
+    try:
+        return _retrying(connect, url=url, seconds=timing.retry_seconds, what="opening it", retry_if=retry_if)
+    except StorageUnavailableError:
+        raise
+    except Exception as exc:  # SQLAlchemy raises many kinds; the user needs one line
+        raise ConfigError("--storage", mask_url(url), scrub(storage_problem(exc), url)) from None
+
+
+
+
+def _where(url: str | None, sweep_dir: Path) -> str:
+    return "--storage: " + mask_url(url) if url else str(sweep_dir / JOURNAL_FILE)
+
+
+def storage_call(call: Callable[[], T], *, url: str | None, sweep_dir: Path, timing: Timing, what: str) -> T:
+    """One storage call: retried while an RDB server is unreachable; a full disk becomes `DiskFullError`."""
+    try:
+        if url is None:
+            return call()
+        return _retrying(call, url=url, seconds=timing.retry_seconds, what=what)
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise DiskFullError(_where(url, sweep_dir),
+                                f"no space left on the device while {what}; free some space") from None
+        raise
+
+
+# --- studies and trials ---------------------------------------------------------------------------------------
+
+def join_study(storage: BaseStorage, name: str, fingerprint: str, metric: str) -> optuna.Study:
+    """Create the study ``name`` (objective ``metric``, minimised) holding the sweep of ``fingerprint``, or join it
+    if it exists; a study of that name that holds a different sweep is a `ConfigError`."""
+    try:
+        study = optuna.create_study(study_name=name, storage=storage, direction="minimize")
+        study.set_user_attr("fingerprint", fingerprint)
+        name_metric(study, metric)
+        return study
+    except optuna.exceptions.DuplicatedStudyError:
+        study = optuna.load_study(study_name=name, storage=storage)
+    for _ in range(100):  # the creator sets the fingerprint right after creating
+        found = study.user_attrs.get("fingerprint")
+        if found is not None:
+            break
+        time.sleep(0.1)
+    if found not in (None, fingerprint):
+        raise ConfigError("--storage", name, "the study of this name holds a different sweep (its cells' "
+                          "configs differ); rename the sweep or use another storage.")
+    if study.metric_names is None:  # a study made before the objective had a name
+        name_metric(study, metric)
+    return study
+
+
+def name_metric(study: optuna.Study, name: str) -> None:
+    """Name the study's objective ``name`` (optuna-dashboard and ``trials_dataframe`` show it)."""
+    with warnings.catch_warnings():  # set_metric_names is "experimental" in Optuna
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        study.set_metric_names([name])
+
+
+def fail_trial(storage: BaseStorage, trial: FrozenTrial, attrs: dict[str, Any]) -> bool:
+    """Mark ``trial`` FAIL, with the user attributes ``attrs`` saying why; False when it had finished meanwhile
+    (it is then left as it is). One call to the storage, not retried: callers that retry wrap it."""
+    with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
+        for key, value in attrs.items():
+            storage.set_trial_user_attr(trial._trial_id, key, value)
+        return storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+    return False
+
+
+# --- the output folder ----------------------------------------------------------------------------------------
+
+def write_file(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (through a temporary file and a rename); a full disk is
+    `DiskFullError`."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if is_disk_full(exc):
+            raise DiskFullError(str(path), "no space left on the device; free some space") from None
+        raise
+
+
+def check_out_folder(folder: Path, marker: str, name: str, *, legacy: tuple[str, ...] = ()) -> None:
+    """Refuse an output folder that is neither new, nor empty, nor this same sweep's or search's: a folder whose
+    ``marker`` file (JSON) names ``name``. A folder without the marker but holding one of ``legacy`` (files that
+    an older version wrote before it had markers) counts as the same. Anything else, a user's folder or one
+    holding another spec's results, is a `ConfigError` before anything is written into it."""
+    if not folder.exists():
+        return
+    if not folder.is_dir():
+        raise ConfigError("--out", "", f"{folder} exists and is not a folder.")
+    if not any(folder.iterdir()):
+        return
+    path = folder / marker
+    if not path.exists():
+        if any((folder / old).exists() for old in legacy):
+            return
+        raise ConfigError("--out", "", f"{folder} is not empty and holds no {marker}: choose a new or empty folder "
+                          "(nothing was written into it).")
+    try:
+        held = json.loads(path.read_text(encoding="utf-8")).get("name")
+    except (OSError, ValueError, AttributeError):
+        raise ConfigError(str(path), "", "cannot be read as the JSON this harness writes; choose another "
+                          "--out.") from None
+    if held != name:
+        raise ConfigError("--out", "", f"{folder} holds the results of {held!r} ({marker}), not of {name!r}: "
+                          "choose another folder.")

@@ -1,0 +1,252 @@
+"""Worker processes of ``harness sweep`` and ``harness tune``: what a worker is handed, how it starts and stops.
+
+Both commands run their trials in local worker processes started with the ``spawn`` method (a fresh interpreter,
+which inherits no threads, locks or torch state from the parent). The parent loads and validates the sweep spec
+once; every worker is handed the loaded `Sweep` and the `SweepRun` (both pickled by ``spawn``), never the spec's
+path to load again.
+
+A worker dies with its parent (Linux ``PR_SET_PDEATHSIG``: a kill -9 of the parent orphans none), and SIGINT or
+SIGTERM raise `Interrupted` once, in the parent (`stop_signals`) as in each worker (`worker_process`). The parent
+then stops its workers: SIGTERM, and SIGKILL for those still alive `STOP_SECONDS` later (`Workers.stop`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import multiprocessing
+import multiprocessing.connection
+import os
+import shlex
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from multiprocessing.process import BaseProcess
+from pathlib import Path
+from typing import Any
+
+from harness.sweep.spec import Sweep, load_sweep
+from harness.sweep.storage import mask_url, url_to_open, url_to_save, write_file
+from harness.sweep.study import Pair, SweepStudy, process_start
+
+#: Seconds the workers get to stop after SIGINT/SIGTERM before they are killed.
+STOP_SECONDS = 10
+#: The file of a sweep folder that records the invocation (`SweepRun.save`, read back by `SweepRun.from_folder`).
+SWEEP_MARKER = "sweep.json"
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM reached the sweep or the search: ``signum``; the process exits with 128 + signum."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One invocation of ``harness sweep`` or ``harness tune`` on a sweep spec: where its results live and how to
+    reach its study. Every worker process is handed it, with the loaded `Sweep`.
+
+    Attributes:
+        spec_path: the sweep spec, as given on the command line.
+        overrides: the command line's ``--set`` values, by dotted key.
+        sweep_dir: the output folder: a sweep's (``runs/<name>/``) or a search's (``runs/<name>-tune/``).
+        storage_url: the study's RDB URL (its password in clear), or None for the journal file in ``sweep_dir``.
+        seeds: seeds per cell (a sweep) or per trial (a search), from ``first_seed`` on (`seed_range`).
+        trials: a search only: it runs until the study counts this many trials (``harness.sweep.tune.counted``);
+            None for a sweep.
+        first_seed: a search only: the spec's ``first_seed``; a sweep's seeds always start at 0.
+    """
+
+    spec_path: str
+    overrides: dict[str, Any]
+    sweep_dir: str
+    storage_url: str | None
+    seeds: int
+    trials: int | None = None
+    first_seed: int = 0
+
+    def seed_range(self) -> range:
+        """The seeds every cell (a sweep) or every trial (a search) runs."""
+        return range(self.first_seed, self.first_seed + self.seeds)
+
+    def load(self) -> Sweep:
+        """The sweep spec, loaded and validated (with the overrides)."""
+        return load_sweep(self.spec_path, self.overrides)
+
+    # --- a sweep's ---------------------------------------------------------------------------------------------
+
+    @classmethod
+    def from_folder(cls, sweep_dir: str | Path) -> SweepRun:
+        """The sweep that ``sweep_dir`` holds, from the ``sweep.json`` its last invocation wrote (`save`; a masked
+        password there is read by the driver from ``PGPASSWORD`` or ``~/.pgpass``)."""
+        meta = json.loads((Path(sweep_dir) / SWEEP_MARKER).read_text(encoding="utf-8"))
+        return cls(meta["spec"], meta["overrides"], str(sweep_dir), url_to_open(meta["storage"]), meta["seeds"])
+
+    def save(self, sweep: Sweep) -> None:
+        """Write the sweep folder's ``sweep.json``, which `from_folder` reads back (the spec's path resolved, the
+        storage URL's password masked) and ``--out`` checks the name of (`check_out_folder`)."""
+        meta = {"name": sweep.spec.name, "spec": str(Path(self.spec_path).resolve()),
+                "storage": url_to_save(self.storage_url), "seeds": self.seeds, "overrides": self.overrides,
+                "fingerprint": sweep.fingerprint()}
+        write_file(Path(self.sweep_dir) / SWEEP_MARKER, json.dumps(meta, indent=2) + "\n")
+
+    def targets(self, sweep: Sweep) -> list[Pair]:
+        """Every (cell, seed) the sweep runs."""
+        return [(cell.index, seed) for cell in sweep.cells for seed in self.seed_range()]
+
+    def open(self, sweep: Sweep, *, wait_for_server: bool = False) -> SweepStudy:
+        """The sweep's study (created, or joined)."""
+        return SweepStudy.open(self.storage_url, Path(self.sweep_dir), sweep.spec.name, sweep.fingerprint(),
+                               wait_for_server=wait_for_server)
+
+    def resume_command(self) -> str:
+        """The command that resumes this sweep (the storage URL with its password masked)."""
+        words = ["harness", "sweep", self.spec_path, "--out", self.sweep_dir, "--seeds", str(self.seeds)]
+        if self.storage_url is not None:
+            words += ["--storage", mask_url(self.storage_url)]
+        for key, value in self.overrides.items():
+            words += ["--set", f"{key}={json.dumps(value) if not isinstance(value, str) else value}"]
+        return shlex.join(words)
+
+
+# --- stop signals ---------------------------------------------------------------------------------------------
+
+@dataclass
+class _Stop:
+    """The signal that asked this process to stop (None while none came)."""
+
+    signum: int | None = None
+
+
+_stop = _Stop()
+
+
+def _on_stop_signal(signum: int, _frame: Any) -> None:
+    # The first SIGINT/SIGTERM stops the process where it is (training stops at the end of its step); a second
+    # one (Ctrl-C reaches the workers directly and through the parent) must not break the clean-up.
+    if _stop.signum is None:
+        _stop.signum = signum
+        raise Interrupted(signum)
+
+
+def _install_stop_handlers() -> dict[int, Any]:
+    return {sig: signal.signal(sig, _on_stop_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def stop_signum() -> int | None:
+    """The signal (SIGINT or SIGTERM) that asked this process to stop, or None while none came."""
+    return _stop.signum
+
+
+@contextlib.contextmanager
+def stop_signals() -> Iterator[None]:
+    """While the block runs, SIGINT and SIGTERM raise `Interrupted` (once) in this process."""
+    _stop.signum = None
+    previous = _install_stop_handlers()
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def die_with_parent() -> None:
+    """Ask Linux to send this worker SIGTERM when its parent dies (kill -9 of the sweep), so none is orphaned."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+@contextlib.contextmanager
+def worker_process() -> Iterator[None]:
+    """The frame of a worker process's body: it dies with its parent, SIGINT and SIGTERM raise `Interrupted` once,
+    torch computes on one thread, and an interrupt ends the process with exit code 128 + the signal."""
+    die_with_parent()
+    _install_stop_handlers()
+    try:
+        import torch
+
+        torch.set_num_threads(1)  # the workers share the machine's cores
+        yield
+    except KeyboardInterrupt:
+        sys.exit(128 + (_stop.signum or signal.SIGINT))
+
+
+# --- the parent's workers -------------------------------------------------------------------------------------
+
+def describe_exit(code: int | None) -> str:
+    """How a worker process ended, from its exit code (negative: the signal that killed it)."""
+    if code is not None and code < 0:
+        return f"was killed by {signal.Signals(-code).name}"
+    return f"exited with code {code}"
+
+
+@dataclass
+class Worker:
+    """One worker process.
+
+    Attributes:
+        process: the process.
+        start: its kernel start time (`harness.sweep.study.process_start`), which tells a reused pid apart.
+        report: a sweep's: the parent's end of the pipe the worker reports a `SweepError` on; None for a search.
+        share: a search's: how many trials the worker was given; 0 for a sweep.
+    """
+
+    process: BaseProcess
+    start: str | None
+    report: multiprocessing.connection.Connection | None = None
+    share: int = 0
+
+
+class Workers:
+    """The local worker processes of one sweep or search, started with ``spawn``, by sentinel."""
+
+    def __init__(self) -> None:
+        self.context = multiprocessing.get_context("spawn")
+        self.running: dict[int, Worker] = {}
+
+    def start(self, target: Callable[..., None], *args: Any,
+              report: multiprocessing.connection.Connection | None = None, share: int = 0) -> Worker:
+        """Start a worker process that runs ``target(*args)``."""
+        proc = self.context.Process(target=target, args=args, daemon=False)
+        proc.start()
+        worker = Worker(proc, process_start(proc.pid), report, share)
+        self.running[proc.sentinel] = worker
+        return worker
+
+    def wait(self, timeout: float | None) -> list[Worker]:
+        """The workers that ended within ``timeout`` seconds (None: until one does), reaped."""
+        ended = multiprocessing.connection.wait(list(self.running), timeout=timeout)
+        done = [self.running.pop(sentinel) for sentinel in ended]
+        for worker in done:
+            worker.process.join()
+        return done
+
+    def stop(self) -> dict[int, str | None]:
+        """SIGTERM every worker, SIGKILL those still alive `STOP_SECONDS` later; return the pids that ran
+        (pid -> start time)."""
+        workers = list(self.running.values())
+        pids = {w.process.pid: w.start for w in workers}
+        for worker in workers:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(worker.process.pid, signal.SIGTERM)
+        deadline = time.monotonic() + STOP_SECONDS
+        while self.running and time.monotonic() < deadline:
+            self.wait(min(0.2, max(0.0, deadline - time.monotonic())))
+        for worker in self.running.values():
+            worker.process.kill()
+            worker.process.join()
+        for worker in workers:
+            if worker.report is not None:
+                worker.report.close()
+        self.running.clear()
+        return pids
