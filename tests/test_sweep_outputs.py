@@ -20,7 +20,8 @@ from harness import run_folder
 from harness.config import validate
 from harness.sweep import folder
 from harness.sweep.dashboard import storage_of
-from harness.sweep.study import open_storage, pair_of
+from harness.sweep.storage import open_storage
+from harness.sweep.study import pair_of
 
 RUN_LINE = re.compile(r"run cell (\d) \(dqn\.learning_rate=([0-9.]+)\) seed (\d): (converged at episode \d+|no "
                       r"convergence), (\d+\.\d) s; (\d) runs left")

@@ -13,9 +13,11 @@ from typing import Any
 from harness.errors import ConfigError
 from harness.sweep import study as st
 from harness.sweep.folder import SWEEP_FILE, TIMING_FILE
-from harness.sweep.run import Interrupted, SweepRun, check_out_folder, execute, stop_signals, write_file
+from harness.sweep.run import execute
 from harness.sweep.spec import Sweep, check_seeds, load_sweep
+from harness.sweep.storage import JOURNAL_FILE, SweepError, check_out_folder, repair_journal, write_file
 from harness.sweep.table import comparison_markdown, comparison_table, to_csv_frame, to_markdown, trend_table
+from harness.sweep.workers import Interrupted, SweepRun, stop_signals
 
 __all__ = ["Interrupted", "Sweep", "SweepRun", "load_sweep", "run_sweep", "write_tables"]
 
@@ -76,7 +78,7 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
     with stop_signals():
         try:
             return _run(run, loaded, workers, progress)
-        except (Interrupted, st.SweepError) as exc:
+        except (Interrupted, SweepError) as exc:
             exc.run = run  # type: ignore[attr-defined]  # for the one line that says how to resume
             exc.progress = _progress_or_none(run, loaded)  # type: ignore[attr-defined]
             raise
@@ -97,9 +99,9 @@ def _run(run: SweepRun, loaded: Sweep, workers: int, progress: bool | None) -> t
     created = not sweep_dir.exists()
     sweep_dir.mkdir(parents=True, exist_ok=True)
     if run.storage_url is None:
-        torn = st.repair_journal(sweep_dir)
+        torn = repair_journal(sweep_dir)
         if torn is not None:
-            print(f"warning: {sweep_dir / st.JOURNAL_FILE}: its last record was torn (a crash or a full disk); "
+            print(f"warning: {sweep_dir / JOURNAL_FILE}: its last record was torn (a crash or a full disk); "
                   f"the whole records are kept, the original is saved as {torn.name}", file=sys.stderr)
     try:
         before = len(run.open(loaded).completed(run.targets(loaded)))

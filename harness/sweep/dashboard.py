@@ -16,8 +16,8 @@ from optuna.storages import BaseStorage
 
 from harness.errors import ConfigError
 from harness.sweep.folder import SWEEP_FILE
-from harness.sweep.run import SweepRun
-from harness.sweep.study import open_storage
+from harness.sweep.storage import open_storage
+from harness.sweep.workers import SweepRun
 
 
 def storage_of(sweep_dir: str | Path) -> BaseStorage:
