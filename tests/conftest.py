@@ -1,4 +1,7 @@
-"""Fixtures shared by the test files."""
+"""What the test files share: the repository's paths, the tiny DQN config the CLI tests write, and fixtures.
+
+pytest puts this folder on ``sys.path`` (its default ``prepend`` import mode), so test files and
+``sweep_helpers.py`` import the constants with ``from conftest import REPO``."""
 
 from __future__ import annotations
 
@@ -6,6 +9,17 @@ import subprocess
 from pathlib import Path
 
 import pytest
+
+#: The repository's root, and its experiment configs.
+REPO = Path(__file__).resolve().parents[1]
+EXPERIMENTS = REPO / "experiments"
+
+
+def tiny_dqn(episodes: int) -> dict:
+    """The paper's DQN shrunk to run in about a second: a small replay buffer that fills at once, small batches,
+    ``episodes`` episodes (a config mapping, as a test writes it to a YAML file)."""
+    return {"name": "tiny", "budget": {"episodes": episodes},
+            "dqn": {"buffer_size": 300, "learning_starts": 16, "batch_size": 8}}
 
 
 @pytest.fixture

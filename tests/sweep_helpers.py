@@ -8,12 +8,11 @@ from collections import Counter
 from pathlib import Path
 
 import optuna
+from conftest import REPO
 from optuna.trial import FrozenTrial, TrialState
 
 from harness.sweep.storage import open_storage
 from harness.sweep.study import pair_of
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def write_spec(folder: Path, name: str) -> Path:

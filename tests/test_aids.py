@@ -15,6 +15,7 @@ import gymnasium
 import numpy as np
 import pytest
 import torch
+from conftest import EXPERIMENTS, REPO
 from stable_baselines3.common.logger import Logger
 
 import envs  # noqa: F401 - registers the GridNav environments
@@ -31,8 +32,6 @@ from harness.schedules import EpisodeSchedule
 from harness.sweep.spec import load_sweep
 from harness.train import train
 
-REPO = Path(__file__).resolve().parents[1]
-EXPERIMENTS = REPO / "experiments"
 SWEEPS = REPO / "sweeps"
 GAMMA = 0.95
 #: 5x5, one shortest path (12 steps, 4 turns) that twice moves away from G, and a dead-end column reached only

@@ -10,14 +10,14 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import REPO, tiny_dqn
 
 from harness.cli import main
 from harness.config import load_config, validate
 
-ROOT = Path(__file__).resolve().parents[1]
-EXPERIMENTS = sorted((ROOT / "experiments").glob("*.yaml"))
+EXPERIMENTS = sorted((REPO / "experiments").glob("*.yaml"))
 #: A DQN run on M1 of 5 episodes with a small replay buffer.
-TINY = {"name": "tiny", "budget": {"episodes": 5}, "dqn": {"buffer_size": 300, "learning_starts": 16, "batch_size": 8}}
+TINY = tiny_dqn(5)
 
 
 def _write(path: Path, data: dict | str) -> Path:
@@ -221,7 +221,7 @@ def test_python_dash_m_harness_runs_the_command_line(tmp_path):
     config = _write(tmp_path / "exp.yaml", _with(algo="qlearning", budget={"episodes": 3}))
     out = tmp_path / "run"
     ran = subprocess.run([sys.executable, "-m", "harness", "train", str(config), "--out", str(out)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+                         cwd=REPO, capture_output=True, text=True, timeout=120, check=False)
     assert ran.returncode == 0, ran.stderr
     assert ran.stdout.startswith(f"{out}: convergence_episode=")
     assert json.loads((out / "summary.json").read_text())["episodes"] == 3
@@ -231,7 +231,7 @@ def test_python_dash_m_harness_bad_option_gives_one_line_on_stderr(tmp_path):
     config = _write(tmp_path / "exp.yaml", _with(env={"kwargs": {"colour": "red"}}))
     out = tmp_path / "run"
     ran = subprocess.run([sys.executable, "-m", "harness", "train", str(config), "--out", str(out)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+                         cwd=REPO, capture_output=True, text=True, timeout=120, check=False)
     assert ran.returncode == 2
     assert ran.stderr == f"error: {config}: env.kwargs.colour: GridNav-M1-v0 does not take this option.\n"
     assert ran.stdout == ""
@@ -252,7 +252,7 @@ def test_train_prints_a_line_every_n_episodes_when_stdout_is_not_a_terminal(tmp_
     config = _write(tmp_path / "exp.yaml", _with(algo="qlearning", budget={"episodes": 5}))
     out = tmp_path / "run"
     ran = subprocess.run([sys.executable, "-m", "harness", "train", str(config), "--out", str(out), "--log-every", "2"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+                         cwd=REPO, capture_output=True, text=True, timeout=120, check=False)
     assert ran.returncode == 0, ran.stderr
     lines = ran.stdout.splitlines()
     assert [line.split(":")[0] for line in lines[:2]] == ["tiny seed 0", "tiny seed 0"]
@@ -307,7 +307,7 @@ def test_analyze_crosscheck_reads_name_equals_sweep_comma_reference_pairs(capsys
 
 
 def test_analyze_tuned_configs_without_a_search_is_one_error_line(tmp_path, capsys):
-    spec = ROOT / "sweeps" / "tune-sota" / "m2-qlearning.yaml"
+    spec = REPO / "sweeps" / "tune-sota" / "m2-qlearning.yaml"
     assert main(["analyze", "tuned-configs", str(spec), "--runs", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
     tune_dir = tmp_path / "tune-sota-m2-qlearning-tune"
     assert capsys.readouterr().err.strip() == (f"error: {tune_dir}: no best.json (run `harness tune {spec}` "

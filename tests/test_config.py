@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import EXPERIMENTS
 from pydantic import ValidationError
 from stable_baselines3 import DQN
 
@@ -26,8 +27,6 @@ from harness.config import (
 )
 from harness.errors import ConfigError
 from harness.sections import algorithm_class
-
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 
 def _write(path: Path, data: dict | str) -> Path:

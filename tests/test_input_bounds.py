@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import REPO, tiny_dqn
 
 from envs import GridNavEnv, MapError, load_map
 from envs.gridmap import MAX_MAP_BYTES, MAX_MAP_CELLS
@@ -25,10 +26,9 @@ from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.sweep.spec import load_sweep
 
-ROOT = Path(__file__).resolve().parents[1]
-M1_BASE = ROOT / "experiments" / "m1.yaml"
+M1_BASE = REPO / "experiments" / "m1.yaml"
 #: A DQN run on M1 of 3 episodes with a small replay buffer.
-TINY = {"name": "tiny", "budget": {"episodes": 3}, "dqn": {"buffer_size": 300, "learning_starts": 16, "batch_size": 8}}
+TINY = tiny_dqn(3)
 
 
 def _write(path: Path, data: dict | str | bytes) -> Path:
@@ -320,7 +320,7 @@ MYGRID = ("from gymnasium.envs.registration import register\n"
 
 
 def _harness(cwd: Path, *args: str) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, "-m", "harness", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=120, check=False, env=env)
 

@@ -227,3 +227,15 @@ def test_an_out_path_over_the_name_limit_is_one_line_naming_it(tmp_path):
                            "--out", str(out)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     line = _one_error_line(done)
     assert line.startswith(f"error: {out}: File name too long (a name in the path is longer than"), line
+
+
+def test_two_tune_processes_on_one_study_seed_their_samplers_apart():
+    """Two ``harness tune`` processes on one PostgreSQL study used the same TPE seed (the study's trial count
+    and the worker's index): 7 trials at 4 distinct points. The host and the process id seed it too now."""
+    from harness.sweep.tune import sampler_seed
+
+    seeds = {sampler_seed(0, 0, host, pid) for host in ("node-a", "node-b") for pid in (4242, 4243)}
+    assert len(seeds) == 4  # two processes on a host, two hosts: four samplers
+    assert sampler_seed(0, 0, "node-a", 4242) == sampler_seed(0, 0, "node-a", 4242)  # a function of its inputs
+    assert len({sampler_seed(0, started, "node-a", 4242) for started in range(8)}) == 8  # one process's workers
+    assert sampler_seed(0, 0) != sampler_seed(0, 0, pid=os.getpid() + 1)  # defaults: this host and process

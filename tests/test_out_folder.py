@@ -16,12 +16,12 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import yaml
+from conftest import REPO
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from harness.cli import main
 from harness.train import train
 
-ROOT = Path(__file__).resolve().parents[1]
 #: Tabular Q-learning on a one-row map: a run of a few episodes takes milliseconds.
 LINE = {"name": "line", "algo": "qlearning", "env": {"id": "GridNav-v0", "kwargs": {"map": "S..G"}},
         "budget": {"episodes": 3}}
@@ -141,7 +141,7 @@ def test_sigint_stops_train_at_a_step_writes_the_run_and_exits_130(tmp_path):
     # The child gets SIGINT's default disposition, as from a terminal: a test suite started in the background of a
     # non-interactive shell inherits SIGINT ignored, which `harness train` rightly leaves ignored.
     process = subprocess.Popen([sys.executable, "-m", "harness", "train", str(config), "--out", str(out)],
-                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         # Episode events reach the event file in batches, through an 8 KiB file buffer: once 4 KiB are on disk,

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from conftest import REPO
 from PIL import Image
 
 import harness
@@ -19,8 +20,6 @@ from harness.cli import main
 from harness.config import validate
 from harness.errors import ConfigError
 from harness.train import RunResult, train
-
-REPO = Path(__file__).resolve().parents[1]
 
 #: Runs in ``python -I`` (no script folder, no PYTHONPATH, no user site) with ``harness`` made unimportable by a
 #: meta-path finder that refuses it; ``envs`` stays importable, as for anyone who installed the environments.

@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 import scipy.stats
 import yaml
+from conftest import REPO
 
 from harness.analysis import sota
 from harness.cli import main
 from harness.sweep import run_sweep
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def test_iqm_is_the_mean_of_the_middle_half() -> None:

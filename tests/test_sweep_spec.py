@@ -7,12 +7,12 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import REPO
 
 from harness.cli import main
 from harness.errors import ConfigError
 from harness.sweep import load_sweep
 
-REPO = Path(__file__).resolve().parents[1]
 M1_BASE = REPO / "experiments" / "m1.yaml"
 
 # The paper's Table 3 (M1), column for column:

@@ -8,6 +8,7 @@ from typing import Any
 import pandas as pd
 import pytest
 import scipy.stats
+from conftest import REPO
 
 from harness.survival import km_median
 from harness.sweep import load_sweep
@@ -26,8 +27,6 @@ from harness.sweep.table import (
     trend_table,
     verdict,
 )
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def run(convergence: int | None, max_steps: int | None, min_steps: int | None, path_length: int = 16,

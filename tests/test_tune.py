@@ -9,13 +9,12 @@ import optuna
 import pandas as pd
 import pytest
 import yaml
+from conftest import REPO
 
 from harness.config import ExperimentConfig
 from harness.errors import ConfigError
 from harness.sweep import run_sweep
 from harness.sweep.tune import REPORT_EVERY, REPORT_EVERY_STEPS, pruning_hook, trial_score, tune
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def write_spec(tmp_path: Path) -> Path:

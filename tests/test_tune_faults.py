@@ -14,12 +14,11 @@ from pathlib import Path
 
 import optuna
 import yaml
+from conftest import REPO
 from optuna.trial import FrozenTrial, TrialState
 
 from harness.sweep.storage import open_storage
 from harness.sweep.tune import STOPPED_ATTR, WORKER_ATTR
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def write_spec(tmp_path: Path, timesteps: int) -> Path:

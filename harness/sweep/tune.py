@@ -28,6 +28,7 @@ import os
 import signal
 import socket
 import sys
+import zlib
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -221,6 +222,17 @@ def _work(run: SweepRun, sweep: Sweep, share: int, seed: int) -> None:
             study.optimize(objective, n_trials=1, catch=(Exception,))
 
 
+def sampler_seed(trials: int, started: int, host: str | None = None, pid: int | None = None) -> int:
+    """A worker's TPE seed, from the study's trial count when it starts, how many workers this process started
+    before it, this process's id and the host's name: distinct for the workers of one process, for two
+    ``harness tune`` processes on one host and for hosts sharing one PostgreSQL study (which seeded alike and
+    proposed the same points); a resume, with more trials, seeds afresh."""
+    host = socket.gethostname() if host is None else host
+    pid = os.getpid() if pid is None else pid
+    entropy = [trials, started, zlib.crc32(host.encode("utf-8")), pid]
+    return int(np.random.SeedSequence(entropy).generate_state(1)[0])
+
+
 def shares(remaining: int, workers: int) -> list[int]:
     """``remaining`` trials split as evenly as possible over at most ``workers`` workers (none gets 0)."""
     return [n for n in (remaining // workers + (i < remaining % workers) for i in range(workers)) if n]
@@ -238,7 +250,7 @@ class _Searcher:
     started: int = 0
 
     def start(self, share: int) -> None:
-        seed = int(np.random.SeedSequence([len(self.study.trials), self.started]).generate_state(1)[0])
+        seed = sampler_seed(len(self.study.trials), self.started)
         self.started += 1
         self.workers.start(_work, self.run, self.sweep, share, seed, share=share)
 
