@@ -113,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     video.add_argument("--mp4", default=None, metavar="FILE", help="write the animation as an MP4 (imageio-ffmpeg)")
     p = sub.add_parser("report", help="write report.md and figures for a sweep or run folder")
     p.add_argument("dir", help="a sweep folder (runs/<name>/) or a run folder (with summary.json)")
+    p.add_argument("--out", default=None, help="folder for a sweep's report, tables and figures (default: the sweep "
+                   "folder; another one for a sweep folder on a read-only disk)")
     add_analyze_parser(sub)
     return parser
 
@@ -233,7 +235,7 @@ def _cmd_play(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.report import write_report
 
-    path = write_report(args.dir)
+    path = write_report(args.dir, args.out)
     print(f"report: {path}")
     return 0
 

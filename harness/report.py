@@ -33,7 +33,7 @@ from harness.errors import ConfigError
 from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.run_folder import SUMMARY, read_config, read_episodes, read_summary
 from harness.survival import StepCurve, converged_fraction_curve
-from harness.sweep.folder import SWEEP_FILE, is_sweep_folder, map_of
+from harness.sweep.folder import SWEEP_FILE, is_sweep_folder, map_of, read_sweep
 
 SMOOTH_EPISODES = 10
 
@@ -200,30 +200,36 @@ def km_figure(sweep: Any, summaries: dict[tuple[int, int], dict[str, Any]], path
     _save(fig, path)
 
 
-def sweep_report(sweep_dir: Path) -> Path:
-    """Trend table, figures and ``report.md`` for a sweep folder (read from its study)."""
+def sweep_report(sweep_dir: Path, out: Path | None = None) -> Path:
+    """Trend table, figures and ``report.md`` for a sweep folder, written into ``out`` (default: the folder).
+
+    The sweep is read as it ran (`harness.sweep.folder.read_sweep`) and its study only read (a journal without
+    its lock), so that a sweep folder on a read-only disk reports into another ``out``.
+    """
     from harness.sweep import SweepRun, collect, write_tables
     from harness.sweep.table import definitions_markdown, definitions_table
 
     run = SweepRun.from_folder(sweep_dir)
-    sweep = run.load()
-    summaries, curves = collect(run, sweep)
-    table_path = write_tables(run, sweep, summaries)
+    sweep = read_sweep(sweep_dir)
+    summaries, curves = collect(run, sweep, read_only=True)
+    out = sweep_dir if out is None else out
+    out.mkdir(parents=True, exist_ok=True)
+    table_path = write_tables(run, sweep, summaries, out)
 
     def of_cell(data: dict[tuple[int, int], Any], cell: Any) -> list[Any]:
         return [value for (index, _), value in sorted(data.items()) if index == cell.index]
 
-    _cell_figure(sweep, sweep_dir / "steps_per_episode.png", lambda cell, ax, title: plot_steps(
+    _cell_figure(sweep, out / "steps_per_episode.png", lambda cell, ax, title: plot_steps(
         ax, [c["steps"] for c in of_cell(curves, cell) if c.get("steps")], title))
-    _cell_figure(sweep, sweep_dir / "greedy_paths.png", lambda cell, ax, title: plot_paths(
+    _cell_figure(sweep, out / "greedy_paths.png", lambda cell, ax, title: plot_paths(
         ax, map_of(cell.config), [s["final_greedy"]["path"] for s in of_cell(summaries, cell)], title))
     definitions = ", ".join(dict.fromkeys(f"`{cell.config.convergence.definition}`" for cell in sweep.cells))
-    km_figure(sweep, summaries, sweep_dir / "convergence_km.png")
+    km_figure(sweep, summaries, out / "convergence_km.png")
     animations = []
     for cell in sweep.cells:
         first = of_cell(summaries, cell)[:1]
         name = f"greedy_cell-{cell.index}.gif"
-        if first and write_path_gif(map_of(cell.config), first[0]["final_greedy"]["path"], sweep_dir / name):
+        if first and write_path_gif(map_of(cell.config), first[0]["final_greedy"]["path"], out / name):
             animations.append(f"**{cell.title}**\n\n![{cell.title}]({name})\n")
     done = len(summaries)
     total = len(run.targets(sweep))
@@ -257,16 +263,20 @@ the band is the pointwise 95% interval. The KM median of the tables is where a c
 """
     if animations:
         text += "\n## The robot along each cell's final greedy path (first seed)\n\n" + "\n".join(animations)
-    path = sweep_dir / "report.md"
+    path = out / "report.md"
     path.write_text(text, encoding="utf-8")
     return path
 
 
-def write_report(directory: str | Path) -> Path:
-    """Write ``report.md`` and the figures into a sweep folder or a run folder; return the report's path."""
+def write_report(directory: str | Path, out: str | Path | None = None) -> Path:
+    """Write ``report.md`` and the figures of a sweep folder or a run folder, into ``out`` (a sweep's; default:
+    the folder itself); return the report's path."""
     directory = Path(directory)
     if is_sweep_folder(directory):
-        return sweep_report(directory)
+        return sweep_report(directory, Path(out) if out is not None else None)
+    if out is not None:
+        raise ConfigError("--out", str(out), "is for a sweep folder's report; a run folder's report is written into "
+                          "the run folder.")
     if (directory / SUMMARY).exists():
         return run_report(directory)
     raise ConfigError(str(directory), "", f"neither a sweep folder (no {SWEEP_FILE}) nor a run folder (no "

@@ -239,3 +239,109 @@ def test_two_tune_processes_on_one_study_seed_their_samplers_apart():
     assert sampler_seed(0, 0, "node-a", 4242) == sampler_seed(0, 0, "node-a", 4242)  # a function of its inputs
     assert len({sampler_seed(0, started, "node-a", 4242) for started in range(8)}) == 8  # one process's workers
     assert sampler_seed(0, 0) != sampler_seed(0, 0, pid=os.getpid() + 1)  # defaults: this host and process
+
+
+# --- damaged journals, reports of a sweep as it ran ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def finished_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished tiny Q-learning sweep (3 cells x 3 seeds on ``S..G``); tests copy it before changing it."""
+    from sweep_helpers import run_sweep_cli, write_converging_spec
+
+    folder = tmp_path_factory.mktemp("finished")
+    out = folder / "sweep"
+    done = run_sweep_cli(write_converging_spec(folder, "done"), out, "--workers", "2")
+    assert done.returncode == 0, done.stderr[-2000:]
+    return out
+
+
+def _copy(sweep: Path, tmp_path: Path) -> Path:
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(sweep, copy)
+    return copy
+
+
+def _journal(sweep: Path) -> list[bytes]:
+    return (sweep / "study.journal").read_bytes().splitlines(keepends=True)
+
+
+def _report(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "harness", "report", *args], capture_output=True, text=True,
+                          timeout=180, cwd=cwd)
+
+
+def test_a_damaged_record_in_the_middle_of_the_journal_is_an_error_naming_its_line(finished_sweep, tmp_path):
+    """Only a torn tail is set aside; a record that does not parse in the middle used to be dropped too, which
+    shifts every later trial id (results on the wrong (cell, seed), exit 0)."""
+    from sweep_helpers import run_sweep_cli
+
+    sweep = _copy(finished_sweep, tmp_path)
+    lines = _journal(sweep)
+    lines[4] = lines[4][: len(lines[4]) // 2] + b"\n"  # line 5 cut in half, whole lines after it
+    (sweep / "study.journal").write_bytes(b"".join(lines))
+    before = (sweep / "study.journal").read_bytes()
+    spec = Path(__import__("json").loads((sweep / "sweep.json").read_text())["spec"])
+    for done in (run_sweep_cli(spec, sweep, "--workers", "1"), _report(str(sweep), cwd=tmp_path)):
+        assert done.returncode == 2, done.stderr[-2000:]
+        lines_out = done.stderr.strip().splitlines()
+        assert len(lines_out) == 1, done.stderr[-2000:]
+        assert lines_out[0].startswith(f"error: {sweep / 'study.journal'}: line 5: is damaged"), lines_out
+    assert (sweep / "study.journal").read_bytes() == before  # left as it was, for the user to restore
+
+
+def test_a_result_hung_on_another_pairs_trial_does_not_count(finished_sweep, tmp_path):
+    """A damaged record that still parses (one digit of a trial's seed changed) hung the run of (0, 0) on the
+    pair (0, 1), ahead of (0, 1)'s own run, with exit 0. Every result is checked against its trial's (cell, seed)
+    now: the damaged trial does not count, (0, 1) has its own run and (0, 0) counts as not run."""
+    from harness.sweep import SweepRun, collect
+    from harness.sweep.folder import read_sweep
+
+    sweep = _copy(finished_sweep, tmp_path)
+    text = (sweep / "study.journal").read_text(encoding="utf-8")
+    assert text.count('"user_attrs":{"cell":0,"seed":0}') == 1
+    (sweep / "study.journal").write_text(text.replace('"user_attrs":{"cell":0,"seed":0}',
+                                                      '"user_attrs":{"cell":0,"seed":1}'), encoding="utf-8")
+    summaries, _ = collect(SweepRun.from_folder(sweep), read_sweep(sweep), read_only=True)
+    assert sorted(summaries) == [(cell, seed) for cell in range(3) for seed in range(3)][1:]
+    assert all(summary["seed"] == seed for (_, seed), summary in summaries.items())
+    done = _report(str(sweep), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "(8/9 runs complete)" in (sweep / "report.md").read_text(encoding="utf-8")
+
+
+def test_report_reads_the_sweep_as_it_ran_after_its_spec_was_edited_or_moved(finished_sweep, tmp_path):
+    import json
+
+    sweep = _copy(finished_sweep, tmp_path)
+    spec = Path(json.loads((sweep / "sweep.json").read_text())["spec"])
+    expected = (finished_sweep / "trend_table.csv").read_text(encoding="utf-8")
+    text = spec.read_text(encoding="utf-8")
+    try:
+        spec.write_text(text.replace("[40, 20, 2]", "[7, 8]"), encoding="utf-8")  # edited: other cells
+        done = _report(str(sweep), cwd=tmp_path)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert (sweep / "trend_table.csv").read_text(encoding="utf-8") == expected
+        spec.unlink()  # moved away
+        assert _report(str(sweep), cwd=tmp_path).returncode == 0
+        assert (sweep / "trend_table.csv").read_text(encoding="utf-8") == expected
+    finally:
+        spec.write_text(text, encoding="utf-8")
+
+
+def test_report_of_a_sweep_folder_on_a_read_only_disk_writes_into_out(finished_sweep, tmp_path, read_only_disk):
+    """``harness report`` took the journal's lock to read (a lock file on a read-only disk): it only reads now,
+    and ``--out`` puts the report, tables and figures elsewhere."""
+    import shutil
+
+    subprocess.run(["mount", "-o", "remount,rw,size=16m", str(read_only_disk)], check=True)
+    shutil.copytree(finished_sweep, read_only_disk / "sweep")
+    subprocess.run(["mount", "-o", "remount,ro", str(read_only_disk)], check=True)
+    out = tmp_path / "report"
+    done = _report(str(read_only_disk / "sweep"), "--out", str(out), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == f"report: {out / 'report.md'}"
+    assert (out / "trend_table.csv").read_text() == (finished_sweep / "trend_table.csv").read_text()
+    assert {p.name for p in out.iterdir()} >= {"report.md", "trend_table.md", "convergence_km.png"}

@@ -24,7 +24,7 @@ from harness.sweep.table import comparison_markdown, comparison_table, to_markdo
 
 def _load(sweep_dir: Path) -> tuple[SweepRun, Sweep, dict[tuple[int, int], dict[str, Any]]]:
     run = SweepRun.from_folder(sweep_dir)
-    sweep = run.load()
+    sweep = folder.read_sweep(sweep_dir)
     summaries, _ = collect(run, sweep)
     return run, sweep, summaries
 

@@ -22,19 +22,24 @@ from harness.sweep.workers import Interrupted, SweepRun, stop_signals
 __all__ = ["Interrupted", "Sweep", "SweepRun", "load_sweep", "run_sweep", "write_tables"]
 
 
-def collect(run: SweepRun, sweep: Sweep) -> tuple[dict[st.Pair, dict[str, Any]], dict[st.Pair, dict[str, Any]]]:
-    """Summaries and episode curves of every completed (cell, seed), read from the study."""
-    done = run.open(sweep).completed(run.targets(sweep))
+def collect(run: SweepRun, sweep: Sweep, *, read_only: bool = False
+            ) -> tuple[dict[st.Pair, dict[str, Any]], dict[st.Pair, dict[str, Any]]]:
+    """Summaries and episode curves of every completed (cell, seed), read from the study (``read_only``: the
+    study is only read, `SweepStudy.read`, as a report does)."""
+    study = st.SweepStudy.read(run.storage_url, Path(run.sweep_dir), sweep.spec.name, sweep.fingerprint()) \
+        if read_only else run.open(sweep)
+    done = study.completed(run.targets(sweep))
     return ({pair: t.user_attrs["summary"] for pair, t in done.items()},
             {pair: t.user_attrs.get("curves", {}) for pair, t in done.items()})
 
 
-def write_tables(run: SweepRun, sweep: Sweep, summaries: dict[st.Pair, dict[str, Any]] | None = None) -> Path:
-    """Write ``trend_table.csv`` and ``trend_table.md`` into the sweep folder (from ``summaries``, read from the
-    study when not given), each whole or not at all; return the Markdown path."""
+def write_tables(run: SweepRun, sweep: Sweep, summaries: dict[st.Pair, dict[str, Any]] | None = None,
+                 out: Path | None = None) -> Path:
+    """Write ``trend_table.csv`` and ``trend_table.md`` into ``out`` (default: the sweep folder), from
+    ``summaries`` (read from the study when not given), each whole or not at all; return the Markdown path."""
     if summaries is None:
         summaries, _ = collect(run, sweep)
-    sweep_dir = Path(run.sweep_dir)
+    sweep_dir = Path(run.sweep_dir) if out is None else out
     if sweep.spec.mode == "configs":
         table = comparison_table(sweep, summaries)
         csv = to_csv_frame(table).to_csv(index=False)

@@ -21,11 +21,14 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from pydantic import ValidationError
 
 from envs.gridmap import GridMap
-from harness.config import ExperimentConfig
+from harness.config import ExperimentConfig, first_error, validate
 from harness.environment import make_env
+from harness.errors import ConfigError
 from harness.run_folder import is_complete
+from harness.sweep.spec import Cell, Sweep, SweepSpec, load_sweep
 
 #: The last invocation's spec, storage, seeds and overrides; also the marker of a sweep folder.
 SWEEP_FILE = "sweep.json"
@@ -47,6 +50,7 @@ class CellEntry:
     values: dict[str, Any]
     paper: dict[str, Any] | None
     config: dict[str, Any]
+    label: str | None = None
 
 
 def cell_dir(sweep_dir: str | Path, cell: int) -> Path:
@@ -73,7 +77,26 @@ def read_meta(sweep_dir: str | Path) -> dict[str, Any]:
 def read_cells(sweep_dir: str | Path) -> list[CellEntry]:
     """``cells.yaml``: every cell of the sweep, in index order."""
     cells = yaml.safe_load((Path(sweep_dir) / CELLS_FILE).read_text(encoding="utf-8"))
-    return [CellEntry(cell["cell"], cell["values"], cell.get("paper"), cell["config"]) for cell in cells]
+    return [CellEntry(cell["cell"], cell["values"], cell.get("paper"), cell["config"], cell.get("label"))
+            for cell in cells]
+
+
+def read_sweep(sweep_dir: str | Path) -> Sweep:
+    """The sweep a folder holds, as it ran: its spec from the snapshot in ``sweep.json`` and every cell's
+    effective config from ``cells.yaml``, so that a report does not depend on the spec file, which may since have
+    been edited or moved. A folder written before the snapshot existed loads its spec file as before."""
+    meta = read_meta(sweep_dir)
+    if "spec_data" not in meta:
+        return load_sweep(meta["spec"], meta["overrides"])
+    source = str(Path(sweep_dir) / SWEEP_FILE)
+    try:
+        spec = SweepSpec.model_validate(meta["spec_data"])
+    except ValidationError as exc:
+        raise ConfigError(source, *first_error(exc)) from None
+    cells_source = str(Path(sweep_dir) / CELLS_FILE)
+    cells = [Cell(c.index, c.values, validate(c.config, cells_source), c.paper, c.label)
+             for c in read_cells(sweep_dir)]
+    return Sweep(spec, Path(meta["spec"]), cells)
 
 
 def read_timing(folder: str | Path) -> dict[str, Any]:

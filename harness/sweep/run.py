@@ -79,7 +79,7 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
         except Exception as exc:  # a crash of one run is recorded on its trial, not the end of the sweep
             _record_failure(study, claim, exc)
             return
-    summary = dict(result.summary)
+    summary = {**result.summary, "cell": claim.cell}  # with its seed: checked against the trial's pair
     summary.pop("versions", None)
     curves = {"steps": result.episodes["steps"].astype(int).tolist(),
               "success": result.episodes["success"].astype(int).tolist(),
@@ -128,8 +128,8 @@ def prepare(run: SweepRun, sweep: Sweep) -> st.SweepStudy:
     sweep_dir.mkdir(parents=True, exist_ok=True)
     study = run.open(sweep)
     run.save(sweep)
-    cells = [{"cell": c.index, "values": c.values, "paper": c.paper, "config": c.config.model_dump(mode="json")}
-             for c in sweep.cells]
+    cells = [{"cell": c.index, "values": c.values, "paper": c.paper, "label": c.label,
+              "config": c.config.model_dump(mode="json")} for c in sweep.cells]
     write_file(sweep_dir / CELLS_FILE, yaml.safe_dump(cells, sort_keys=False))
     targets = run.targets(sweep)
     study.store_pending(targets, space_of(sweep))

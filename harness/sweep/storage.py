@@ -5,7 +5,9 @@ Everything here is plumbing below the claim protocol (`harness.sweep.study`) and
 * **URLs.** A PostgreSQL URL's password is masked wherever the harness writes or prints it (`mask_url`,
   `url_to_save`, `scrub`); a masked URL read back is opened without it (`url_to_open`).
 * **Whole journal records.** The journal file is appended in whole records only (`WholeRecordJournal`); a torn
-  tail left by a crash is set aside on the next start (`repair_journal`). A full disk is `DiskFullError`.
+  tail left by a crash is set aside on the next start (`repair_journal`); a damaged record in the middle is an
+  error naming its line. Reports read a journal without its lock (`ReadOnlyJournal`). A full disk is
+  `DiskFullError`.
 * **Retry.** With an RDB storage, a call that fails because the server is unreachable is retried with backoff for
   `Timing.retry_seconds`; then `StorageUnavailableError` (`storage_call`, `open_storage`).
 * **Studies and trials.** Joining a study that must hold one sweep (`join_study`), naming its objective
@@ -34,7 +36,7 @@ from typing import Any, TypeVar
 
 import optuna
 from optuna.storages import BaseStorage, JournalStorage, RDBStorage
-from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
+from optuna.storages.journal import BaseJournalBackend, JournalFileBackend, JournalFileOpenLock
 
 from harness.errors import ConfigError, storage_problem
 
@@ -198,6 +200,29 @@ class WholeRecordJournal(JournalFileBackend):
                 os.close(fd)
 
 
+class ReadOnlyJournal(BaseJournalBackend):
+    """A journal file read without its lock and never written: what reports read (a read-only folder, a copy).
+
+    Records are read as `repair_journal` would keep them: a torn last record is left out; damage in the middle
+    is a `ConfigError` naming the line.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._path = path
+
+    def read_logs(self, log_number_from: int) -> Iterator[dict[str, Any]]:
+        try:
+            data = self._path.read_bytes()
+        except FileNotFoundError:
+            raise ConfigError(str(self._path), "", "not found: the sweep folder holds no journal.") from None
+        records, _ = _complete_records(data, self._path)
+        for record in records[log_number_from:]:
+            yield json.loads(record)
+
+    def append_logs(self, logs: list[dict[str, Any]]) -> None:
+        raise ConfigError(str(self._path), "", "is opened read-only here; nothing may be written to it.")
+
+
 @contextlib.contextmanager
 def _locked(lock: Any) -> Iterator[None]:
     lock.acquire()
@@ -211,20 +236,27 @@ def _journal_lock(path: Path) -> JournalFileOpenLock:
     return JournalFileOpenLock(str(path), grace_period=JOURNAL_LOCK_GRACE_SECONDS)
 
 
-def _complete_records(data: bytes) -> tuple[list[bytes], bool]:
-    """The journal's whole records (each a line of JSON ending in a newline), and whether anything was dropped.
+def _complete_records(data: bytes, path: Path) -> tuple[list[bytes], bool]:
+    """The journal's whole records (each a line of JSON ending in a newline), and whether a torn one was dropped.
 
-    A line that does not parse is a torn record; if an older writer appended onto it, the intact record that
-    follows the torn bytes on the same line is kept.
+    Only a torn record may be dropped: the last line cut short by a crash, or the torn bytes that an older writer
+    appended a whole record onto (that record is kept). A line in the middle that does not parse is damage, not a
+    tear: dropping it would shift every later trial id, and results would land on other (cell, seed) pairs. It is
+    a `ConfigError` naming the line.
     """
     kept: list[bytes] = []
     dropped = False
-    for line in data.splitlines(keepends=True):
+    lines = data.splitlines(keepends=True)
+    for number, line in enumerate(lines, start=1):
         record = _parse_record(line)
         if record is None:
-            dropped = True
             start = line.rfind(b'{"op_code"')
             record = _parse_record(line[start:]) if start > 0 else None
+            if record is None and number < len(lines):
+                raise ConfigError(str(path), f"line {number}", "is damaged (not a whole JSON record) in the middle "
+                                  "of the journal, so the trials after it cannot be trusted; restore the file from "
+                                  "a copy or run the sweep into a new --out.")
+            dropped = True
         if record is not None:
             kept.append(record)
     return kept, dropped
@@ -249,7 +281,7 @@ def repair_journal(sweep_dir: Path) -> Path | None:
         return None
     with _locked(_journal_lock(path)):
         data = path.read_bytes()
-        records, dropped = _complete_records(data)
+        records, dropped = _complete_records(data, path)
         if not dropped:
             return None
         stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%S%fZ")
@@ -334,14 +366,19 @@ def _retrying(call: Callable[[], T], *, url: str | None, seconds: float, what: s
 
 
 def open_storage(url: str | None, sweep_dir: Path, *, timing: Timing | None = None,
-                 wait_for_server: bool = False) -> BaseStorage:
+                 wait_for_server: bool = False, read_only: bool = False) -> BaseStorage:
     """The study's storage: a journal file in ``sweep_dir`` by default, or an RDB URL (PostgreSQL).
+
+    ``read_only``: a journal is read without taking its lock or creating anything (`ReadOnlyJournal`), so that a
+    report reads a sweep folder on a read-only disk.
 
     An unreachable server is a `ConfigError` at once (a wrong URL is the likely cause) unless ``wait_for_server``
     (a worker joining a sweep whose server answered a moment ago), which retries for ``timing.retry_seconds``.
     A fresh database that another process is initialising at the same moment is always retried.
     """
     timing = timing or Timing.from_env()
+    if url is None and read_only:
+        return JournalStorage(ReadOnlyJournal(sweep_dir / JOURNAL_FILE))
     if url is None:
         path = str(sweep_dir / JOURNAL_FILE)
         try:
@@ -373,7 +410,8 @@ def open_storage(url: str | None, sweep_dir: Path, *, timing: Timing | None = No
 
 
 
-def _where(url: str | None, sweep_dir: Path) -> str:
+def storage_place(url: str | None, sweep_dir: Path) -> str:
+    """Where a study lives, as an error line names it: the masked URL, or the journal file."""
     return "--storage: " + mask_url(url) if url else str(sweep_dir / JOURNAL_FILE)
 
 
@@ -385,7 +423,7 @@ def storage_call(call: Callable[[], T], *, url: str | None, sweep_dir: Path, tim
         return _retrying(call, url=url, seconds=timing.retry_seconds, what=what)
     except OSError as exc:
         if is_disk_full(exc):
-            raise DiskFullError(_where(url, sweep_dir),
+            raise DiskFullError(storage_place(url, sweep_dir),
                                 f"no space left on the device while {what}; free some space") from None
         raise
 

@@ -33,6 +33,7 @@ import optuna
 from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
+from harness.errors import ConfigError
 from harness.sweep.storage import (
     DiskFullError,
     Timing,
@@ -41,6 +42,7 @@ from harness.sweep.storage import (
     join_study,
     open_storage,
     storage_call,
+    storage_place,
 )
 
 PENDING_DIR = "pending-results"
@@ -50,8 +52,19 @@ T = TypeVar("T")
 
 
 def pair_of(trial: FrozenTrial) -> Pair | None:
+    """The (cell, seed) a trial runs, from its user attributes; None for a trial of no pair."""
     attrs = trial.user_attrs
     return (int(attrs["cell"]), int(attrs["seed"])) if "cell" in attrs and "seed" in attrs else None
+
+
+def result_matches(trial: FrozenTrial) -> bool:
+    """Whether the result stored on a trial is its own pair's: the run's summary names its seed (and, since the
+    summary carries it, its cell). A damaged journal record could otherwise hang one run's result on another
+    pair's trial."""
+    summary, pair = trial.user_attrs.get("summary"), pair_of(trial)
+    if not isinstance(summary, dict) or pair is None:
+        return summary is None
+    return summary.get("seed") == pair[1] and summary.get("cell", pair[0]) == pair[0]
 
 
 #: The study's objective, by name (``Study.set_metric_names``): a trial's convergence episode, or twice the
@@ -177,6 +190,25 @@ class SweepStudy:
                              sweep_dir=sweep_dir, timing=timing, what="joining the study")
         return cls(study, url, sweep_dir, timing)
 
+    @classmethod
+    def read(cls, url: str | None, sweep_dir: Path, name: str, fingerprint: str) -> SweepStudy:
+        """The existing study, to read only (a report): a journal is read without its lock, nothing is created,
+        and a study that holds a different sweep is refused."""
+        timing = Timing.from_env()
+        storage = open_storage(url, sweep_dir, timing=timing, read_only=True)
+
+        def load() -> optuna.Study:
+            try:
+                return optuna.load_study(study_name=name, storage=storage)
+            except KeyError:
+                raise ConfigError(storage_place(url, sweep_dir), name, "holds no study of this sweep.") from None
+
+        study = storage_call(load, url=url, sweep_dir=sweep_dir, timing=timing, what="reading the study")
+        if study.user_attrs.get("fingerprint") not in (None, fingerprint):
+            raise ConfigError(storage_place(url, sweep_dir), name, "the study of this name holds a different "
+                              "sweep (its cells' configs differ).")
+        return cls(study, url, sweep_dir, timing)
+
     def _call(self, call: Callable[[], T], what: str) -> T:
         return storage_call(call, url=self.url, sweep_dir=self.sweep_dir, timing=self.timing, what=what)
 
@@ -191,12 +223,13 @@ class SweepStudy:
         return progress_of(self.trials(), targets)
 
     def completed(self, targets: list[Pair]) -> dict[Pair, FrozenTrial]:
-        """The COMPLETE trial of every finished target pair (the first, if a race ever made two)."""
+        """The COMPLETE trial of every finished target pair (the first, if a race ever made two), when its result
+        is that pair's (`result_matches`)."""
         wanted = set(targets)
         done: dict[Pair, FrozenTrial] = {}
         for trial in self.trials(states=(TrialState.COMPLETE,)):
             pair = pair_of(trial)
-            if pair in wanted and pair not in done:
+            if pair in wanted and pair not in done and result_matches(trial):
                 done[pair] = trial
         return done
 

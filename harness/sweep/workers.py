@@ -96,7 +96,7 @@ class SweepRun:
         storage URL's password masked) and ``--out`` checks the name of (`check_out_folder`)."""
         meta = {"name": sweep.spec.name, "spec": str(Path(self.spec_path).resolve()),
                 "storage": url_to_save(self.storage_url), "seeds": self.seeds, "overrides": self.overrides,
-                "fingerprint": sweep.fingerprint()}
+                "fingerprint": sweep.fingerprint(), "spec_data": sweep.spec.model_dump(mode="json")}
         write_file(Path(self.sweep_dir) / SWEEP_FILE, json.dumps(meta, indent=2) + "\n")
 
     def targets(self, sweep: Sweep) -> list[Pair]:
