@@ -345,3 +345,20 @@ def test_report_of_a_sweep_folder_on_a_read_only_disk_writes_into_out(finished_s
     assert done.stdout.strip() == f"report: {out / 'report.md'}"
     assert (out / "trend_table.csv").read_text() == (finished_sweep / "trend_table.csv").read_text()
     assert {p.name for p in out.iterdir()} >= {"report.md", "trend_table.md", "convergence_km.png"}
+
+
+def test_resuming_with_an_edited_spec_names_the_journal_not_storage(finished_sweep, tmp_path):
+    """The refusal of an edited spec on resume said ``--storage`` when no storage was given."""
+    from sweep_helpers import run_sweep_cli
+
+    sweep = _copy(finished_sweep, tmp_path)
+    spec = tmp_path / "done.yaml"
+    spec.write_text(Path(__import__("json").loads((sweep / "sweep.json").read_text())["spec"]).read_text()
+                    .replace("[40, 20, 2]", "[40, 20, 3]"), encoding="utf-8")
+    done = run_sweep_cli(spec, sweep, "--workers", "1")
+    assert done.returncode == 2, done.stderr[-2000:]
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--storage" not in lines[0], lines
+    assert lines[0].startswith(f"error: {sweep / 'study.journal'}: done: the study of this name holds a different "
+                               "sweep"), lines
+    assert "run it into a new --out, or restore the spec" in lines[0]

@@ -430,9 +430,11 @@ def storage_call(call: Callable[[], T], *, url: str | None, sweep_dir: Path, tim
 
 # --- studies and trials ---------------------------------------------------------------------------------------
 
-def join_study(storage: BaseStorage, name: str, fingerprint: str, metric: str) -> optuna.Study:
+def join_study(storage: BaseStorage, name: str, fingerprint: str, metric: str, url: str | None = None,
+               sweep_dir: Path | None = None) -> optuna.Study:
     """Create the study ``name`` (objective ``metric``, minimised) holding the sweep of ``fingerprint``, or join it
-    if it exists; a study of that name that holds a different sweep is a `ConfigError`."""
+    if it exists; a study of that name that holds a different sweep is a `ConfigError` naming where it lives
+    (``url``, else the journal in ``sweep_dir``)."""
     try:
         study = optuna.create_study(study_name=name, storage=storage, direction="minimize")
         study.set_user_attr("fingerprint", fingerprint)
@@ -446,8 +448,11 @@ def join_study(storage: BaseStorage, name: str, fingerprint: str, metric: str) -
             break
         time.sleep(0.1)
     if found not in (None, fingerprint):
-        raise ConfigError("--storage", name, "the study of this name holds a different sweep (its cells' "
-                          "configs differ); rename the sweep or use another storage.")
+        where = storage_place(url, sweep_dir) if url is not None or sweep_dir is not None else "--storage"
+        fix = "rename the sweep or use another --storage" if url is not None else \
+            "the spec was edited since this folder ran it: run it into a new --out, or restore the spec"
+        raise ConfigError(where, name, f"the study of this name holds a different sweep (its cells' configs "
+                          f"differ); {fix}.")
     if study.metric_names is None:  # a study made before the objective had a name
         name_metric(study, metric)
     return study

@@ -186,7 +186,7 @@ class SweepStudy:
         """Create the study, or join it if it exists; refuse a study that holds a different sweep."""
         timing = Timing.from_env()
         storage = open_storage(url, sweep_dir, timing=timing, wait_for_server=wait_for_server)
-        study = storage_call(lambda: join_study(storage, name, fingerprint, METRIC_NAME), url=url,
+        study = storage_call(lambda: join_study(storage, name, fingerprint, METRIC_NAME, url, sweep_dir), url=url,
                              sweep_dir=sweep_dir, timing=timing, what="joining the study")
         return cls(study, url, sweep_dir, timing)
 
