@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from harness.errors import ConfigError
+from harness.errors import ConfigError, os_error_line
 
 
 def _overrides(pairs: Sequence[str] | None) -> dict:
@@ -265,25 +264,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # the system refused a file (read-only, full, name too long, no descriptors left)
         print(f"error: {os_error_line(exc, args.command)}", file=sys.stderr)
         return 1
-
-
-#: What to do about the system errors a user meets, by errno.
-_OS_HINTS = {
-    errno.EROFS: "the filesystem is read-only; choose another --out",
-    errno.ENOSPC: "no space left on the device; free some and run the same command again",
-    errno.ENAMETOOLONG: "a name in the path is longer than the filesystem allows; choose a shorter --out",
-    errno.EMFILE: "too many open files; raise the limit (ulimit -n) and run the same command again",
-    errno.ENFILE: "the system has too many open files; run the same command again later",
-    errno.EACCES: "permission denied; choose a folder you may write to",
-}
-
-
-def os_error_line(exc: OSError, command: str) -> str:
-    """One line for a system error: the file it names (or the command), what the system said, what to do."""
-    where = exc.filename if exc.filename is not None else f"harness {command}"
-    said = exc.strerror or str(exc)
-    hint = _OS_HINTS.get(exc.errno) if exc.errno is not None else None
-    return f"{where}: {said}" + (f" ({hint})." if hint else ".")
 
 
 if __name__ == "__main__":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+
 
 class ConfigError(ValueError):
     """A bad config, sweep spec or command-line value.
@@ -19,6 +21,25 @@ class ConfigError(ValueError):
     def line(self) -> str:
         where = f"{self.source}: {self.key}" if self.key else self.source
         return f"error: {where}: {self.problem}"
+
+
+#: What to do about the system errors a user meets, by errno.
+_OS_HINTS = {
+    errno.EROFS: "the filesystem is read-only; choose another --out",
+    errno.ENOSPC: "no space left on the device; free some and run the same command again",
+    errno.ENAMETOOLONG: "a name in the path is longer than the filesystem allows; choose a shorter --out",
+    errno.EMFILE: "too many open files; raise the limit (ulimit -n) and run the same command again",
+    errno.ENFILE: "the system has too many open files; run the same command again later",
+    errno.EACCES: "permission denied; choose a folder you may write to",
+}
+
+
+def os_error_line(exc: OSError, command: str) -> str:
+    """One line for a system error: the file it names (or the command), what the system said, what to do."""
+    where = exc.filename if exc.filename is not None else f"harness {command}"
+    said = exc.strerror or str(exc)
+    hint = _OS_HINTS.get(exc.errno) if exc.errno is not None else None
+    return f"{where}: {said}" + (f" ({hint})." if hint else ".")
 
 
 def storage_problem(exc: BaseException) -> str:

@@ -39,6 +39,14 @@ class RunResult:
     episodes: pd.DataFrame
 
 
+class RunFolderRefusedError(ConfigError):
+    """A run folder that holds something other than a run of this config and seed: ``reason`` says what."""
+
+    def __init__(self, source: str, run_dir: Path, reason: str, hint: str) -> None:
+        super().__init__(source, str(run_dir), reason + hint)
+        self.run_dir, self.reason = run_dir, reason
+
+
 class TrainingInterrupted(KeyboardInterrupt):
     """SIGINT stopped the run at the end of a step; its folder was written (``summary.json`` has
     ``"interrupted": true``) and ``result`` is its `RunResult`. A KeyboardInterrupt, so that code which does not
@@ -114,7 +122,7 @@ def _prepare_run_dir(run_dir: Path, config: ExperimentConfig, overwrite: bool, s
     problem = foreign_content(run_dir, config)
     if problem is not None and not (overwrite and run_dir.is_dir()):
         hint = " Pass --overwrite to replace its run files." if run_dir.is_dir() else ""
-        raise ConfigError(source, str(run_dir), problem + hint)
+        raise RunFolderRefusedError(source, run_dir, problem, hint)
     run_dir.mkdir(parents=True, exist_ok=True)
     for name in (*RUN_FILES, *DERIVED_FILES):
         target = run_dir / name

@@ -362,3 +362,23 @@ def test_resuming_with_an_edited_spec_names_the_journal_not_storage(finished_swe
     assert lines[0].startswith(f"error: {sweep / 'study.journal'}: done: the study of this name holds a different "
                                "sweep"), lines
     assert "run it into a new --out, or restore the spec" in lines[0]
+
+
+def test_a_sweep_whose_every_run_fails_says_why_in_one_line_each_and_exits_non_zero(finished_sweep, tmp_path):
+    """Every run of this invocation fails (a file where its run folder goes): each failure was a traceback (and
+    told to pass --overwrite, which harness sweep does not have); one line each now, naming the folder."""
+    import json
+
+    from sweep_helpers import run_sweep_cli
+
+    sweep = _copy(finished_sweep, tmp_path)
+    for cell in range(3):
+        (sweep / f"cell-{cell}" / "seed-3").write_text("in the way", encoding="utf-8")
+    spec = Path(json.loads((sweep / "sweep.json").read_text())["spec"])
+    done = run_sweep_cli(spec, sweep, "--workers", "1", "--seeds", "4")
+    assert done.returncode == 1, done.stderr[-2000:]
+    assert "Traceback" not in done.stderr and "--overwrite" not in done.stderr, done.stderr[-2000:]
+    assert done.stderr.strip().splitlines() == [
+        f"error: run cell {cell} seed 3 failed: {sweep / f'cell-{cell}' / 'seed-3'} is not a folder. Move it away, "
+        "then resume." for cell in range(3)]
+    assert f"{sweep}: 9 runs complete, 3 failed;" in done.stdout

@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 from optuna.trial import FrozenTrial, TrialState
 
+from harness.errors import ConfigError, os_error_line
 from harness.progress import progress_bar
 from harness.sweep import study as st
 from harness.sweep.folder import CELLS_FILE, seed_dir
@@ -90,8 +91,20 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
 
 
 def _record_failure(study: st.SweepStudy, claim: st.Claim, exc: Exception) -> None:
+    """Fail the claim's trial with ``exc`` as its ``error``, and say why on stderr: one line for what a user or
+    the system can cause (a folder in the way, a bad value, a file the system refused), a traceback for a bug."""
+    from harness.train import RunFolderRefusedError
+
     study.fail(claim, error=f"{exc.__class__.__name__}: {exc}")
-    traceback.print_exc()
+    where = f"run cell {claim.cell} seed {claim.seed} failed"
+    if isinstance(exc, RunFolderRefusedError):
+        print(f"error: {where}: {exc.run_dir} {exc.reason} Move it away, then resume.", file=sys.stderr)
+    elif isinstance(exc, ConfigError):
+        print(f"error: {where}: {exc.line().removeprefix('error: ')}", file=sys.stderr)
+    elif isinstance(exc, OSError):
+        print(f"error: {where}: {os_error_line(exc, 'sweep')}", file=sys.stderr)
+    else:
+        traceback.print_exc()
 
 
 def work(run: SweepRun, sweep: Sweep) -> None:
