@@ -72,7 +72,7 @@ def test_each_trial_stores_its_runs_summary_and_folder(three_seeds: tuple[Path, 
         assert trial.user_attrs["values"] == {"dqn.learning_rate": [0.01, 0.001][cell]}
         summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
         summary.pop("versions")
-        assert trial.user_attrs["summary"] == summary
+        assert trial.user_attrs["summary"] == {**summary, "cell": cell}  # the cell, to check it is its trial's
         assert summary["seed"] == seed
         assert summary["episodes"] == 3
         assert len(trial.user_attrs["curves"]["steps"]) == 3

@@ -114,3 +114,45 @@ def test_a_killed_worker_s_trial_is_failed_and_its_share_run_by_a_new_worker(tmp
         (TrialState.FAIL, f"its worker (pid {victim}) was killed by SIGKILL")]
     finished = [t for t in trials(out) if t.state == TrialState.COMPLETE]
     assert len(finished) == 4  # the killed trial does not count towards --trials
+
+
+def _resume(spec: Path, out: Path, trials: int) -> subprocess.CompletedProcess[str]:
+    """The same search again, its budget cut to 300 steps so that the resumed trials take a second each."""
+    return subprocess.run([sys.executable, "-m", "harness", "tune", str(spec), "--trials", str(trials), "--out",
+                           str(out), "--set", "budget.timesteps=300"], cwd=out.parent, capture_output=True,
+                          text=True, timeout=240)
+
+
+def test_a_search_killed_whole_has_its_running_trials_failed_on_resume(tmp_path: Path) -> None:
+    """kill -9 of the search and of its workers at once (an OOM kill, a host power cut) left their trials
+    RUNNING for good; the resume waited on nothing but ended "2 running", exit 0. They are failed on resume now,
+    do not count, and the resume runs the trials asked for."""
+    out, spec = tmp_path / "out", write_spec(tmp_path, 200_000)
+    proc = start(spec, out, trials=6)
+    pids = running_workers(out, 2)
+    for pid in pids:
+        os.kill(pid, signal.SIGKILL)
+    proc.kill()
+    proc.communicate(timeout=30)
+    assert gone(pids)
+    assert [t.state for t in trials(out)] == [TrialState.RUNNING] * 2
+    done = _resume(spec, out, trials=2)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "running" not in done.stdout.splitlines()[-1], done.stdout
+    stopped = [(t.state, t.user_attrs.get(STOPPED_ATTR)) for t in trials(out)[:2]]
+    assert stopped == [(TrialState.FAIL, "stopped: its worker died; failed on resume")] * 2
+    assert sum(t.state == TrialState.COMPLETE for t in trials(out)) == 2
+
+
+def test_a_torn_journal_tail_is_set_aside_when_a_search_starts(tmp_path: Path) -> None:
+    """A torn last record made every later ``harness tune`` fail with a JSONDecodeError traceback."""
+    out, spec = tmp_path / "out", write_spec(tmp_path, 300)
+    assert _resume(spec, out, trials=1).returncode == 0
+    with (out / "study.journal").open("ab") as journal:
+        journal.write(b'{"op_code":4,"worker_id":"torn')
+    done = _resume(spec, out, trials=2)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "Traceback" not in done.stderr
+    assert f"warning: {out / 'study.journal'}: its last record was torn" in done.stderr
+    assert sum(t.state == TrialState.COMPLETE for t in trials(out)) == 2
+    assert len(list(out.glob("study.journal.torn-*"))) == 1

@@ -5,7 +5,6 @@ from __future__ import annotations
 import datetime
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -15,7 +14,7 @@ from harness.sweep import study as st
 from harness.sweep.folder import SWEEP_FILE, TIMING_FILE
 from harness.sweep.run import execute
 from harness.sweep.spec import Sweep, check_seeds, load_sweep
-from harness.sweep.storage import JOURNAL_FILE, SweepError, check_out_folder, repair_journal, write_file
+from harness.sweep.storage import SweepError, check_out_folder, repair_and_warn, write_file
 from harness.sweep.table import comparison_markdown, comparison_table, to_csv_frame, to_markdown, trend_table
 from harness.sweep.workers import Interrupted, SweepRun, stop_signals
 
@@ -104,10 +103,7 @@ def _run(run: SweepRun, loaded: Sweep, workers: int, progress: bool | None) -> t
     created = not sweep_dir.exists()
     sweep_dir.mkdir(parents=True, exist_ok=True)
     if run.storage_url is None:
-        torn = repair_journal(sweep_dir)
-        if torn is not None:
-            print(f"warning: {sweep_dir / JOURNAL_FILE}: its last record was torn (a crash or a full disk); "
-                  f"the whole records are kept, the original is saved as {torn.name}", file=sys.stderr)
+        repair_and_warn(sweep_dir)
     try:
         before = len(run.open(loaded).completed(run.targets(loaded)))
     except ConfigError:  # a storage that cannot be used: leave nothing behind

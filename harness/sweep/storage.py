@@ -27,6 +27,7 @@ import json
 import os
 import re
 import shutil
+import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -299,6 +300,14 @@ def repair_journal(sweep_dir: Path) -> Path | None:
                                     "set it aside; free some space") from None
             raise
     return copy
+
+
+def repair_and_warn(folder: Path) -> None:
+    """`repair_journal` of a sweep's or a search's folder, saying on stderr what it set aside."""
+    torn = repair_journal(folder)
+    if torn is not None:
+        print(f"warning: {folder / JOURNAL_FILE}: its last record was torn (a crash or a full disk); the whole "
+              f"records are kept, the original is saved as {torn.name}", file=sys.stderr)
 
 
 # --- opening the storage --------------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ outside (an interrupt, its worker killed) is failed, marked `STOPPED_ATTR`, and 
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 import logging
 import os
@@ -44,8 +45,8 @@ from optuna.trial import FrozenTrial, TrialState
 from harness.config import BudgetConfig, ExperimentConfig
 from harness.errors import ConfigError
 from harness.sweep.spec import Range, Sweep, cell_config, check_seeds, load_sweep
-from harness.sweep.storage import check_out_folder, name_metric, open_storage, write_file
-from harness.sweep.study import fail_trial
+from harness.sweep.storage import Timing, check_out_folder, name_metric, open_storage, repair_and_warn, write_file
+from harness.sweep.study import fail_trial, process_start
 from harness.sweep.workers import Interrupted, SweepRun, Workers, describe_exit, stop_signals, worker_process
 
 #: Episodes between two reports of the pruning curve under an episode budget.
@@ -233,6 +234,26 @@ def sampler_seed(trials: int, started: int, host: str | None = None, pid: int | 
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
 
 
+def fail_dead_trials(study: optuna.Study, storage: BaseStorage) -> int:
+    """Fail the RUNNING trials of a search whose worker is dead (a killed ``harness tune``, on this host), or
+    that never recorded a worker and started longer ago than the heartbeat grace; return how many. A resume then
+    runs them again instead of waiting on them or counting them as running for good."""
+    host, grace = socket.gethostname(), Timing.from_env().grace_seconds
+    now = datetime.datetime.now()
+    failed = 0
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        owner = trial.user_attrs.get(WORKER_ATTR)
+        if owner is not None:
+            owner_host, _, pid = str(owner).rpartition(":")
+            dead = owner_host == host and pid.isdigit() and process_start(int(pid)) is None
+        else:
+            started = trial.datetime_start
+            dead = started is not None and (now - started).total_seconds() > grace
+        if dead:
+            failed += fail_trial(storage, trial, {STOPPED_ATTR: "stopped: its worker died; failed on resume"})
+    return failed
+
+
 def shares(remaining: int, workers: int) -> list[int]:
     """``remaining`` trials split as evenly as possible over at most ``workers`` workers (none gets 0)."""
     return [n for n in (remaining // workers + (i < remaining % workers) for i in range(workers)) if n]
@@ -328,8 +349,11 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     per_trial = sweep.spec.seeds if seeds is None else seeds
     run = SweepRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, per_trial, trials=trials,
                    first_seed=sweep.spec.first_seed)
+    if run.storage_url is None:
+        repair_and_warn(tune_dir)  # a torn tail, as for a sweep
     storage = open_storage(run.storage_url, tune_dir)
     study = _open(run, sweep, storage=storage)  # create the study once, before the workers race to
+    fail_dead_trials(study, storage)
     searcher = _Searcher(run, sweep, study, storage)  # the workers are handed the sweep loaded here
     with stop_signals():
         try:
