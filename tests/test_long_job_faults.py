@@ -382,3 +382,51 @@ def test_a_sweep_whose_every_run_fails_says_why_in_one_line_each_and_exits_non_z
         f"error: run cell {cell} seed 3 failed: {sweep / f'cell-{cell}' / 'seed-3'} is not a folder. Move it away, "
         "then resume." for cell in range(3)]
     assert f"{sweep}: 9 runs complete, 3 failed;" in done.stdout
+
+
+# --- workers that stop without dying --------------------------------------------------------------------------
+
+
+def _running_pid(out: Path, name: str, timeout: float = 120) -> int:
+    """The pid of the worker of the first RUNNING trial that recorded it."""
+    import time
+
+    from optuna.trial import TrialState
+    from sweep_helpers import journal_trials
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if (out / "study.journal").exists():
+            for trial in journal_trials(out, name):
+                if trial.state == TrialState.RUNNING and "pid" in trial.user_attrs:
+                    return int(trial.user_attrs["pid"])
+        time.sleep(0.2)
+    raise AssertionError("no trial ran")
+
+
+def test_a_worker_frozen_by_sigstop_is_killed_after_the_grace_and_its_run_done_again(tmp_path):
+    """A worker stopped by SIGSTOP hung the sweep forever with no message: it is not dead, so no exit came. Its
+    parent sees it stop beating, kills it after the grace, fails its trial and runs the (cell, seed) again."""
+    import signal
+
+    from sweep_helpers import all_pairs, complete_pairs, journal_trials, summary_line, sweep_command
+
+    spec, out = write_spec(tmp_path, "frozen"), tmp_path / "out"
+    env = {**os.environ, "GRIDNAV_HEARTBEAT_SECONDS": "1", "GRIDNAV_HEARTBEAT_GRACE_SECONDS": "4"}
+    proc = subprocess.Popen(sweep_command(spec, out, "--workers", "1", "--set", "budget.episodes=6"), env=env,
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    victim = _running_pid(out, "frozen")
+    os.kill(victim, signal.SIGSTOP)
+    try:
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        with __import__("contextlib").suppress(ProcessLookupError):
+            os.kill(victim, signal.SIGKILL)
+    assert proc.returncode == 0, stderr[-2000:]
+    assert f"warning: sweep worker {victim} made no progress for 4 s (stopped?); killing it" in stderr
+    assert f"warning: sweep worker {victim} was killed by SIGKILL" in stderr
+    assert summary_line(stdout, out).startswith(f"{out}: 4 runs complete, 0 failed;")
+    trials = journal_trials(out, "frozen")
+    assert complete_pairs(trials) == all_pairs(cells=2, seeds=2)
+    died = [t for t in trials if "died" in t.user_attrs]
+    assert [t.user_attrs["died"] for t in died] == [f"its worker (pid {victim}) was killed by SIGKILL"]

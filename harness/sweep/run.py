@@ -187,6 +187,7 @@ def execute(run: SweepRun, workers: int, show_progress: bool | None = None,
             _update(bar, st.progress_of(trials, targets))
             if log is not None:
                 log.report(trials)
+            pool.kill_frozen(study.timing.grace_seconds, "sweep worker")  # its exit comes through wait()
             for worker in pool.wait(POLL_SECONDS):
                 try:
                     restarts -= _handle_exit(study, pool, worker, run, sweep, restarts)

@@ -49,6 +49,8 @@ from harness.sweep.storage import Timing, check_out_folder, name_metric, open_st
 from harness.sweep.study import fail_trial, process_start
 from harness.sweep.workers import Interrupted, SweepRun, Workers, describe_exit, stop_signals, worker_process
 
+#: Seconds the parent waits for a worker to end before it looks for frozen ones again.
+POLL_SECONDS = 0.5
 #: Episodes between two reports of the pruning curve under an episode budget.
 REPORT_EVERY = 10
 #: Environment steps between two reports of the pruning curve under a budget of steps alone.
@@ -292,8 +294,10 @@ class _Searcher:
         """Until every worker has ended: a worker that died has its running trial failed and (once per worker)
         a replacement for the rest of its share."""
         restarts = len(self.workers.running)
+        grace = Timing.from_env().grace_seconds
         while self.workers.running:
-            for worker in self.workers.wait(None):
+            self.workers.kill_frozen(grace, "tuning worker")  # its exit comes through wait()
+            for worker in self.workers.wait(POLL_SECONDS):
                 proc = worker.process
                 if proc.exitcode == 0:
                     continue

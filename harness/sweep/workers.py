@@ -21,6 +21,7 @@ import os
 import shlex
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -181,6 +182,29 @@ def worker_process() -> Iterator[None]:
         sys.exit(128 + (_stop.signum or signal.SIGINT))
 
 
+#: Seconds between two beats of a worker's liveness to its parent (`Worker.beat`).
+BEAT_SECONDS = 1.0
+#: Seconds a worker may take to start (spawn, import torch and SB3, unpickle the sweep) before its first beat.
+STARTUP_SECONDS = 120.0
+
+
+def _beating(beat: Any) -> None:
+    """Write the monotonic clock into ``beat`` every `BEAT_SECONDS`, from a daemon thread: a worker frozen by
+    SIGSTOP (or Ctrl-Z) stops beating with it, which its parent sees (`Workers.frozen`)."""
+    def loop() -> None:
+        while True:
+            beat.value = time.monotonic()
+            time.sleep(BEAT_SECONDS)
+
+    threading.Thread(target=loop, name="liveness-beat", daemon=True).start()
+
+
+def _run_worker(beat: Any, target: Callable[..., None], *args: Any) -> None:
+    """A worker process's entry point: beat to the parent, then run ``target(*args)``."""
+    _beating(beat)
+    target(*args)
+
+
 # --- the parent's workers -------------------------------------------------------------------------------------
 
 def describe_exit(code: int | None) -> str:
@@ -199,12 +223,17 @@ class Worker:
         start: its kernel start time (`harness.sweep.study.process_start`), which tells a reused pid apart.
         report: a sweep's: the parent's end of the pipe the worker reports a `SweepError` on; None for a search.
         share: a search's: how many trials the worker was given; 0 for a sweep.
+        beat: the shared value the worker writes its monotonic clock into every `BEAT_SECONDS` (0 before its
+            first beat); None once it was killed for not beating.
+        started: the parent's monotonic clock when it started the worker.
     """
 
     process: BaseProcess
     start: str | None
     report: multiprocessing.connection.Connection | None = None
     share: int = 0
+    beat: Any = None
+    started: float = 0.0
 
 
 class Workers:
@@ -216,12 +245,38 @@ class Workers:
 
     def start(self, target: Callable[..., None], *args: Any,
               report: multiprocessing.connection.Connection | None = None, share: int = 0) -> Worker:
-        """Start a worker process that runs ``target(*args)``."""
-        proc = self.context.Process(target=target, args=args, daemon=False)
+        """Start a worker process that runs ``target(*args)``, beating its liveness to this process."""
+        beat = self.context.Value("d", 0.0, lock=False)  # 0: no beat yet
+        proc = self.context.Process(target=_run_worker, args=(beat, target, *args), daemon=False)
         proc.start()
-        worker = Worker(proc, process_start(proc.pid), report, share)
+        worker = Worker(proc, process_start(proc.pid), report, share, beat, time.monotonic())
         self.running[proc.sentinel] = worker
         return worker
+
+    def frozen(self, grace: float) -> list[Worker]:
+        """The running workers that have not beaten for ``grace`` seconds: alive but making no progress (stopped
+        by SIGSTOP or Ctrl-Z), which no exit would ever report."""
+        now = time.monotonic()
+
+        def silent(worker: Worker) -> bool:
+            if worker.beat is None:
+                return False
+            last = worker.beat.value
+            return now - last > grace if last else now - worker.started > max(grace, STARTUP_SECONDS)
+
+        return [worker for worker in self.running.values() if silent(worker)]
+
+    def kill_frozen(self, grace: float, what: str) -> list[Worker]:
+        """SIGKILL the `frozen` workers (a stopped process dies of SIGKILL too), each with a warning line naming
+        ``what`` it is; their exits then come through `wait` as any killed worker's."""
+        frozen = self.frozen(grace)
+        for worker in frozen:
+            print(f"warning: {what} {worker.process.pid} made no progress for {grace:g} s (stopped?); killing it",
+                  file=sys.stderr)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(worker.process.pid, signal.SIGKILL)
+            worker.beat = None  # killed: not reported again
+        return frozen
 
     def wait(self, timeout: float | None) -> list[Worker]:
         """The workers that ended within ``timeout`` seconds (None: until one does), reaped."""
