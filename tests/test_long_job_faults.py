@@ -430,3 +430,41 @@ def test_a_worker_frozen_by_sigstop_is_killed_after_the_grace_and_its_run_done_a
     assert complete_pairs(trials) == all_pairs(cells=2, seeds=2)
     died = [t for t in trials if "died" in t.user_attrs]
     assert [t.user_attrs["died"] for t in died] == [f"its worker (pid {victim}) was killed by SIGKILL"]
+
+
+def test_a_stopped_process_group_whose_parent_is_killed_leaves_no_worker_holding_its_trial(tmp_path):
+    """Ctrl-Z stops the whole process group; killing the sweep then leaves its stopped workers as orphans (the
+    SIGTERM of PR_SET_PDEATHSIG waits for SIGCONT), holding their trials RUNNING: the resume hung. The resume
+    now tells an orphan from a worker (its parent is not the sweep that claimed the trial), kills it and runs
+    its (cell, seed) again."""
+    import signal
+    import time
+
+    from optuna.trial import TrialState
+    from sweep_helpers import all_pairs, complete_pairs, journal_trials, run_sweep_cli, sweep_command
+
+    spec, out = write_spec(tmp_path, "ctrlz"), tmp_path / "out"
+    args = ("--workers", "2", "--set", "budget.episodes=6")
+    proc = subprocess.Popen(sweep_command(spec, out, *args), cwd=tmp_path, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline, workers = time.monotonic() + 120, []
+    while time.monotonic() < deadline and len(workers) < 2:
+        if (out / "study.journal").exists():
+            workers = [int(t.user_attrs["pid"]) for t in journal_trials(out, "ctrlz")
+                       if t.state == TrialState.RUNNING and "pid" in t.user_attrs]
+        time.sleep(0.2)
+    assert len(workers) == 2, "two runs never ran together"
+    os.killpg(proc.pid, signal.SIGSTOP)  # Ctrl-Z
+    proc.kill()
+    proc.wait(timeout=30)
+    try:
+        resumed = run_sweep_cli(spec, out, *args, timeout=300)
+        assert resumed.returncode == 0, resumed.stderr[-2000:]
+        assert complete_pairs(journal_trials(out, "ctrlz")) == all_pairs(cells=2, seeds=2)
+        for pid in workers:  # killed by the resume, not left stopped
+            stat = Path(f"/proc/{pid}/stat")
+            assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    finally:
+        for pid in workers:
+            with __import__("contextlib").suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)

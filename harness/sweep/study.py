@@ -21,6 +21,7 @@ import contextlib
 import datetime
 import json
 import os
+import signal
 import socket
 import threading
 import warnings
@@ -138,6 +139,15 @@ def process_start(pid: int) -> str | None:
     return None if fields[0] in ("Z", "X", "x") else fields[19]
 
 
+def parent_of(pid: int) -> int | None:
+    """The parent pid of a living process ``pid`` (Linux ``/proc``); None if there is none."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return int(stat.rsplit(")", 1)[1].split()[1])
+
+
 def statuses(trials: list[FrozenTrial], targets: list[Pair]) -> dict[Pair, str]:
     """Each target pair's status: complete, pending (waiting or running), failed (its run raised, ``error``), or
     missing (never run, or stopped before it finished: a dead worker or an interrupt)."""
@@ -246,7 +256,16 @@ class SweepStudy:
                 self.timing.grace_seconds
         if attrs.get("host") != socket.gethostname():
             return False
-        return process_start(int(attrs["pid"])) != attrs.get("pid_start")
+        pid = int(attrs["pid"])
+        if process_start(pid) != attrs.get("pid_start"):
+            return True
+        if "ppid" in attrs and parent_of(pid) != attrs["ppid"]:
+            # Alive, but its sweep died: an orphan that PR_SET_PDEATHSIG could not end because it was stopped
+            # (Ctrl-Z of the process group, then the parent killed). It would hold its trial for good.
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            return True
+        return False
 
     def _fail(self, trial: FrozenTrial, attrs: dict[str, Any]) -> bool:
         """`fail_trial`, retried while the server is away."""
@@ -316,6 +335,7 @@ class SweepStudy:
         self._beat(trial_id)  # at once, so that another host can tell when this worker dies from now on
         storage.set_trial_user_attr(trial_id, "host", socket.gethostname())
         storage.set_trial_user_attr(trial_id, "pid_start", process_start(os.getpid()))
+        storage.set_trial_user_attr(trial_id, "ppid", os.getppid())
         storage.set_trial_user_attr(trial_id, "pid", os.getpid())
         duplicate = self._duplicate_of(trial)
         if duplicate is not None:
