@@ -381,3 +381,41 @@ def test_a_password_in_the_storage_url_is_masked_everywhere_and_the_folder_still
         assert password.encode() not in path.read_bytes(), path
     meta = json.loads((out / "sweep.json").read_text(encoding="utf-8"))
     assert meta["storage"] == f"postgresql+psycopg2://{user}:***@{rest}"
+
+
+def test_a_worker_whose_trial_another_process_failed_drops_its_work(tmp_path: Path, pg_url: str,
+                                                                     study_name: str) -> None:
+    """A worker frozen past the grace on one host (SIGSTOP, a stalled network) has its trial failed by another
+    host, which runs the pair again; after SIGCONT it trained on, rewrote that run folder and stored a second
+    COMPLETE trial for the pair. Its heartbeat now sees the trial is no longer its own: it stops at the end of the
+    episode (writing no run file), stores nothing, and the pair has one COMPLETE trial, the re-run's."""
+    from harness.sweep.study import fail_trial
+
+    spec, out = write_spec(tmp_path, study_name), tmp_path / "out"
+    env = {**os.environ, "GRIDNAV_HEARTBEAT_SECONDS": "1", "GRIDNAV_HEARTBEAT_GRACE_SECONDS": "60"}
+    args = ("--storage", pg_url, "--workers", "1", "--seeds", "1", "--set", "budget.episodes=null", "--set",
+            "budget.timesteps=3000")  # about 20 s a run: the trial is failed while it trains
+    proc = subprocess.Popen(sweep_command(spec, out, *args), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline, victim = time.monotonic() + 120, None
+    while victim is None and time.monotonic() < deadline:
+        victim = next((t for t in pg_trials(pg_url, study_name)
+                       if t.state == TrialState.RUNNING and "pid" in t.user_attrs), None)
+        time.sleep(0.2)
+    assert victim is not None, "no trial ran"
+    storage = optuna.storages.RDBStorage(pg_url)
+    try:  # what another host's stale-trial check does once the worker's heartbeats stopped past the grace
+        assert fail_trial(storage, victim, {})
+    finally:
+        storage.remove_session()
+        storage.engine.dispose()
+    _, stderr = proc.communicate(timeout=300)
+    cell, seed = pair_of(victim)
+    assert f"warning: run cell {cell} seed {seed}: its trial {victim.number} was failed by another process" in stderr
+    assert proc.returncode == 0, stderr[-2000:]
+    trials = pg_trials(pg_url, study_name)
+    # One COMPLETE trial per pair: the pair's run again (here by the same sweep, which found it missing), never
+    # the dropped run's result stored late beside it.
+    assert complete_pairs(trials) == all_pairs(cells=2, seeds=1)
+    assert not [t.number for t in trials if "stored_late_for" in t.user_attrs]
+    assert [t.state for t in trials if t.number == victim.number] == [TrialState.FAIL]

@@ -60,10 +60,18 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
 
     cell = sweep.cells[claim.cell]
     out = seed_dir(run.sweep_dir, claim.cell, claim.seed)
+
+    def still_ours(row: dict[str, Any]) -> None:
+        if claim.lost.is_set():  # checked after every episode: no file of the run is written after this
+            raise st.ClaimLostError(f"trial {claim.number}")
+
     with study.heartbeat(claim):
         try:
-            result = train(cell.config, seed=claim.seed, out=out, progress=False,
+            result = train(cell.config, seed=claim.seed, out=out, progress=False, on_episode=still_ours,
                            **sweep.outputs(run.sweep_dir, cell, claim.seed))
+        except st.ClaimLostError:
+            _drop_lost(claim)
+            return
         except KeyboardInterrupt:  # harness.train.TrainingInterrupted included: the run folder holds what ran
             signum = stop_signum()
             name = signal.Signals(signum).name if signum else "SIGINT"
@@ -86,8 +94,17 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
               "success": result.episodes["success"].astype(int).tolist(),
               "greedy_success": result.episodes["greedy_success"].astype(int).tolist()}
     value = objective_value(summary, cell.config.budget.episodes)
+    if claim.lost.is_set():
+        _drop_lost(claim)
+        return
     study.finish(claim, value, {"summary": summary, "curves": curves, "run_dir": str(out), "values": cell.values},
                  params=cell.values, distributions=space_of(sweep))
+
+
+def _drop_lost(claim: st.Claim) -> None:
+    print(f"warning: run cell {claim.cell} seed {claim.seed}: its trial {claim.number} was failed by another "
+          "process (its heartbeats stopped past the grace) and runs again there; this worker drops its work",
+          file=sys.stderr)
 
 
 def _record_failure(study: st.SweepStudy, claim: st.Claim, exc: Exception) -> None:

@@ -26,7 +26,7 @@ import socket
 import threading
 import warnings
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -104,10 +104,17 @@ class Claim:
     trial_id: int
     cell: int
     seed: int
+    #: Set by the heartbeat once the trial is no longer this process's: another process failed it (its
+    #: heartbeats stopped past the grace: this worker was frozen or cut off) and runs its pair again.
+    lost: threading.Event = field(default_factory=threading.Event, compare=False)
 
     @property
     def pair(self) -> Pair:
         return (self.cell, self.seed)
+
+
+class ClaimLostError(RuntimeError):
+    """The claim's trial was failed by another process while this one ran it: its work is dropped."""
 
 
 @dataclass
@@ -364,6 +371,9 @@ class SweepStudy:
         def beat() -> None:
             while not stop.wait(self.timing.heartbeat_seconds):
                 with contextlib.suppress(Exception):
+                    if self._storage.get_trial(claim.trial_id).state != TrialState.RUNNING:
+                        claim.lost.set()  # failed by another process: no beat for a trial not ours
+                        return
                     self._beat(claim.trial_id)
 
         thread = threading.Thread(target=beat, name=f"heartbeat-{claim.number}", daemon=True)
