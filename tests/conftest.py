@@ -6,6 +6,7 @@ pytest puts this folder on ``sys.path`` (its default ``prepend`` import mode), s
 from __future__ import annotations
 
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -22,15 +23,25 @@ def tiny_dqn(episodes: int) -> dict:
             "dqn": {"buffer_size": 300, "learning_starts": 16, "batch_size": 8}}
 
 
-@pytest.fixture
-def small_disk(tmp_path: Path):
-    """A 1 MiB tmpfs: a real full disk (needs root and mount; skipped where the sandbox has neither)."""
-    mount = tmp_path / "disk"
+def _tmpfs(mount: Path, options: str) -> Iterator[Path]:
+    """A tmpfs mounted at ``mount`` with ``options``, unmounted afterwards (needs root and mount; the test is
+    skipped where the sandbox has neither)."""
     mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount)], capture_output=True,
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(mount)], capture_output=True,
                           text=True)
     if made.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({made.stderr.strip()}); "
-                    "test_a_torn_journal_tail_... covers the torn journal")
+        pytest.skip(f"cannot mount a tmpfs here ({made.stderr.strip()})")
     yield mount
     subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[Path]:
+    """A 1 MiB tmpfs: a real full disk."""
+    yield from _tmpfs(tmp_path / "disk", "size=1m")
+
+
+@pytest.fixture
+def read_only_disk(tmp_path: Path) -> Iterator[Path]:
+    """A read-only 1 MiB tmpfs."""
+    yield from _tmpfs(tmp_path / "ro", "size=1m,ro")

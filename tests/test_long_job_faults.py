@@ -189,19 +189,6 @@ def test_harness_report_on_a_run_with_a_damaged_file_is_one_line_naming_it(tmp_p
     assert not (out / "report.md").exists()
 
 
-@pytest.fixture
-def read_only_disk(tmp_path: Path):
-    """A read-only tmpfs (needs root and mount; skipped where the sandbox has neither)."""
-    mount = tmp_path / "ro"
-    mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m,ro", "tmpfs", str(mount)], capture_output=True,
-                          text=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({made.stderr.strip()})")
-    yield mount
-    subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
 def _one_error_line(done: subprocess.CompletedProcess[str]) -> str:
     assert done.returncode == 1, done.stderr[-2000:]
     lines = done.stderr.strip().splitlines()
