@@ -135,24 +135,35 @@ class Progress:
         return self.pending + self.missing
 
 
-def process_start(pid: int) -> str | None:
-    """The kernel's start time of a living process ``pid`` (Linux ``/proc``), which tells a reused pid apart;
-    None if there is no such process, or it is a zombie (dead, not yet reaped by its parent), or no ``/proc``."""
+def _stat(pid: int) -> list[str] | None:
+    """The fields of ``/proc/<pid>/stat`` after the command name (state first), of a process that lives (not a
+    zombie); None if there is none, or no ``/proc``."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
     fields = stat.rsplit(")", 1)[1].split()
-    return None if fields[0] in ("Z", "X", "x") else fields[19]
+    return None if fields[0] in ("Z", "X", "x") else fields
+
+
+def process_start(pid: int) -> str | None:
+    """The kernel's start time of a living process ``pid`` (Linux ``/proc``), which tells a reused pid apart;
+    None if there is no such process, or it is a zombie (dead, not yet reaped by its parent), or no ``/proc``."""
+    fields = _stat(pid)
+    return fields[19] if fields is not None else None
 
 
 def parent_of(pid: int) -> int | None:
     """The parent pid of a living process ``pid`` (Linux ``/proc``); None if there is none."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    return int(stat.rsplit(")", 1)[1].split()[1])
+    fields = _stat(pid)
+    return int(fields[1]) if fields is not None else None
+
+
+def claimed_long_ago(trial: FrozenTrial, grace: float) -> bool:
+    """A RUNNING trial that never recorded its worker although it started more than ``grace`` seconds ago: its
+    claimer died between moving it to RUNNING and naming itself."""
+    started = trial.datetime_start
+    return started is not None and (datetime.datetime.now() - started).total_seconds() > grace
 
 
 def statuses(trials: list[FrozenTrial], targets: list[Pair]) -> dict[Pair, str]:
@@ -258,9 +269,7 @@ class SweepStudy:
         claimer must have died between the two writes."""
         attrs = trial.user_attrs
         if "pid" not in attrs:
-            started = trial.datetime_start
-            return started is not None and (datetime.datetime.now() - started).total_seconds() > \
-                self.timing.grace_seconds
+            return claimed_long_ago(trial, self.timing.grace_seconds)
         if attrs.get("host") != socket.gethostname():
             return False
         pid = int(attrs["pid"])

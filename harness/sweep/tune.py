@@ -22,7 +22,6 @@ outside (an interrupt, its worker killed) is failed, marked `STOPPED_ATTR`, and 
 from __future__ import annotations
 
 import contextlib
-import datetime
 import json
 import logging
 import os
@@ -46,7 +45,7 @@ from harness.config import BudgetConfig, ExperimentConfig
 from harness.errors import ConfigError
 from harness.sweep.spec import Range, Sweep, cell_config, check_seeds, load_sweep
 from harness.sweep.storage import Timing, check_out_folder, name_metric, open_storage, repair_and_warn, write_file
-from harness.sweep.study import fail_trial, process_start
+from harness.sweep.study import claimed_long_ago, fail_trial, process_start
 from harness.sweep.workers import Interrupted, SweepRun, Workers, describe_exit, stop_signals, worker_process
 
 #: Seconds the parent waits for a worker to end before it looks for frozen ones again.
@@ -241,7 +240,6 @@ def fail_dead_trials(study: optuna.Study, storage: BaseStorage) -> int:
     that never recorded a worker and started longer ago than the heartbeat grace; return how many. A resume then
     runs them again instead of waiting on them or counting them as running for good."""
     host, grace = socket.gethostname(), Timing.from_env().grace_seconds
-    now = datetime.datetime.now()
     failed = 0
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         owner = trial.user_attrs.get(WORKER_ATTR)
@@ -249,8 +247,7 @@ def fail_dead_trials(study: optuna.Study, storage: BaseStorage) -> int:
             owner_host, _, pid = str(owner).rpartition(":")
             dead = owner_host == host and pid.isdigit() and process_start(int(pid)) is None
         else:
-            started = trial.datetime_start
-            dead = started is not None and (now - started).total_seconds() > grace
+            dead = claimed_long_ago(trial, grace)
         if dead:
             failed += fail_trial(storage, trial, {STOPPED_ATTR: "stopped: its worker died; failed on resume"})
     return failed
