@@ -179,7 +179,7 @@ def signal_name(signum: int) -> str:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from optuna.trial import TrialState
 
-    from harness.sweep.tune import TuneInterrupted, counted, describe, tune
+    from harness.sweep.tune import TuneInterrupted, TuneStorageError, counted, describe, tune
 
     try:
         tune_dir, study = tune(args.spec, trials=args.trials, seeds=args.seeds, workers=args.workers,
@@ -189,6 +189,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
               f"the stopped trials are marked failed; resume with: {_tune_command(args, exc.tune_dir)}",
               file=sys.stderr)
         return exc.exit_code
+    except TuneStorageError as exc:
+        print(f"{exc.line()}; the trials left running are failed on resume; resume with: "
+              f"{_tune_command(args, exc.tune_dir)}", file=sys.stderr)
+        return 1
     print(f"{tune_dir}: {describe(study)}")
     if not any(t.state in (TrialState.COMPLETE, TrialState.PRUNED) for t in study.get_trials(deepcopy=False)):
         print(f"error: {tune_dir}: no trial completed (every one failed; tune.csv has each trial's state)",

@@ -419,3 +419,86 @@ def test_a_worker_whose_trial_another_process_failed_drops_its_work(tmp_path: Pa
     assert complete_pairs(trials) == all_pairs(cells=2, seeds=1)
     assert not [t.number for t in trials if "stored_late_for" in t.user_attrs]
     assert [t.state for t in trials if t.number == victim.number] == [TrialState.FAIL]
+
+
+# --- harness tune across a server restart ---------------------------------------------------------------------
+
+def write_tune_spec(tmp_path: Path, name: str, timesteps: int) -> Path:
+    """A search over the paper's DQN's learning rate on M1, one seed a trial, ``timesteps`` environment steps."""
+    import yaml
+    from conftest import EXPERIMENTS
+
+    spec = {"name": name, "base": str(EXPERIMENTS / "m1.yaml"),
+            "params": {"dqn.learning_rate": {"low": 0.0001, "high": 0.01, "log": True}},
+            "seeds": 1, "set": {"budget.episodes": None, "budget.timesteps": timesteps}}
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(spec), encoding="utf-8")
+    return path
+
+
+def tune_command(spec: Path, out: Path, url: str, trials: int) -> list[str]:
+    return [sys.executable, "-m", "harness", "tune", str(spec), "--trials", str(trials), "--workers", "1",
+            "--out", str(out), "--storage", url]
+
+
+def test_a_server_restart_during_tune_is_retried_and_the_search_finishes(
+        tmp_path: Path, own_server: dict[str, str]) -> None:
+    url = own_server["url"]
+    name = f"tune-restart-{uuid.uuid4().hex[:8]}"
+    spec, out = write_tune_spec(tmp_path, name, timesteps=1500), tmp_path / "out"
+    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "90"}
+    proc = subprocess.Popen(tune_command(spec, out, url, trials=3), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(proc, lambda: [t for t in pg_trials(url, f"{name}-tune") if t.state == TrialState.RUNNING
+                                and t.intermediate_values], "a trial reported its progress")
+        pg_ctl(own_server, "stop")  # a restart: every connection dropped, the server away for a while
+        time.sleep(4)
+        pg_ctl(own_server, "start")
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert "Traceback" not in stderr, stderr
+    states = [t.state for t in pg_trials(url, f"{name}-tune")]
+    assert len(states) == 3 and all(s in (TrialState.COMPLETE, TrialState.PRUNED) for s in states), states
+    assert stdout.startswith(f"{out}: trials: "), stdout
+
+
+def test_an_outage_past_the_bound_during_tune_is_one_line_and_the_resume_fails_the_trial_left_running(
+        tmp_path: Path, own_server: dict[str, str]) -> None:
+    url = own_server["url"]
+    name = f"tune-away-{uuid.uuid4().hex[:8]}"
+    spec, out = write_tune_spec(tmp_path, name, timesteps=1500), tmp_path / "out"
+    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "6"}
+    proc = subprocess.Popen(tune_command(spec, out, url, trials=2), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        running = wait_for(proc, lambda: [t for t in pg_trials(url, f"{name}-tune")
+                                          if t.state == TrialState.RUNNING and t.intermediate_values],
+                           "a trial reported its progress")
+        pg_ctl(own_server, "stop")
+        try:
+            _, stderr = proc.communicate(timeout=120)
+        finally:
+            pg_ctl(own_server, "start")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, stderr
+    assert "Traceback" not in stderr, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith(f"error: --storage: {url}: the study storage did not answer for 6 s while "), lines
+    assert lines[0].endswith(f"resume with: harness tune {spec} --trials 2 --workers 1 --out {out} "
+                             f"--storage {url}"), lines[0]
+    assert pg_trials(url, f"{name}-tune")[running[0].number].state == TrialState.RUNNING
+
+    resumed = subprocess.run(tune_command(spec, out, url, trials=2), cwd=tmp_path, capture_output=True, text=True,
+                             timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    trials = pg_trials(url, f"{name}-tune")
+    assert trials[running[0].number].state == TrialState.FAIL  # failed on resume, not counted, not waited on
+    counted = [t for t in trials if t.state in (TrialState.COMPLETE, TrialState.PRUNED)]
+    assert len(counted) == 2, [t.state for t in trials]

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import optuna
+import pytest
 import yaml
 from conftest import REPO
 from optuna.trial import FrozenTrial, TrialState
@@ -156,3 +157,43 @@ def test_a_torn_journal_tail_is_set_aside_when_a_search_starts(tmp_path: Path) -
     assert f"warning: {out / 'study.journal'}: its last record was torn" in done.stderr
     assert sum(t.state == TrialState.COMPLETE for t in trials(out)) == 2
     assert len(list(out.glob("study.journal.torn-*"))) == 1
+
+
+def test_a_finished_trial_whose_reply_was_lost_counts_as_finished_on_the_retry() -> None:
+    """The first attempt reached the server, the connection dropped before its reply: the retry finds the
+    trial finished as asked, which is success, not `UpdateFinishedTrialError`."""
+    import sqlalchemy
+
+    from harness.sweep.retrying import RetryingStorage
+    from harness.sweep.storage import StorageUnavailableError, Timing
+
+    class DropsTheReply(optuna.storages.InMemoryStorage):
+        drops = 1
+
+        def set_trial_state_values(self, trial_id, state, values=None):  # type: ignore[no-untyped-def]
+            stored = super().set_trial_state_values(trial_id, state, values)
+            if self.drops:
+                self.drops -= 1
+                raise sqlalchemy.exc.OperationalError("COMMIT", {}, Exception("server closed the connection"))
+            return stored
+
+    timing = Timing(heartbeat_seconds=1, grace_seconds=10, retry_seconds=5)
+    storage = RetryingStorage(DropsTheReply(), "postgresql+psycopg2://u:secret@db/x", timing)
+    study = optuna.create_study(storage=storage)
+    study.optimize(lambda trial: trial.suggest_float("x", 0, 1), n_trials=1)
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE]
+
+    class Away(optuna.storages.InMemoryStorage):
+        def get_all_trials(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+            raise sqlalchemy.exc.OperationalError("SELECT", {}, Exception("connection refused"))
+
+    storage = RetryingStorage(Away(), "postgresql+psycopg2://u:secret@db/x",
+                              Timing(heartbeat_seconds=1, grace_seconds=10, retry_seconds=1))
+    study = optuna.create_study(storage=storage)
+    started = time.monotonic()
+    for _ in range(2):  # the second call gives up at once: the outage already outlasted the bound
+        with pytest.raises(StorageUnavailableError) as caught:
+            study.get_trials()
+        line = caught.value.line()
+        assert "secret" not in line and "did not answer for 1 s while reading the trials" in line, line
+    assert time.monotonic() - started < 2.5

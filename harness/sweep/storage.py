@@ -354,7 +354,7 @@ def _cause_line(exc: BaseException) -> str:
     return _first_line(exc)
 
 
-def _retrying(call: Callable[[], T], *, url: str | None, seconds: float, what: str,
+def retry_unreachable(call: Callable[[], T], *, url: str | None, seconds: float, what: str,
               retry_if: Callable[[BaseException], bool] = is_unreachable) -> T:
     """``call()``, again with backoff (0.25 s doubling to 5 s) while it raises an error ``retry_if`` accepts, for
     at most ``seconds``; then `StorageUnavailableError`."""
@@ -410,7 +410,7 @@ def open_storage(url: str | None, sweep_dir: Path, *, timing: Timing | None = No
         return _is_creation_race(exc) or (wait_for_server and is_unreachable(exc))
 
     try:
-        return _retrying(connect, url=url, seconds=timing.retry_seconds, what="opening it", retry_if=retry_if)
+        return retry_unreachable(connect, url=url, seconds=timing.retry_seconds, what="opening it", retry_if=retry_if)
     except StorageUnavailableError:
         raise
     except Exception as exc:  # SQLAlchemy raises many kinds; the user needs one line
@@ -429,7 +429,7 @@ def storage_call(call: Callable[[], T], *, url: str | None, sweep_dir: Path, tim
     try:
         if url is None:
             return call()
-        return _retrying(call, url=url, seconds=timing.retry_seconds, what=what)
+        return retry_unreachable(call, url=url, seconds=timing.retry_seconds, what=what)
     except OSError as exc:
         if is_disk_full(exc):
             raise DiskFullError(storage_place(url, sweep_dir),

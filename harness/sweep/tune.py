@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import multiprocessing.connection
 import os
 import signal
 import socket
@@ -43,10 +44,29 @@ from optuna.trial import FrozenTrial, TrialState
 
 from harness.config import BudgetConfig, ExperimentConfig
 from harness.errors import ConfigError
+from harness.sweep.retrying import RetryingStorage, unavailable_in
+from harness.sweep.run import EXIT_STORAGE
 from harness.sweep.spec import Range, Sweep, cell_config, check_seeds, load_sweep
-from harness.sweep.storage import Timing, check_out_folder, name_metric, open_storage, repair_and_warn, write_file
+from harness.sweep.storage import (
+    StorageUnavailableError,
+    Timing,
+    check_out_folder,
+    mask_url,
+    name_metric,
+    open_storage,
+    repair_and_warn,
+    write_file,
+)
 from harness.sweep.study import claimed_long_ago, fail_trial, process_start
-from harness.sweep.workers import Interrupted, SweepRun, Workers, describe_exit, stop_signals, worker_process
+from harness.sweep.workers import (
+    Interrupted,
+    SweepRun,
+    Worker,
+    Workers,
+    describe_exit,
+    stop_signals,
+    worker_process,
+)
 
 #: Seconds the parent waits for a worker to end before it looks for frozen ones again.
 POLL_SECONDS = 0.5
@@ -176,13 +196,21 @@ METRIC_NAME = "median_convergence_episode"
 METRIC_NAME_STEPS = "median_convergence_timesteps"
 
 
+def open_search_storage(run: SweepRun, *, wait_for_server: bool = False) -> BaseStorage:
+    """The search's storage: its journal, or its RDB server with every call retried while the server is away
+    (`RetryingStorage`), since Optuna's ``optimize`` makes the calls. ``wait_for_server``: a worker, whose
+    parent reached the server a moment ago, also retries opening it."""
+    storage = open_storage(run.storage_url, Path(run.sweep_dir), wait_for_server=wait_for_server)
+    return storage if run.storage_url is None else RetryingStorage(storage, run.storage_url)
+
+
 def _open(run: SweepRun, sweep: Sweep, seed: int | None = None, storage: BaseStorage | None = None) -> optuna.Study:
     """Create or load the study (on ``storage``, else the run's, opened here); ``seed`` seeds this process's
     sampler (every worker gets its own)."""
     budget = BudgetConfig.model_validate(_base(sweep)["budget"])
     steps = in_steps(budget)
     warmup = int(budget.timesteps or 0) // 5 if steps else REPORT_EVERY
-    storage = storage if storage is not None else open_storage(run.storage_url, Path(run.sweep_dir))
+    storage = storage if storage is not None else open_search_storage(run, wait_for_server=True)
     study = optuna.create_study(study_name=f"{sweep.spec.name}-tune", storage=storage, direction="minimize",
                                 sampler=optuna.samplers.TPESampler(seed=seed),
                                 pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=warmup),
@@ -212,16 +240,24 @@ class _NoInterruptTraceback(logging.Filter):
         return True
 
 
-def _work(run: SweepRun, sweep: Sweep, share: int, seed: int) -> None:
-    """A worker: run up to ``share`` trials, fewer once the study counts ``run.trials``."""
+def _work(run: SweepRun, sweep: Sweep, share: int, seed: int, report: multiprocessing.connection.Connection) -> None:
+    """A worker: run up to ``share`` trials, fewer once the study counts ``run.trials``. A storage that stayed
+    away past the retry bound ends it with `EXIT_STORAGE`, the error sent to the parent, which prints it."""
     with worker_process():
         logging.getLogger("optuna.study._optimize").addFilter(_NoInterruptTraceback())
-        study = _open(run, sweep, seed)
-        objective = make_objective(run, sweep)
-        for _ in range(share):
-            if counted(study) >= run.trials:
-                break
-            study.optimize(objective, n_trials=1, catch=(Exception,))
+        try:
+            study = _open(run, sweep, seed)
+            objective = make_objective(run, sweep)
+            for _ in range(share):
+                if counted(study) >= run.trials:
+                    break
+                study.optimize(objective, n_trials=1, catch=(Exception,))
+        except Exception as exc:
+            outage = unavailable_in(exc)
+            if outage is None:
+                raise
+            report.send((outage.where, outage.problem))
+            sys.exit(EXIT_STORAGE)
 
 
 def sampler_seed(trials: int, started: int, host: str | None = None, pid: int | None = None) -> int:
@@ -272,7 +308,9 @@ class _Searcher:
     def start(self, share: int) -> None:
         seed = sampler_seed(len(self.study.trials), self.started)
         self.started += 1
-        self.workers.start(_work, self.run, self.sweep, share, seed, share=share)
+        receive, send = self.workers.context.Pipe(duplex=False)
+        self.workers.start(_work, self.run, self.sweep, share, seed, send, share=share, report=receive)
+        send.close()
 
     def done_by(self, pid: int) -> int:
         """How many trials that count (`counts`) worker ``pid`` ran."""
@@ -298,6 +336,8 @@ class _Searcher:
                 proc = worker.process
                 if proc.exitcode == 0:
                     continue
+                if proc.exitcode == EXIT_STORAGE:
+                    raise self.outage(worker)
                 how = describe_exit(proc.exitcode)
                 self.fail_running(proc.pid, f"its worker (pid {proc.pid}) {how}")
                 left = worker.share - self.done_by(proc.pid)
@@ -308,6 +348,18 @@ class _Searcher:
                     self.start(left)
                 else:
                     print(f"warning: tuning worker {proc.pid} {how}; no restarts left", file=sys.stderr)
+
+    def outage(self, worker: Worker) -> StorageUnavailableError:
+        """The error of a worker that ended because the storage stayed away (`EXIT_STORAGE`); from now on this
+        process does not wait on the storage either: the trials left running are failed on resume."""
+        where, problem = "--storage: " + mask_url(self.run.storage_url), "the study storage did not answer"
+        with contextlib.suppress(EOFError, OSError):
+            if worker.report is not None and worker.report.poll():
+                where, problem = worker.report.recv()
+        error = StorageUnavailableError(where, problem)
+        if isinstance(self.storage, RetryingStorage):
+            self.storage.gave_up = error
+        return error
 
     def stop(self, reason: str) -> None:
         """Stop every worker (`Workers.stop`); fail what they left running."""
@@ -325,6 +377,14 @@ class TuneInterrupted(Interrupted):
         self.tune_dir = tune_dir
 
 
+class TuneStorageError(StorageUnavailableError):
+    """The study's storage stayed away past the retry bound during a search in ``tune_dir``."""
+
+    def __init__(self, where: str, problem: str, tune_dir: Path) -> None:
+        super().__init__(where, problem)
+        self.tune_dir = tune_dir
+
+
 def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, workers: int = 1,
          storage: str | None = None, overrides: dict[str, Any] | None = None,
          out: str | Path | None = None) -> tuple[Path, optuna.Study]:
@@ -334,6 +394,8 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     Raises:
         ConfigError: a bad spec or option, before any trial.
         TuneInterrupted: SIGINT or SIGTERM; the workers are stopped and their running trials failed.
+        TuneStorageError: the RDB server stayed away past the retry bound (a shorter restart is retried and
+            costs nothing); the workers are stopped, and a resume fails the trials they left running.
     """
     if trials < 1 or workers < 1:
         raise ConfigError("--trials" if trials < 1 else "--workers", "", "must be at least 1.")
@@ -352,7 +414,7 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
                    first_seed=sweep.spec.first_seed)
     if run.storage_url is None:
         repair_and_warn(tune_dir)  # a torn tail, as for a sweep
-    storage = open_storage(run.storage_url, tune_dir)
+    storage = open_search_storage(run)
     study = _open(run, sweep, storage=storage)  # create the study once, before the workers race to
     fail_dead_trials(study, storage)
     searcher = _Searcher(run, sweep, study, storage)  # the workers are handed the sweep loaded here
@@ -364,6 +426,9 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
         except Interrupted as exc:
             searcher.stop(f"stopped by {signal.Signals(exc.signum).name}")
             raise TuneInterrupted(exc.signum, study, tune_dir) from None
+        except StorageUnavailableError as exc:
+            searcher.stop("stopped: the study storage did not answer")
+            raise TuneStorageError(exc.where, exc.problem, tune_dir) from None
         except BaseException:
             searcher.stop("stopped: harness tune ended")
             raise
