@@ -455,3 +455,22 @@ def test_a_stopped_process_group_whose_parent_is_killed_leaves_no_worker_holding
         for pid in workers:
             with __import__("contextlib").suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_too_few_file_descriptors_is_one_line_naming_the_limit(tmp_path: Path) -> None:
+    """``ulimit -n 11``: the sweep cannot open its worker pipes and journal; one line says which limit to raise
+    (at 16 a two-cell sweep runs: 16 is enough)."""
+    import resource
+
+    def few_files() -> None:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (11, 11))
+
+    spec = write_spec(tmp_path, "fds")
+    done = subprocess.run([sys.executable, "-m", "harness", "sweep", str(spec), "--out", str(tmp_path / "out"),
+                           "--seeds", "1", "--set", "budget.episodes=3"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=120, preexec_fn=few_files)
+    assert done.returncode == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "error: harness sweep: Too many open files (too many open files; raise the limit (ulimit -n) and run the "
+        "same command again)."], done.stderr
