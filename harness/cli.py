@@ -1,4 +1,5 @@
-"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``, ``analyze``."""
+"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``, ``analyze``,
+``import-zoo``, ``export-zoo``."""
 
 from __future__ import annotations
 
@@ -115,6 +116,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="folder for a sweep's report, tables and figures (default: the sweep "
                    "folder; another one for a sweep folder on a read-only disk)")
     add_analyze_parser(sub)
+    p = sub.add_parser("import-zoo", help="one entry of an rl-baselines3-zoo hyperparams file (or a zoo run's "
+                       "config.yml) as an experiment config")
+    p.add_argument("hyperparams", help="zoo hyperparams file (hyperparams/ppo.yml) or a zoo run's config.yml")
+    p.add_argument("--env-id", required=True, help="the config's environment (and the entry taken, unless --entry)")
+    p.add_argument("--algo", required=True, help="the zoo's algorithm name (a2c, dqn, ppo, qrdqn, trpo, ars)")
+    p.add_argument("--entry", default=None, help="take this entry of the file instead of --env-id's")
+    p.add_argument("--name", default=None, help="the config's name (default zoo-ALGO-ENV)")
+    p.add_argument("--out", default=None, help="write the config here (default: stdout)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    p = sub.add_parser("export-zoo", help="a config (or a run folder's) as an rl-baselines3-zoo hyperparams file")
+    p.add_argument("config", help="an experiment config (YAML) or a run folder")
+    p.add_argument("--out", default=None, help="write the hyperparams file here (default: stdout)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     return parser
 
 
@@ -245,8 +259,25 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _cmd_import_zoo(args: argparse.Namespace) -> int:
+    from harness.zoo import imported_yaml, write_output
+
+    text = imported_yaml(args.hyperparams, args.env_id, args.algo, entry=args.entry, name=args.name)
+    write_output(text, args.out, args.overwrite)
+    return 0
+
+
+def _cmd_export_zoo(args: argparse.Namespace) -> int:
+    from harness.zoo import exported_yaml, load_config_or_run, write_output
+
+    text = exported_yaml(load_config_or_run(args.config), args.config, args.out or "hyperparams.yml")
+    write_output(text, args.out, args.overwrite)
+    return 0
+
+
 COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "tune": _cmd_tune,
-            "play": _cmd_play, "report": _cmd_report, "analyze": _cmd_analyze}
+            "play": _cmd_play, "report": _cmd_report, "analyze": _cmd_analyze, "import-zoo": _cmd_import_zoo,
+            "export-zoo": _cmd_export_zoo}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

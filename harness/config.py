@@ -30,7 +30,7 @@ from pydantic import (
 from envs.gridmap import BUILTIN_MAPS
 from harness import limits, sections
 from harness.algos import ALGORITHMS, SB3_ALGORITHMS
-from harness.errors import ConfigError
+from harness.errors import ConfigError, close_keys, model_keys
 from harness.metrics import CONVERGENCE_DEFINITIONS, DECIDED_AT_END
 from harness.registry import ACTIVATIONS, LOSSES
 
@@ -77,6 +77,24 @@ class EnvConfig(_Strict):
     #: Environments stepped side by side (SB3's ``n_envs``, a ``DummyVecEnv``) for the SB3 learners; episodes
     #: and timesteps count across all of them. ``dqn`` and ``qlearning`` step one (Algorithm 1).
     n_envs: int = Field(1, ge=1, le=limits.MAX_N_ENVS)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_time_limit(cls, data: Any) -> Any:
+        """Fold ``kwargs.max_episode_steps`` into ``max_episode_steps``: both are the time limit (``gymnasium.make``
+        takes it as a keyword), and configs and sweeps have written it either way; a resolved config (a run
+        folder's ``config.yaml``) names it once. An older ``config.yaml`` that holds both still reads."""
+        kwargs = data.get("kwargs") if isinstance(data, dict) else None
+        if not isinstance(kwargs, dict) or "max_episode_steps" not in kwargs:
+            return data
+        kwargs = dict(kwargs)
+        steps, given = kwargs.pop("max_episode_steps"), data.get("max_episode_steps")
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+            raise KeyProblemError("kwargs.max_episode_steps", f"must be a whole number >= 1, got {steps!r}.")
+        if steps is not None and given is not None and given != steps:
+            raise KeyProblemError("kwargs.max_episode_steps", f"is {steps} but max_episode_steps is {given}: both "
+                                  "are the time limit; give it once, as env.max_episode_steps.")
+        return {**data, "kwargs": kwargs, "max_episode_steps": given if steps is None else steps}
 
 
 class DQNConfig(_Strict):
@@ -322,9 +340,10 @@ ConfigLoader.add_implicit_resolver(
     "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
 
 
-def load_yaml_text(text: str) -> Any:
-    """``text`` as YAML data, by `ConfigLoader` (safe: plain data only, never an object built from a tag)."""
-    loader = ConfigLoader(text)  # PyYAML's own loading steps, with the SafeLoader subclass
+def load_yaml_text(text: str, loader_class: type[ConfigLoader] | None = None) -> Any:
+    """``text`` as YAML data, by `ConfigLoader` or a subclass (safe: plain data only, never an object built from a
+    tag)."""
+    loader = (loader_class or ConfigLoader)(text)  # PyYAML's own loading steps, with the SafeLoader subclass
     try:
         return loader.get_single_data()
     finally:
@@ -341,7 +360,7 @@ def _yaml_problem(exc: yaml.YAMLError) -> str:
     return f"malformed YAML{where}."
 
 
-def read_yaml(path: str | Path) -> dict[str, Any]:
+def read_yaml(path: str | Path, loader_class: type[ConfigLoader] | None = None) -> dict[str, Any]:
     """Read a YAML mapping by `load_yaml_text`; `ConfigError` if missing, not a regular file, larger than
     `limits.MAX_CONFIG_BYTES`, malformed, expanding to more than `limits.MAX_CONFIG_VALUES` values, or not a
     mapping."""
@@ -358,7 +377,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(str(path), "", f"cannot read the file ({exc.__class__.__name__}).") from None
     try:
-        data = load_yaml_text(text)
+        data = load_yaml_text(text, loader_class)
     except yaml.YAMLError as exc:
         raise ConfigError(str(path), "", _yaml_problem(exc)) from None
     if limits.count_values(data, limits.MAX_CONFIG_VALUES) > limits.MAX_CONFIG_VALUES:
@@ -406,8 +425,10 @@ def apply_overrides(data: dict[str, Any], overrides: dict[str, Any], source: str
     return data
 
 
-def first_error(exc: ValidationError) -> tuple[str, str]:
-    """The dotted key and a one-sentence message of a validation error's first problem."""
+def first_error(exc: ValidationError, model: type[BaseModel] | None = None) -> tuple[str, str]:
+    """The dotted key and a one-sentence message of a validation error's first problem; given the validated
+    ``model``, an unknown key names the close known ones (``dqn.learnig_rate: unknown key; did you mean
+    dqn.learning_rate?``)."""
     error = exc.errors()[0]
     loc = [str(part) for part in error["loc"]]
     cause = (error.get("ctx") or {}).get("error")
@@ -416,7 +437,7 @@ def first_error(exc: ValidationError) -> tuple[str, str]:
     key = ".".join(loc)
     message = error["msg"].removeprefix("Value error, ")
     if error["type"] == "extra_forbidden":
-        message = "unknown key."
+        message = "unknown key" + close_keys(key, model_keys(model, loc) if model is not None else [])
     elif error["type"] == "missing":
         message = "required key is missing."
     return key, message
@@ -427,7 +448,7 @@ def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
     try:
         config = ExperimentConfig.model_validate(data)
     except ValidationError as exc:
-        key, message = first_error(exc)
+        key, message = first_error(exc, ExperimentConfig)
         raise ConfigError(source, key, message) from None
     return config
 

@@ -21,7 +21,7 @@ import envs  # noqa: F401 - registers the GridNav environments
 from envs import GridNavEnv, MapError
 from envs.wrappers import PotentialShaping
 from harness.config import ExperimentConfig
-from harness.errors import ConfigError
+from harness.errors import ConfigError, close_keys
 
 #: Keywords ``gymnasium.make`` takes itself (``max_episode_steps``, ``disable_env_checker``); the rest go to the env.
 MAKE_KEYWORDS = frozenset(p for p in inspect.signature(gym.make).parameters if p not in ("id", "kwargs"))
@@ -59,10 +59,8 @@ def check_env_kwargs(config: ExperimentConfig, spec: EnvSpec, source: str) -> No
     except TypeError:  # every GridNavEnv parameter has a default, so only a name it does not take gets here
         unknown = [k for k in given if k not in signature.parameters and k not in MAKE_KEYWORDS]
         key = f"env.kwargs.{unknown[0]}" if unknown else "env.kwargs"
-        raise ConfigError(source, key, f"{config.env.id} does not take this option.") from None
-    steps = given.get("max_episode_steps")
-    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
-        raise ConfigError(source, "env.kwargs.max_episode_steps", f"must be a whole number >= 1, got {steps!r}.")
+        raise ConfigError(source, key, f"{config.env.id} does not take this option"
+                          f"{close_keys(key, signature.parameters) if unknown else '.'}") from None
 
 
 def make_env(config: ExperimentConfig, source: str = "config") -> gym.Env:

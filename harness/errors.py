@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import difflib
 import errno
+from collections.abc import Collection, Sequence
+
+from pydantic import BaseModel
 
 
 class ConfigError(ValueError):
@@ -21,6 +25,31 @@ class ConfigError(ValueError):
     def line(self) -> str:
         where = f"{self.source}: {self.key}" if self.key else self.source
         return f"error: {where}: {self.problem}"
+
+
+def close_keys(key: str, known: Collection[str]) -> str:
+    """``; did you mean A?`` (or ``A or B?``) for the dotted ``key`` among the ``known`` names of its level
+    (difflib's close matches of its last part, with ``key``'s head: the closest, and at most two more as close
+    as it within 0.1 of difflib's ratio), or ``.`` when none is close."""
+    head, _, last = key.rpartition(".")
+    matches = difflib.get_close_matches(last, [str(k) for k in known], n=3)
+    if not matches:
+        return "."
+    ratios = [difflib.SequenceMatcher(None, last, m).ratio() for m in matches]
+    matches = [m for m, r in zip(matches, ratios, strict=True) if r >= ratios[0] - 0.1]
+    return "; did you mean " + " or ".join(f"{head}.{m}" if head else m for m in matches) + "?"
+
+
+def model_keys(model: type[BaseModel], loc: Sequence[str]) -> list[str]:
+    """The field names of the (nested) pydantic model that holds the dotted location ``loc``'s last part, by
+    following ``loc`` through ``model``'s model-typed fields; [] where ``loc`` leaves them (a dict section)."""
+    for part in loc[:-1]:
+        field = model.model_fields.get(part)
+        annotation = field.annotation if field is not None else None
+        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+            return []
+        model = annotation
+    return list(model.model_fields)
 
 
 #: What to do about the system errors a user meets, by errno.

@@ -14,16 +14,20 @@ a Q-learning or DQN config does not import sb3-contrib.
 
 from __future__ import annotations
 
+import collections.abc
 import importlib
 import inspect
+import math
 import sys
 import typing
+from collections.abc import Callable
 from functools import cache
 from typing import Any
 
 from pydantic import ConfigDict, TypeAdapter, ValidationError
 
 from harness.algos import ALGORITHMS
+from harness.errors import close_keys
 
 #: Constructor keywords the harness sets itself; a section may not hold them.
 HARNESS_KEYWORDS: dict[str, str] = {
@@ -104,7 +108,7 @@ def checked_policy_kwargs(name: str, value: Any) -> dict[str, Any]:
         if key not in accepted or key in POLICY_CLASSES:
             allowed = sorted(set(accepted) - set(POLICY_KEYWORDS) - set(POLICY_CLASSES))
             raise SectionError(f"policy_kwargs.{key}", f"unknown key: {policy.__name__} takes no keyword {key!r} "
-                               f"(it takes {', '.join(allowed)}).")
+                               f"(it takes {', '.join(allowed)}){close_keys(key, allowed)}")
         _check_type(params[key][0], item, f"policy_kwargs.{key}", policy.__name__)
     return dict(value)
 
@@ -145,6 +149,38 @@ def checked_section(name: str, section: dict[str, Any]) -> dict[str, Any]:
             raise SectionError(key, f"is set by the harness, not by a section: {HARNESS_KEYWORDS[key]}.")
         if key not in params:
             raise SectionError(key, f"unknown key: {cls_name} takes no keyword {key!r} (it takes "
-                                 f"{', '.join(sorted(params))}).")
+                                 f"{', '.join(sorted(params))}){close_keys(f'{name}.{key}', params)}")
+        if isinstance(value, dict) and accepts_schedule(params[key][0]):
+            checked[key] = schedule(value, key)
+            continue
         checked[key] = _check_type(params[key][0], value, key, cls_name)
     return checked
+
+
+#: ``{schedule: NAME, ...}`` -> the keys it takes besides ``schedule``; a section key whose class annotates it as
+#: a schedule (a callable of SB3's progress_remaining: ``learning_rate``, ``clip_range``, ARS's ``delta_std``) may
+#: take one instead of a number.
+SCHEDULES: dict[str, tuple[str, ...]] = {
+    # progress_remaining * initial: from initial at the first step to 0 at the last (rl-zoo's lin_<initial>)
+    "linear": ("initial",),
+}
+
+
+def accepts_schedule(annotation: Any) -> bool:
+    """Whether a keyword annotated ``annotation`` takes a schedule: a callable is one of its types."""
+    members = typing.get_args(annotation) or (annotation,)
+    return any(typing.get_origin(m) is collections.abc.Callable or m is collections.abc.Callable for m in members)
+
+
+def schedule(value: dict[str, Any], key: str) -> Callable[[float], float]:
+    """The schedule a section's ``{schedule: linear, initial: X}`` names (`SCHEDULES`): SB3's
+    ``LinearSchedule(X, 0, 1)``, X * progress_remaining; `SectionError` for any other mapping."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    kind = value.get("schedule")
+    if kind not in SCHEDULES or set(value) != {"schedule", *SCHEDULES[kind]}:
+        raise SectionError(key, f"a schedule is {{schedule: linear, initial: NUMBER}}, got {value!r}.")
+    initial = value["initial"]
+    if isinstance(initial, bool) or not isinstance(initial, int | float) or not math.isfinite(initial):
+        raise SectionError(f"{key}.initial", f"must be a finite number, got {initial!r}.")
+    return LinearSchedule(float(initial), 0.0, 1.0)

@@ -246,7 +246,7 @@ def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Swe
     try:
         spec = SweepSpec.model_validate(raw)
     except ValidationError as exc:
-        key, message = first_error(exc)
+        key, message = first_error(exc, SweepSpec)
         raise ConfigError(str(path), key, message) from None
     cells = cell_count(spec)
     if cells > limits.MAX_SWEEP_CELLS:
