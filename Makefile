@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet "$(TORCH)"
-	$(PY) -m pip install --quiet -e '.[test,bench,video,dashboard]'
+	$(PY) -m pip install --quiet -e '.[test,bench,video,dashboard,zoo]'
 	touch $@
 
 test: install

@@ -32,8 +32,15 @@ import yaml
 from harness.config import ExperimentConfig, load_config, read_yaml, validate
 from harness.errors import ConfigError
 from harness.run_folder import CONFIG
-from harness.zoo_syntax import ExpressionError, Name, ZooLoader, parse_expression, parse_schedule, write_expression, \
-    write_schedule
+from harness.zoo_syntax import (
+    ExpressionError,
+    Name,
+    ZooLoader,
+    parse_expression,
+    parse_schedule,
+    write_expression,
+    write_schedule,
+)
 
 #: The zoo's algorithm name (``rl_zoo3.utils.ALGOS``) -> the harness's ``algo`` for the same class; the zoo's other
 #: learners (DDPG, SAC, TD3, CrossQ, TQC, RecurrentPPO) act in continuous spaces or are recurrent, and the harness
@@ -126,13 +133,14 @@ def _policy(algo: str, hyper: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
         net_arch = kwargs.pop("net_arch")
         if isinstance(net_arch, dict):  # SB3's dict(pi=..., vf=...): the harness gives both one network
             if set(net_arch) != {"pi", "vf"} or net_arch["pi"] != net_arch["vf"]:
-                raise ZooKeyError("policy_kwargs.net_arch", f"{net_arch!r}: the harness gives the actor and the critic "
-                               "one architecture, policy.net_arch (dict(pi=X, vf=X) with the same X is taken).")
+                raise ZooKeyError("policy_kwargs.net_arch", f"{net_arch!r}: the harness gives the actor and the "
+                                  "critic one architecture, policy.net_arch (dict(pi=X, vf=X) with one X is taken).")
             net_arch = net_arch["pi"]
     if "activation_fn" in kwargs:
         function = kwargs.pop("activation_fn")
         if not isinstance(function, Name) or function.kind != "activation":
-            raise ZooKeyError("policy_kwargs.activation_fn", f"{function!r} is not an activation class such as nn.ReLU.")
+            raise ZooKeyError("policy_kwargs.activation_fn", f"{function!r} is not an activation class such as "
+                              "nn.ReLU.")
         activation = function.value
     stray = [k for k, v in kwargs.items() if isinstance(v, Name)]
     if stray:
@@ -179,9 +187,10 @@ def zoo_data(hyper: dict[str, Any], env_id: str, zoo_algo: str, name: str) -> di
 
 def zoo_key(key: str, algo: str) -> str:
     """The zoo's key for a dotted config key (the inverse of `zoo_data`'s mapping), for messages."""
-    for ours, theirs in ((f"{algo}.", ""), ("env.kwargs.", "env_kwargs."), ("policy.net_arch", "policy_kwargs.net_arch"),
-                         ("policy.activation", "policy_kwargs.activation_fn"), ("env.n_envs", "n_envs"),
-                         ("budget.timesteps", "n_timesteps"), ("env.max_episode_steps", "env_kwargs.max_episode_steps")):
+    pairs = ((f"{algo}.", ""), ("env.kwargs.", "env_kwargs."), ("policy.net_arch", "policy_kwargs.net_arch"),
+             ("policy.activation", "policy_kwargs.activation_fn"), ("env.n_envs", "n_envs"),
+             ("budget.timesteps", "n_timesteps"), ("env.max_episode_steps", "env_kwargs.max_episode_steps"))
+    for ours, theirs in pairs:
         if key.startswith(ours):
             return theirs + key[len(ours):]
     return key

@@ -43,7 +43,8 @@ BAD_FILES = {
     "malformed_yaml": ("name: x\ndqn: {learning_rate: 0.1}}\nseed: 1\n", "", "malformed YAML at line 2, column 26."),
     "not_a_mapping": ("- name\n- x\n", "", "expected a YAML mapping"),
     "missing_name": ({"budget": {"episodes": 5}}, "name", "required key is missing."),
-    "unknown_key": (_with(dqn={"lerning_rate": 0.1}), "dqn.lerning_rate", "unknown key."),
+    "unknown_key": (_with(dqn={"lerning_rate": 0.1}), "dqn.lerning_rate",
+                    "unknown key; did you mean dqn.learning_rate?"),
     "unknown_top_level_key": (_with(colour="red"), "colour", "unknown key."),
     "wrong_type": (_with(dqn={"batch_size": "many"}), "dqn.batch_size", "valid integer"),
     "wrong_type_in_list": (_with(policy={"net_arch": [64, "wide"]}), "policy.net_arch.1", "valid integer"),
@@ -158,7 +159,7 @@ def test_check_applies_dotted_set_overrides_as_yaml_scalars_and_the_seed(tmp_pat
     assert printed.dqn.learning_rate == 0.1
     assert printed.early_stop is True
     assert printed.policy.net_arch == [64, 64]
-    assert printed.env.kwargs == {"max_episode_steps": 50}
+    assert printed.env.kwargs == {} and printed.env.max_episode_steps == 50  # one key for the time limit
     assert printed.budget.timesteps is None
     assert printed.seed == 7
     assert printed.dqn.buffer_size == 300  # untouched keys keep the file's values

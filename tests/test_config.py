@@ -128,7 +128,8 @@ def test_to_yaml_loads_back_to_an_equal_config(tmp_path):
 @pytest.mark.parametrize(
     ("data", "key", "problem"),
     [
-        ({"name": "x", "dqn": {"lerning_rate": 0.1}}, "dqn.lerning_rate", "unknown key."),
+        ({"name": "x", "dqn": {"lerning_rate": 0.1}}, "dqn.lerning_rate",
+         "unknown key; did you mean dqn.learning_rate?"),
         ({"name": "x", "colour": "red"}, "colour", "unknown key."),
         ({"seed": 1}, "name", "required key is missing."),
         ({"name": "x", "dqn": {"batch_size": "many"}}, "dqn.batch_size", "valid integer"),
@@ -155,7 +156,8 @@ def test_to_yaml_loads_back_to_an_equal_config(tmp_path):
         ({"name": "x", "convergence": {"fraction": 1.5}}, "convergence.fraction", "less than or equal to 1"),
         ({"name": "x", "convergence": {"tolerance": -0.1}}, "convergence.tolerance", "greater than or equal to 0"),
         ({"name": "x", "convergence": {"window": 0}}, "convergence.window", "greater than or equal to 1"),
-        ({"name": "x", "convergence": {"tolerence": 0.1}}, "convergence.tolerence", "unknown key."),
+        ({"name": "x", "convergence": {"tolerence": 0.1}}, "convergence.tolerence",
+         "unknown key; did you mean convergence.tolerance?"),
         ({"name": "x", "early_stop": True, "convergence": {"definition": "stable_steps"}}, "early_stop",
          "cannot stop early on convergence.definition 'stable_steps', which only the whole run decides"),
     ],
