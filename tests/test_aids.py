@@ -453,7 +453,7 @@ def test_best_configs_validate_and_enable_the_aids_they_document(name, env_id, e
     config = load_config(EXPERIMENTS / f"{name}.yaml")
     assert config.name == name and config.algo == "dqn" and config.env.id == env_id
     assert config.aids == AidsConfig(action_masking=True, mask_target=True, shaping=True, shaping_scale=1.0)
-    assert config.env.kwargs == env_kwargs
+    assert {**config.env.kwargs, "max_episode_steps": config.env.max_episode_steps} == env_kwargs  # one time limit
     assert config.dqn.model_dump(include=set(TUNED_DQN)) == TUNED_DQN
     assert config.policy.net_arch == [128, 128] and config.exploration.initial == 0.9
     env = make_env(config)

@@ -5,6 +5,7 @@ as data or refused in one line, never evaluated."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -264,3 +265,32 @@ def test_export_reads_a_run_folder_and_states_what_it_leaves_out(tmp_path, capsy
     out.write_text("keep")
     assert main(["export-zoo", str(run), "--out", str(out)]) == 2
     assert out.read_text() == "keep" and "exists; pass --overwrite" in capsys.readouterr().err
+
+
+def test_a_linear_schedule_in_a_section_trains_and_is_saved_with_the_model(tmp_path):
+    """The config's form of the zoo's ``lin_0.001`` (``{schedule: linear, initial: 0.001}``) reaches the
+    library: ``harness train`` runs it, and ``PPO.load`` of its model gives 0.001 * progress_remaining."""
+    from stable_baselines3 import PPO
+
+    from harness.train import train
+
+    data = {"name": "sched", "algo": "ppo", "budget": {"episodes": None, "timesteps": 64},
+            "ppo": {"n_steps": 16, "batch_size": 16, "n_epochs": 1,
+                    "learning_rate": {"schedule": "linear", "initial": 0.001}}}
+    train(write(tmp_path / "c.yaml", data), out=tmp_path / "run")
+    model = PPO.load(tmp_path / "run" / "model.zip", device="cpu")
+    assert [model.lr_schedule(p) for p in (1.0, 0.5, 0.0)] == pytest.approx([0.001, 0.0005, 0.0])
+
+
+@pytest.mark.parametrize(("value", "problem"), [
+    ({"schedule": "cosine", "initial": 0.1}, "a schedule is {schedule: linear, initial: NUMBER}"),
+    ({"schedule": "linear", "initial": "big"}, "ppo.learning_rate.initial: must be a finite number"),
+])
+def test_a_bad_schedule_is_one_error_naming_the_key(value, problem):
+    from harness.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=re.escape(problem)):
+        validate({"name": "x", "algo": "ppo", "ppo": {"learning_rate": value}}, "c.yaml")
+    # a schedule only where the class takes one
+    with pytest.raises(ConfigError, match=re.escape("dqn_sb3.gamma: must be of type float")):
+        validate({"name": "x", "algo": "dqn_sb3", "dqn_sb3": {"gamma": {"schedule": "linear", "initial": 0.9}}}, "c")
