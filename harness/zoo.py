@@ -31,7 +31,7 @@ import yaml
 
 from harness.config import ExperimentConfig, load_config, read_yaml, validate
 from harness.errors import ConfigError
-from harness.run_folder import CONFIG
+from harness.run_folder import read_config
 from harness.zoo_syntax import (
     ExpressionError,
     Name,
@@ -110,8 +110,9 @@ def _expression(value: Any, key: str) -> Any:
     try:
         return parse_expression(value) if isinstance(value, str) else value
     except ExpressionError as exc:
-        raise ZooKeyError(key, f"cannot read {value!r}: it holds {exc}; only literals, dict(...) and the activations "
-                       "nn.ReLU, nn.Tanh, nn.ELU, nn.LeakyReLU are read (nothing is evaluated).") from None
+        raise ZooKeyError(key, f"cannot read {value!r}: it holds {exc}; only literals, dict(...) and the "
+                          "activations nn.ReLU, nn.Tanh, nn.ELU, nn.LeakyReLU are read (nothing is "
+                          "evaluated).") from None
 
 
 def _policy(algo: str, hyper: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -120,7 +121,7 @@ def _policy(algo: str, hyper: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
     linear = algo == "ars" and name == "LinearPolicy"
     if name != "MlpPolicy" and not linear:
         raise ZooKeyError("policy", f"{name!r}: the harness builds every learner's MlpPolicy (ARS's LinearPolicy "
-                       "too), from policy: and policy_kwargs.")
+                          "too), from policy: and policy_kwargs.")
     kwargs = _expression(hyper.get("policy_kwargs", {}), "policy_kwargs")
     if not isinstance(kwargs, dict):
         raise ZooKeyError("policy_kwargs", f"must be a mapping of the policy's keywords, got {kwargs!r}.")
@@ -197,9 +198,10 @@ def zoo_key(key: str, algo: str) -> str:
 
 
 def import_zoo(path: str | Path, env_id: str, zoo_algo: str, entry: str | None = None,
-               name: str | None = None) -> ExperimentConfig:
+               name: str | None = None) -> tuple[ExperimentConfig, list[str]]:
     """The experiment config of one entry of a zoo hyperparams file (or of a zoo run's ``config.yml``), validated
-    and its environment and model built once; `ConfigError` naming the file and the zoo key otherwise."""
+    and its environment and model built once, and the entry's keys it dropped (`IGNORED`); `ConfigError` naming
+    the file and the zoo key otherwise."""
     from harness.preflight import check_env_config
 
     if zoo_algo not in ZOO_ALGOS:
@@ -222,7 +224,7 @@ def import_zoo(path: str | Path, env_id: str, zoo_algo: str, entry: str | None =
         # a suggestion names the zoo's key too (``n_steps``, not ``ppo.n_steps``)
         problem = exc.problem.replace(f"mean {algo}.", f"mean {prefix}").replace(f" or {algo}.", f" or {prefix}")
         raise ConfigError(str(path), prefix + zoo_key(exc.key, algo) if exc.key else "", problem) from None
-    return config
+    return config, [k for k in hyper if k in IGNORED]
 
 
 def _imported_yaml(config: ExperimentConfig, command: str, dropped: list[str]) -> str:
@@ -286,9 +288,9 @@ def exported_yaml(config: ExperimentConfig, source: str, out_name: str) -> str:
 
 
 def load_config_or_run(path: str | Path) -> ExperimentConfig:
-    """The config of a config file, or of a run folder's ``config.yaml``."""
+    """The config of a config file, or of a run folder (`harness.run_folder.read_config`)."""
     path = Path(path)
-    return load_config(path / CONFIG if path.is_dir() else path)
+    return read_config(path) if path.is_dir() else load_config(path)
 
 
 def write_output(text: str, out: str | None, overwrite: bool) -> None:
@@ -312,9 +314,8 @@ def imported_yaml(path: str | Path, env_id: str, zoo_algo: str, entry: str | Non
     """`import_zoo`, as the text of an experiment config file."""
     import shlex
 
-    config = import_zoo(path, env_id, zoo_algo, entry, name)
+    config, dropped = import_zoo(path, env_id, zoo_algo, entry, name)
     words = ["harness", "import-zoo", str(path), "--env-id", env_id, "--algo", zoo_algo]
     words += ["--entry", entry] if entry else []
     words += ["--name", name] if name else []
-    dropped = [k for k in read_zoo_entry(path, env_id, entry)[0] if k in IGNORED]
     return _imported_yaml(config, shlex.join(words), dropped)
