@@ -6,7 +6,8 @@ parameter's annotation (pydantic, strict: ``'5'`` is not a number, ``true`` is n
 key or a wrong type is one line before anything runs. The keywords the harness sets itself (the policy, the
 environment, the seed, the device, logging) are not taken from a section; ``policy:`` gives every learner its
 network (`harness.config.PolicyConfig`); a section's ``policy_kwargs`` may add the policy class's other
-keywords (``n_quantiles`` for QR-DQN), checked against that class's signature the same way.
+keywords (``n_quantiles`` for QR-DQN), checked against that class's signature the same way. A keyword that the
+class annotates as a schedule (``learning_rate``...) may also take ``{schedule: linear, initial: X}`` (`SCHEDULES`).
 
 The classes are imported when a section is checked or a run built, not when a config is read, so that reading
 a Q-learning or DQN config does not import sb3-contrib.
@@ -178,9 +179,9 @@ def schedule(value: dict[str, Any], key: str) -> Callable[[float], float]:
     from stable_baselines3.common.utils import LinearSchedule
 
     kind = value.get("schedule")
-    if kind not in SCHEDULES or set(value) != {"schedule", *SCHEDULES[kind]}:
+    if not isinstance(kind, str) or kind not in SCHEDULES or set(value) != {"schedule", *SCHEDULES[kind]}:
         raise SectionError(key, f"a schedule is {{schedule: linear, initial: NUMBER}}, got {value!r}.")
     initial = value["initial"]
-    if isinstance(initial, bool) or not isinstance(initial, int | float) or not math.isfinite(initial):
-        raise SectionError(f"{key}.initial", f"must be a finite number, got {initial!r}.")
+    if isinstance(initial, bool) or not isinstance(initial, int | float) or not math.isfinite(initial) or initial <= 0:
+        raise SectionError(f"{key}.initial", f"must be a finite number > 0, got {initial!r}.")
     return LinearSchedule(float(initial), 0.0, 1.0)

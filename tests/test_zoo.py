@@ -284,7 +284,7 @@ def test_a_linear_schedule_in_a_section_trains_and_is_saved_with_the_model(tmp_p
 
 @pytest.mark.parametrize(("value", "problem"), [
     ({"schedule": "cosine", "initial": 0.1}, "a schedule is {schedule: linear, initial: NUMBER}"),
-    ({"schedule": "linear", "initial": "big"}, "ppo.learning_rate.initial: must be a finite number"),
+    ({"schedule": "linear", "initial": "big"}, "ppo.learning_rate.initial: must be a finite number > 0"),
 ])
 def test_a_bad_schedule_is_one_error_naming_the_key(value, problem):
     from harness.errors import ConfigError
