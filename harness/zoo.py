@@ -71,13 +71,19 @@ REFUSED: dict[str, str] = {
                  "own observations and the paper's rewards",
     "frame_stack": "stacked frames change the observation; the harness observes one grid",
     "env_wrapper": "the zoo wraps the environment in classes it imports by name; the harness runs the "
-                   "registered GridNav environment (its shaping is aids.shaping)",
+                   "registered GridNav environment, and takes one wrapper, [envs.wrappers.PotentialShaping: "
+                   "{gamma: G, scale: S}] with G the learner's gamma, as aids.shaping",
     "vec_env_wrapper": "the zoo wraps the environments in classes it imports by name",
     "callback": "the zoo imports callback classes by name; the harness's training loop is its own",
     "replay_buffer_class": "a class name; the harness uses the learner's own replay buffer",
     "noise_type": "action noise is for continuous actions; GridNav's are discrete",
     "noise_std": "action noise is for continuous actions; GridNav's are discrete",
 }
+
+
+#: The one environment wrapper an entry may name (``env_wrapper``): the harness's ``aids.shaping``
+#: (`envs.wrappers.PotentialShaping`), with its keywords ``gamma`` (the learner's) and ``scale``.
+SHAPING_WRAPPER = "envs.wrappers.PotentialShaping"
 
 
 class ZooKeyError(ValueError):
@@ -149,6 +155,17 @@ def _policy(algo: str, hyper: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
     return {"net_arch": net_arch, "activation": activation}, kwargs
 
 
+def _shaping(value: Any) -> tuple[dict[str, Any], Any]:
+    """``aids:`` and the discount of an ``env_wrapper`` that is `SHAPING_WRAPPER` with its keywords; `ZooKeyError`
+    for any other wrapper."""
+    items = value if isinstance(value, list) else [value]
+    kwargs = items[0].get(SHAPING_WRAPPER) if len(items) == 1 and isinstance(items[0], dict) and len(items[0]) == 1 \
+        else None
+    if not isinstance(kwargs, dict) or "gamma" not in kwargs or not set(kwargs) <= {"gamma", "scale"}:
+        raise ZooKeyError("env_wrapper", f"is not taken: {REFUSED['env_wrapper']}.")
+    return {"shaping": True, "shaping_scale": kwargs.get("scale", 1.0)}, kwargs["gamma"]
+
+
 def zoo_data(hyper: dict[str, Any], env_id: str, zoo_algo: str, name: str) -> dict[str, Any]:
     """The experiment config data (not yet validated) of one zoo entry; `ZooKeyError` for a key that is refused
     (`REFUSED`), unreadable or of a form the harness does not take."""
@@ -156,8 +173,12 @@ def zoo_data(hyper: dict[str, Any], env_id: str, zoo_algo: str, name: str) -> di
     section: dict[str, Any] = {}
     env: dict[str, Any] = {"id": env_id}
     budget: dict[str, Any] = {"episodes": None}
+    data: dict[str, Any] = {"name": name, "env": env, "algo": algo, algo: section}
     for key, value in hyper.items():
         if key in IGNORED or key in ("policy", "policy_kwargs"):
+            continue
+        if key == "env_wrapper":
+            data["aids"] = _shaping(value)[0]
             continue
         if key in REFUSED and not (key == "normalize" and value is False):
             raise ZooKeyError(key, f"is not taken: {REFUSED[key]}.")
@@ -183,14 +204,15 @@ def zoo_data(hyper: dict[str, Any], env_id: str, zoo_algo: str, name: str) -> di
     policy, policy_kwargs = _policy(algo, hyper)
     if policy_kwargs:
         section["policy_kwargs"] = policy_kwargs
-    return {"name": name, "env": env, "algo": algo, algo: section, "policy": policy, "budget": budget}
+    return {**data, "policy": policy, "budget": budget}
 
 
 def zoo_key(key: str, algo: str) -> str:
     """The zoo's key for a dotted config key (the inverse of `zoo_data`'s mapping), for messages."""
     pairs = ((f"{algo}.", ""), ("env.kwargs.", "env_kwargs."), ("policy.net_arch", "policy_kwargs.net_arch"),
              ("policy.activation", "policy_kwargs.activation_fn"), ("env.n_envs", "n_envs"),
-             ("budget.timesteps", "n_timesteps"), ("env.max_episode_steps", "env_kwargs.max_episode_steps"))
+             ("budget.timesteps", "n_timesteps"), ("env.max_episode_steps", "env_kwargs.max_episode_steps"),
+             ("aids.", "env_wrapper."))
     for ours, theirs in pairs:
         if key.startswith(ours):
             return theirs + key[len(ours):]
@@ -224,6 +246,10 @@ def import_zoo(path: str | Path, env_id: str, zoo_algo: str, entry: str | None =
         # a suggestion names the zoo's key too (``n_steps``, not ``ppo.n_steps``)
         problem = exc.problem.replace(f"mean {algo}.", f"mean {prefix}").replace(f" or {algo}.", f" or {prefix}")
         raise ConfigError(str(path), prefix + zoo_key(exc.key, algo) if exc.key else "", problem) from None
+    shaping_gamma = _shaping(hyper["env_wrapper"])[1] if "env_wrapper" in hyper else None
+    if shaping_gamma is not None and shaping_gamma != config.gamma:
+        raise ConfigError(str(path), f"{prefix}env_wrapper", f"{SHAPING_WRAPPER}'s gamma {shaping_gamma!r} is not "
+                          f"the learner's gamma {config.gamma!r}; the harness shapes with the learner's discount.")
     return config, [k for k in hyper if k in IGNORED]
 
 
@@ -233,7 +259,10 @@ def _imported_yaml(config: ExperimentConfig, command: str, dropped: list[str]) -
                                                                                         exclude_defaults=True)},
             "algo": config.algo, config.algo: config.section,
             "policy": {"net_arch": config.policy.net_arch, "activation": config.policy.activation},
+            "aids": config.aids.model_dump(mode="json", exclude_defaults=True),
             "budget": config.budget.model_dump(mode="json")}
+    if not data["aids"]:
+        del data["aids"]
     header = f"# Imported from rl-baselines3-zoo by `{command}`; keys not given here are the harness's defaults.\n"
     if dropped:
         header += f"# Zoo keys dropped: {'; '.join(f'{k} ({IGNORED[k]})' for k in dropped)}.\n"
@@ -255,9 +284,6 @@ def export_zoo(config: ExperimentConfig, source: str) -> tuple[str, dict[str, An
     if config.algo not in HARNESS_TO_ZOO:
         raise ConfigError(source, "algo", f"{config.algo} is not a learner of rl-baselines3-zoo; it has "
                           f"{', '.join(HARNESS_TO_ZOO)} of the harness's learners.")
-    if config.aids.shaping:
-        raise ConfigError(source, "aids.shaping", "the zoo cannot express reward shaping (it would need an "
-                          "env_wrapper class imported by name); export the config without it.")
     kwargs = dict(config.env.kwargs)
     if config.env.max_episode_steps is not None:
         kwargs["max_episode_steps"] = config.env.max_episode_steps
@@ -270,6 +296,8 @@ def export_zoo(config: ExperimentConfig, source: str) -> tuple[str, dict[str, An
                              "policy_kwargs": write_expression(policy_kwargs)}
     if kwargs:
         entry["env_kwargs"] = kwargs
+    if config.aids.shaping:  # the zoo imports the wrapper by name and wraps each environment in it
+        entry["env_wrapper"] = [{SHAPING_WRAPPER: {"gamma": config.gamma, "scale": config.aids.shaping_scale}}]
     unexported = [f"budget.episodes={config.budget.episodes} (the zoo stops at n_timesteps only)"] \
         if config.budget.episodes is not None else []
     unexported += ["convergence, early_stop and torch_threads (the harness's measurement of a run, not the "

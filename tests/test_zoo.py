@@ -37,7 +37,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
                     "clip_range": {"schedule": "linear", "initial": 0.2}, "policy_kwargs": {"ortho_init": False}},
             "env": {"n_envs": 2}},
     "a2c": {"a2c": {"n_steps": 5, "ent_coef": 0.01, "learning_rate": {"schedule": "linear", "initial": 0.0007}},
-            "env": {"n_envs": 4}},
+            "env": {"n_envs": 4}, "aids": {"shaping": True, "shaping_scale": 0.5}},
     "dqn_sb3": {"dqn_sb3": {"buffer_size": 500, "learning_starts": 50, "train_freq": [1, "episode"],
                             "exploration_fraction": 0.3, "target_update_interval": 100}},
     "qrdqn": {"qrdqn": {"buffer_size": 500, "learning_starts": 50, "policy_kwargs": {"n_quantiles": 10}}},
@@ -140,7 +140,7 @@ def test_zoo_trains_an_exported_file_and_its_saved_config_imports_back(tmp_path)
     """``python -m rl_zoo3.train`` on an exported PPO file for 256 steps: its environments take the exported
     options and time limit, its model has our network, and the ``config.yml`` it saves (an OrderedDict) imports
     back to the config that was exported."""
-    data = config_data("ppo")
+    data = config_data("ppo") | {"aids": {"shaping": True, "shaping_scale": 2.0}}
     data["env"]["max_episode_steps"] = 20
     original = load_config(write(tmp_path / "ours.yaml", data))
     assert main(["export-zoo", str(tmp_path / "ours.yaml"), "--out", str(tmp_path / "hyperparams.yml")]) == 0
@@ -199,6 +199,10 @@ def _import_error(tmp_path, capsys, entry: dict[str, Any], algo: str = "ppo") ->
     ({"learning_rate": "cos_0.1"}, "GridNav-M1-v0.learning_rate: cannot read 'cos_0.1'"),
     ({"normalize": True}, "GridNav-M1-v0.normalize: is not taken: VecNormalize"),
     ({"env_wrapper": "gymnasium.wrappers.TimeAwareObservation"}, "GridNav-M1-v0.env_wrapper: is not taken"),
+    ({"env_wrapper": [{"envs.wrappers.PotentialShaping": {"gamma": 0.9}}]},
+     "GridNav-M1-v0.env_wrapper: envs.wrappers.PotentialShaping's gamma 0.9 is not the learner's gamma 0.99"),
+    ({"env_wrapper": [{"envs.wrappers.PotentialShaping": {"gamma": 0.99, "scale": -1}}]},
+     "GridNav-M1-v0.env_wrapper.shaping_scale: Input should be greater than 0"),
     ({"policy": "CnnPolicy"}, "GridNav-M1-v0.policy: 'CnnPolicy'"),
     ({"n_stepz": 64}, "GridNav-M1-v0.n_stepz: unknown key: PPO takes no keyword 'n_stepz'"),
     ({"env_kwargs": {"on_colision": "stay"}}, "GridNav-M1-v0.env_kwargs.on_colision: GridNav-M1-v0 does not take"),
@@ -239,7 +243,6 @@ def test_import_refuses_an_unknown_algo_or_entry(tmp_path, capsys, args, expecte
     ({"name": "p", "algo": "dqn"}, "algo: dqn is not a learner of rl-baselines3-zoo"),
     ({"name": "m", "algo": "maskable_ppo", "budget": {"episodes": None, "timesteps": 100}},
      "algo: maskable_ppo is not a learner of rl-baselines3-zoo"),
-    ({"name": "s", "algo": "a2c", "aids": {"shaping": True}}, "aids.shaping: the zoo cannot express reward shaping"),
 ])
 def test_export_refuses_what_the_zoo_cannot_train(tmp_path, capsys, data, expected):
     path = write(tmp_path / "c.yaml", data)
