@@ -16,7 +16,9 @@ the same setting. What maps to what (`zoo_data`; `zoo_key` the other way):
 - ``policy: MlpPolicy`` (ARS's ``LinearPolicy`` = no hidden layer, no output bias); ``policy_kwargs``' ``net_arch``
   and ``activation_fn`` <-> ``policy:``, its other keywords <-> the section's ``policy_kwargs``; an entry without
   them gets the library's defaults (`DEFAULT_POLICY`), which the harness then states;
-- ``lin_<x>`` schedules <-> ``{schedule: linear, initial: x}``; every other key <-> the learner's section.
+- ``lin_<x>`` schedules <-> ``{schedule: linear, initial: x}``; ``env_wrapper: [envs.wrappers.PotentialShaping:
+  {gamma, scale}]`` <-> ``aids.shaping`` (the one wrapper taken, `SHAPING_WRAPPER`); every other key <-> the
+  learner's section.
 
 Zoo keys that are dropped on import (`IGNORED`) and the ones refused (`REFUSED`) each say why; any other key must
 be a keyword of the learner's class. Nothing the zoo writes is evaluated (`harness.zoo_syntax`).
