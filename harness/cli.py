@@ -41,12 +41,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     # A log file, a pipe or CI gets a line every --log-every episodes; a terminal has the progress bar.
     log_every = None if sys.stdout.isatty() else args.log_every
     try:
-        result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set),
-                       overwrite=args.overwrite, log_every=log_every)
+        result = train(_train_config(args), seed=args.seed, out=args.out, overrides=_overrides(args.set),
+                       overwrite=args.overwrite, log_every=log_every, start_from=args.start_from)
     except TrainingInterrupted as stopped:
         s = stopped.result.summary
+        kept = (stopped.result.run_dir / "checkpoint.pt").is_file()
+        again = "; the same command continues it from its last checkpoint" if kept else ""
         print(f"{stopped.result.run_dir}: interrupted after {s['episodes']} episodes ({s['timesteps']} timesteps); "
-              "its episodes, summary, model and TensorBoard events so far are written", file=sys.stderr)
+              f"its episodes, summary, model and TensorBoard events so far are written{again}", file=sys.stderr)
         return EXIT_INTERRUPTED
     s = result.summary
     greedy = {k: v for k, v in s["final_greedy"].items() if k != "path"}
@@ -54,6 +56,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
           f"timesteps={s['timesteps']} final_greedy={json.dumps(greedy)} optimal={json.dumps(s['optimal'])} "
           f"wall_seconds={s['wall_seconds']} fps={s['fps']}{' DIVERGED' if s['diverged'] else ''}")
     return 0
+
+
+def _train_config(args: argparse.Namespace) -> str:
+    """``harness train``'s config: the one given, or with ``--from`` alone, that run's own ``config.yaml``."""
+    if args.config is not None:
+        return args.config
+    if args.start_from is None:
+        raise ConfigError("harness train", "", "give a CONFIG, or --from RUN_DIR to train that run's config again "
+                          "from its weights.")
+    return str(Path(args.start_from) / "config.yaml")
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -75,7 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     for name, helptext in (("train", "train one run from a YAML config"),
                            ("check", "validate a config and print the resolved config")):
         p = sub.add_parser(name, help=helptext)
-        p.add_argument("config", help="experiment config (YAML)")
+        p.add_argument("config", nargs="?" if name == "train" else None,
+                       help="experiment config (YAML)" + (" (default with --from: that run's config)"
+                                                          if name == "train" else ""))
         p.add_argument("--seed", type=int, default=None, help="seed (overrides the config's seed)")
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted key (repeatable)")
         p.add_argument("--gym-packages", nargs="+", metavar="MODULE", default=None,
@@ -85,7 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--log-every", type=_positive, default=50, metavar="N",
                            help="when stdout is not a terminal, print a line every N episodes (default 50)")
             p.add_argument("--overwrite", action="store_true",
-                           help="write into a folder that holds something other than a run of this config and seed")
+                           help="write into a folder that holds something other than a run of this config and "
+                           "seed, or start again a run that holds a checkpoint")
+            p.add_argument("--from", dest="start_from", default=None, metavar="RUN_DIR",
+                           help="start from the trained weights of this run folder (rl-zoo's --trained-agent)")
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
     p.add_argument("spec", help="sweep spec (YAML)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")

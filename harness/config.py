@@ -242,6 +242,8 @@ class ExperimentConfig(_WithSections):
     budget: BudgetConfig = Field(default_factory=BudgetConfig)
     convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
     early_stop: bool = False
+    #: Write a checkpoint every this many episodes (`harness.checkpoint`); None: none.
+    checkpoint_every: int | None = Field(None, ge=1)
     torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.preflight.check_threads`
 
     @field_validator("early_stop")
@@ -452,6 +454,9 @@ def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
             except sections.SectionError as exc:
                 return f"{name}.{exc.key}", exc.problem
     algo, algorithm = config.algo, ALGORITHMS[config.algo]
+    if config.checkpoint_every is not None and not algorithm.resumable:
+        return "checkpoint_every", f"{algo} cannot be checkpointed: its update has no point between two steps " \
+            "where a checkpoint could be taken; leave checkpoint_every unset."
     if not algorithm.sb3:
         if config.env.n_envs > 1:
             return "env.n_envs", f"{algo} steps one environment (Algorithm 1); n_envs > 1 is for the SB3 learners."

@@ -12,6 +12,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -88,6 +89,10 @@ class FunctionLearner:
 class EpisodeWriter(Protocol):
     """One output of a run (a file, a progress display): sees every row as it is recorded, then the end."""
 
+    def resume(self, rows: Sequence[Row]) -> None:
+        """The run continues from a checkpoint after ``rows``, recorded by an earlier process."""
+        ...
+
     def episode(self, row: Row, stats: dict[str, float]) -> None:
         """A finished episode's row and the learner's training scalars at its end."""
         ...
@@ -108,6 +113,12 @@ class EpisodeRecorder:
         writers: the run's outputs, each handed every row as it is recorded (`harness.writers`).
         on_episode: called with every ``episodes.csv`` row as it is recorded (``harness tune`` prunes from it;
             an exception it raises ends the run).
+        save_checkpoint: writes a checkpoint of the run from the recorder and the learner's state (`checkpoint`);
+            None: the run takes none.
+        resumed_state: the learner's state from the checkpoint the run continues from (`resume`), which its
+            runner restores before training; None for a run from the start.
+        start_from: a finished run's model file (``model.zip``, ``qtable.npy``) whose weights the runner loads
+            before training (``harness train --from``); None: the learner's own initial weights.
     """
 
     config: ExperimentConfig
@@ -120,6 +131,41 @@ class EpisodeRecorder:
     last_greedy: GreedyPath | None = None
     _started: float = field(default_factory=time.perf_counter)
     _watch: ConvergenceWatch | None = None  # early stop's convergence test, made on the first episode
+    save_checkpoint: Callable[[EpisodeRecorder, dict[str, Any]], None] | None = None
+    resumed_state: dict[str, Any] | None = None
+    start_from: Path | None = None
+    _checkpointed_at: int = 0  # episodes recorded at the last checkpoint
+
+    def resume(self, rows: Sequence[Row], last_greedy: GreedyPath | None, wall_seconds: float,
+               learner_state: dict[str, Any]) -> None:
+        """Continue a run from a checkpoint: its rows, last greedy rollout, training time (seconds) and the
+        learner's state (`resumed_state`)."""
+        self.rows = list(rows)
+        self.last_greedy = last_greedy
+        self._started = time.perf_counter() - wall_seconds
+        self._checkpointed_at = len(self.rows)
+        self.resumed_state = learner_state
+        if self.config.early_stop:
+            self._watch = ConvergenceWatch(self.config.convergence)
+            for row in self.rows:
+                self._watch.update(row)
+
+    @property
+    def wall_seconds(self) -> float:
+        """Training time so far, seconds (a continued run's includes the time before its checkpoint)."""
+        return time.perf_counter() - self._started
+
+    def checkpoint_due(self) -> bool:
+        """Whether ``checkpoint_every`` episodes were recorded since the last checkpoint (or the start)."""
+        every = self.config.checkpoint_every
+        return self.save_checkpoint is not None and every is not None and \
+            self.episodes - self._checkpointed_at >= every
+
+    def checkpoint(self, learner_state: dict[str, Any]) -> None:
+        """Write a checkpoint now: the learner's runner calls it between two updates when `checkpoint_due`."""
+        assert self.save_checkpoint is not None
+        self.save_checkpoint(self, learner_state)
+        self._checkpointed_at = self.episodes
 
     @property
     def episodes(self) -> int:
@@ -181,7 +227,7 @@ class EpisodeRecorder:
     def summary(self, optimal: dict[str, int], param_count: int) -> dict[str, Any]:
         """The run's ``summary.json`` content (see `run_summary`)."""
         return run_summary(self.rows, self.config, final_greedy=self.last_greedy, optimal=optimal,
-                           param_count=param_count, wall_seconds=time.perf_counter() - self._started,
+                           param_count=param_count, wall_seconds=self.wall_seconds,
                            diverged=self.diverged)
 
     def close(self, summary: dict[str, Any]) -> None:

@@ -22,12 +22,13 @@ SUMMARY = "summary.json"  #: the run's summary (`harness.recorder.run_summary`)
 MODEL = "model.zip"  #: an SB3 model (the paper's DQN and the SB3 learners)
 QTABLE = "qtable.npy"  #: tabular Q-learning's table, shape (states, 4)
 TB = "tb"  #: TensorBoard event files
+CHECKPOINT = "checkpoint.pt"  #: a run in training, to continue from (`harness.checkpoint`); removed when it ends
 
 #: Everything a run writes.
-RUN_FILES = (CONFIG, EPISODES, SUMMARY, MODEL, QTABLE, TB)
+RUN_FILES = (CONFIG, EPISODES, SUMMARY, MODEL, QTABLE, TB, CHECKPOINT)
 #: Files made from a run's files (``harness report``, ``harness play --gif``) and a writer's temporary files.
 DERIVED_FILES = ("report.md", "steps_per_episode.png", "greedy_paths.png", "greedy_path.gif", f"{CONFIG}.tmp",
-                 f"{EPISODES}.tmp", f"{SUMMARY}.tmp")
+                 f"{EPISODES}.tmp", f"{SUMMARY}.tmp", f"{CHECKPOINT}.tmp")
 
 
 def read_config(run_dir: Path) -> ExperimentConfig:

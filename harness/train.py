@@ -17,6 +17,7 @@ import torch
 from envs.planning import optimum
 from harness.algos import ALGORITHMS
 from harness.algos.runners import RUNNERS
+from harness.checkpoint import Checkpoint, capture_rng, read_checkpoint, write_checkpoint
 from harness.config import ExperimentConfig, apply_overrides, flat_config, load_config, validate_overridden
 from harness.environment import make_env
 from harness.errors import ConfigError
@@ -25,7 +26,19 @@ from harness.interrupt import stop_on_sigint, stop_requested
 from harness.preflight import check_env_config
 from harness.progress import progress_bar
 from harness.recorder import EpisodeRecorder, EpisodeWriter, Learner
-from harness.run_folder import CONFIG, DERIVED_FILES, EPISODES, RUN_FILES, SUMMARY, TB, is_complete, read_config
+from harness.run_folder import (
+    CHECKPOINT,
+    CONFIG,
+    DERIVED_FILES,
+    EPISODES,
+    MODEL,
+    QTABLE,
+    RUN_FILES,
+    SUMMARY,
+    TB,
+    is_complete,
+    read_config,
+)
 from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents, atomic_write
 
 
@@ -116,20 +129,63 @@ def foreign_content(run_dir: Path, config: ExperimentConfig) -> str | None:
     return "holds the run of a different config (its config.yaml differs)."
 
 
-def _prepare_run_dir(run_dir: Path, config: ExperimentConfig, overwrite: bool, source: str) -> None:
-    """Create ``run_dir``, refusing one that holds anything but a run of this config and seed unless
-    ``overwrite``; remove an earlier run's files (never files that no run writes)."""
+def _checkpoint_to_continue(run_dir: Path, config: ExperimentConfig, overwrite: bool,
+                            source: str) -> Checkpoint | None:
+    """The checkpoint a run of ``config`` in ``run_dir`` continues from (`harness.checkpoint`), or None: none
+    there, or ``overwrite`` (a run from the start). Refuses, before anything is written, a folder that holds
+    anything but a run of this config and seed (unless ``overwrite``) and a damaged checkpoint."""
     problem = foreign_content(run_dir, config)
     if problem is not None and not (overwrite and run_dir.is_dir()):
         hint = " Pass --overwrite to replace its run files." if run_dir.is_dir() else ""
         raise RunFolderRefusedError(source, run_dir, problem, hint)
+    if overwrite or problem is not None or not (run_dir / CHECKPOINT).is_file():
+        return None
+    return read_checkpoint(run_dir / CHECKPOINT, config.to_yaml())
+
+
+def _prepare_run_dir(run_dir: Path, keep: Sequence[str] = ()) -> None:
+    """Create ``run_dir`` and remove an earlier run's files but ``keep`` (never files that no run writes)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     for name in (*RUN_FILES, *DERIVED_FILES):
+        if name in keep:
+            continue
         target = run_dir / name
         if target.is_dir() and not target.is_symlink():
             shutil.rmtree(target)
         elif target.exists() or target.is_symlink():
             target.unlink()
+
+
+def start_from_run(config: ExperimentConfig, source_dir: Path, run_dir: Path) -> Path:
+    """The trained model file of ``source_dir`` that a run of ``config`` in ``run_dir`` starts from (``--from``);
+    `ConfigError` naming ``--from`` when the folder is not a run with a model, is ``run_dir`` itself, or trained
+    another learner, network or observation (the weights would not fit)."""
+    if source_dir.resolve() == run_dir.resolve():
+        raise ConfigError("--from", str(source_dir), "is the run folder this run writes; choose another --out.")
+    source = read_config(source_dir)
+    model = source_dir / (QTABLE if source.algo == "qlearning" else MODEL)
+    if not model.is_file():
+        raise ConfigError("--from", str(source_dir), f"holds no trained model ({model.name}).")
+    if source.algo != config.algo:
+        raise ConfigError("--from", str(source_dir), f"trained {source.algo}, not {config.algo}: its weights do "
+                          "not fit this learner.")
+    if config.algo != "qlearning" and (source.policy.net_arch, source.policy.activation) != \
+            (config.policy.net_arch, config.policy.activation):
+        raise ConfigError("--from", str(source_dir), f"has the network {source.policy.net_arch} "
+                          f"{source.policy.activation}, this config {config.policy.net_arch} "
+                          f"{config.policy.activation}: its weights do not fit.")
+    mine, theirs = make_env(config), make_env(source, str(source_dir / CONFIG))
+    try:
+        if mine.observation_space != theirs.observation_space:
+            raise ConfigError("--from", str(source_dir), f"observed {theirs.observation_space}, this config "
+                              f"observes {mine.observation_space}: its weights do not fit.")
+        if config.algo == "qlearning" and GreedyEvaluator(mine.unwrapped).states != \
+                GreedyEvaluator(theirs.unwrapped).states:
+            raise ConfigError("--from", str(source_dir), "has a Q-table of another map's states.")
+    finally:
+        mine.close()
+        theirs.close()
+    return model
 
 
 def run_hparams(config: ExperimentConfig, keys: Sequence[str] | None = None) -> dict[str, Any]:
@@ -151,7 +207,8 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
           overrides: dict[str, Any] | None = None, progress: bool | None = None,
           on_episode: Callable[[dict[str, Any]], None] | None = None, log_every: int | None = None,
           log_stream: TextIO | None = None, hparam_keys: Sequence[str] | None = None,
-          tb_dir: str | Path | None = None, overwrite: bool = False) -> RunResult:
+          tb_dir: str | Path | None = None, overwrite: bool = False,
+          start_from: str | Path | None = None) -> RunResult:
     """Train one run and write its folder (see the README, "What a run writes").
 
     Args:
@@ -165,7 +222,13 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
         hparam_keys: the dotted config keys TensorBoard's HPARAMS tab shows (see `run_hparams`).
         tb_dir: the folder of the TensorBoard event file (default ``<run folder>/tb``; a sweep names it by cell).
         overwrite: write into a folder that holds something other than a run of this config and seed
-            (its run files are replaced; files no run writes are left alone).
+            (its run files are replaced; files no run writes are left alone), or start again a run that holds
+            a checkpoint.
+        start_from: a run folder whose trained model (``model.zip``, ``qtable.npy``) the run starts from, as
+            rl-zoo's ``--trained-agent`` (`start_from_run`); the new run counts its episodes and steps from 0.
+
+    A folder holding a checkpoint of this config (``checkpoint_every``, `harness.checkpoint`) is continued from
+    it: its episodes up to the checkpoint are kept, the rest run again, as a run that never stopped runs them.
 
     Raises:
         ConfigError: for a bad config or a foreign run folder, before anything is written.
@@ -173,16 +236,25 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     """
     config, _ = resolve(config, seed, overrides)
     run_dir = Path(out) if out is not None else default_run_dir(config)
-    _prepare_run_dir(run_dir, config, overwrite, "--out" if out is not None else "run folder")
+    start = start_from_run(config, Path(start_from), run_dir) if start_from is not None else None
+    resumed = _checkpoint_to_continue(run_dir, config, overwrite, "--out" if out is not None else "run folder")
+    _prepare_run_dir(run_dir, keep=(CHECKPOINT, TB) if resumed is not None else ())
     tb_path = Path(tb_dir) if tb_dir is not None else run_dir / TB
-    shutil.rmtree(tb_path, ignore_errors=True)  # a rerun's events replace the earlier run's
+    if resumed is None:
+        shutil.rmtree(tb_path, ignore_errors=True)  # a rerun's events replace the earlier run's
+    else:
+        print(f"{run_dir}: continuing from its checkpoint after episode {len(resumed.rows)} "
+              f"({resumed.rows[-1]['timesteps'] if resumed.rows else 0} timesteps)", file=sys.stderr)
     atomic_write(run_dir / CONFIG, config.to_yaml())
     torch.set_num_threads(config.torch_threads)
     seed_everything(config.seed)
     env = make_env(config)
     evaluator = GreedyEvaluator(env.unwrapped)
-    writers: list[EpisodeWriter] = [EpisodesCsv(run_dir / EPISODES), SummaryJson(run_dir / SUMMARY),
-                                    TensorBoardEvents(tb_path, run_hparams(config, hparam_keys))]
+    writers: list[EpisodeWriter] = [
+        EpisodesCsv(run_dir / EPISODES), SummaryJson(run_dir / SUMMARY),
+        TensorBoardEvents(tb_path, run_hparams(config, hparam_keys), time_limit=env.spec.max_episode_steps
+                          if env.spec is not None else None,
+                          collision_ends=env.unwrapped.on_collision == "terminate")]
     bar = progress_bar(progress, total=config.budget.episodes, desc=f"{config.name} seed {config.seed}", unit="ep",
                        leave=False)
     if bar is not None:
@@ -190,11 +262,27 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     if log_every is not None:
         writers.append(LogLines(config.name, config.seed, log_every, log_stream or sys.stdout,
                                 config.budget.episodes))
+    if resumed is not None:
+        for writer in writers:
+            writer.resume(resumed.rows)
+    continued_from = [*resumed.continued_from, len(resumed.rows)] if resumed is not None else []
+    config_yaml = config.to_yaml()
+
+    def save_checkpoint(recorder: EpisodeRecorder, state: dict[str, Any]) -> None:
+        write_checkpoint(run_dir / CHECKPOINT, Checkpoint(
+            config_yaml, list(recorder.rows), recorder.last_greedy, recorder.wall_seconds,
+            {**state, "rng": capture_rng()}, continued_from))
+
     recorders: list[EpisodeRecorder] = []
 
     def record(learner: Learner) -> EpisodeRecorder:
-        recorders.append(EpisodeRecorder(config, evaluator, learner, writers, on_episode=on_episode))
-        return recorders[-1]
+        recorder = EpisodeRecorder(config, evaluator, learner, writers, on_episode=on_episode,
+                                   save_checkpoint=save_checkpoint if config.checkpoint_every else None,
+                                   start_from=start)
+        if resumed is not None:
+            recorder.resume(resumed.rows, resumed.last_greedy, resumed.wall_seconds, resumed.learner)
+        recorders.append(recorder)
+        return recorder
 
     with stop_on_sigint():
         try:
@@ -205,8 +293,11 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
                 bar.close()
         interrupted = stop_requested()
         (recorder,) = recorders
-        summary = {**recorder.summary(optimum(env.unwrapped.grid), params), "interrupted": interrupted}
+        summary = {**recorder.summary(optimum(env.unwrapped.grid), params), "interrupted": interrupted,
+                   "continued_from": continued_from, "started_from": str(start_from) if start_from else None}
         recorder.close(summary)
+    if not interrupted:  # a run that ended needs no checkpoint; a stopped one keeps it, to be continued
+        (run_dir / CHECKPOINT).unlink(missing_ok=True)
     result = RunResult(run_dir, summary, recorder.frame())
     if interrupted:
         raise TrainingInterrupted(result)

@@ -9,7 +9,7 @@ import json
 import os
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -37,9 +37,14 @@ HParam = float | int | str
 def atomic_write(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file, so a reader never sees half a file: a full disk leaves
     the earlier file (or none), never a truncated one."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """`atomic_write` for bytes: ``path.tmp``, then renamed over ``path``."""
     tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_text(text, encoding="utf-8")
+        tmp.write_bytes(data)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -52,6 +57,9 @@ class EpisodesCsv:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+
+    def resume(self, rows: Sequence[Row]) -> None:
+        pass
 
     def episode(self, row: Row, stats: dict[str, float]) -> None:
         pass
@@ -69,6 +77,9 @@ class SummaryJson:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+
+    def resume(self, rows: Sequence[Row]) -> None:
+        pass
 
     def episode(self, row: Row, stats: dict[str, float]) -> None:
         pass
@@ -92,34 +103,74 @@ def _mean(values: deque[float]) -> float:
     return sum(values) / len(values)  # a fifth of numpy.mean's time on 100 values
 
 
+def greedy_episode_length(row: Row, time_limit: int | None, collision_ends: bool) -> float:
+    """How long an evaluation episode of the row's greedy policy lasts in the environment, as rl-zoo's
+    ``EvalCallback`` measures it (``eval/mean_ep_length``): the greedy path's steps when it reaches the goal or
+    ends in a collision that ends the episode (``on_collision: terminate``); otherwise the episode's time limit,
+    since a deterministic policy that loops (or bumps into an obstacle and stays) on a static map repeats until
+    it. Without a time limit, the path's steps."""
+    ends = row["greedy_outcome"] == "goal" or (row["greedy_outcome"] == "collision" and collision_ends)
+    if ends or time_limit is None:
+        return float(max(row["greedy_steps"], 0))
+    return float(time_limit)
+
+
 class TensorBoardEvents:
     """TensorBoard event files in ``log_dir``; every event carries the wall time of the episode it describes.
 
     - per-episode series (step: the episode number): `TB_SCALARS`;
     - SB3's and rl-zoo's series (step: environment timesteps), so a zoo run overlays: ``rollout/ep_len_mean``,
       ``rollout/ep_rew_mean``, ``rollout/success_rate`` (means over the last `SB3_WINDOW` episodes, as SB3
-      takes them), ``rollout/exploration_rate`` (the episode's epsilon), and the learner's ``train/loss`` and
-      ``train/learning_rate``;
+      takes them), ``rollout/exploration_rate`` (the episode's epsilon), ``time/fps`` (environment steps a
+      second since this process started training, SB3's definition) and ``time/episodes``, the learner's
+      ``train/loss`` and ``train/learning_rate``, and the zoo's ``EvalCallback`` series from the greedy
+      evaluation after each episode: ``eval/success_rate`` (1 when the greedy path reaches the goal) and
+      ``eval/mean_ep_length`` (`greedy_episode_length`);
     - at the end, the HPARAMS tab: ``hparams`` and the run's headline metrics (``hparam/*``).
+
+    A continued run (`resume`) keeps the events of the episodes up to its checkpoint from the event files
+    already in ``log_dir`` and drops the rest, so its curves run on without a repeat.
 
     Args:
         log_dir: folder of the event file (TensorBoard names the run by it).
         hparams: hyper-parameters by dotted config key (`hparam_value` makes each showable).
+        time_limit: the episode time limit in steps, for ``eval/mean_ep_length``.
+        collision_ends: a collision ends the episode (``on_collision: terminate``).
     """
 
-    def __init__(self, log_dir: Path, hparams: Mapping[str, Any]) -> None:
+    def __init__(self, log_dir: Path, hparams: Mapping[str, Any], time_limit: int | None = None,
+                 collision_ends: bool = True) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
+        self.log_dir = Path(log_dir)
         # A queue that holds a whole batch: with SummaryWriter's default of 10, handing over a batch waited on the
         # writer thread at every tenth event (0.6 ms an episode).
         self.writer = SummaryWriter(log_dir=str(log_dir), max_queue=2 * TB_BATCH_EPISODES + 8,
                                     flush_secs=int(TB_FLUSH_SECONDS))
         self.hparams = {key: hparam_value(value) for key, value in hparams.items()}
+        self.time_limit, self.collision_ends = time_limit, collision_ends
         self._lengths: deque[float] = deque(maxlen=SB3_WINDOW)
         self._rewards: deque[float] = deque(maxlen=SB3_WINDOW)
         self._successes: deque[float] = deque(maxlen=SB3_WINDOW)
         self._pending: list[tuple[Summary, int, float]] = []
-        self._flushed = time.monotonic()
+        self._flushed = self._started = time.monotonic()
+        self._timesteps_at_start = 0
+
+    def resume(self, rows: Sequence[Row]) -> None:
+        """Continue after ``rows`` (a checkpoint's): the means take them in, and the events of their episodes are
+        copied from the earlier event files of ``log_dir`` into this writer's file, the earlier files removed."""
+        for row in rows[-SB3_WINDOW:]:
+            self._lengths.append(row["steps"])
+            self._rewards.append(row["reward"])
+            self._successes.append(float(row["success"]))
+        self._timesteps_at_start = int(rows[-1]["timesteps"]) if rows else 0
+        own = Path(self.writer.file_writer.event_writer._file_name).name
+        earlier = sorted(p for p in self.log_dir.glob("events.out.tfevents.*") if p.name != own)
+        for event in kept_events(earlier, len(rows)):
+            self.writer.file_writer.add_event(event, walltime=event.wall_time)
+        self.writer.flush()  # the copy is whole on disk before the originals go
+        for path in earlier:
+            path.unlink()
 
     def episode(self, row: Row, stats: dict[str, float]) -> None:
         wall_time = time.time()
@@ -127,9 +178,12 @@ class TensorBoardEvents:
         self._rewards.append(row["reward"])
         self._successes.append(float(row["success"]))
         per_episode = [Summary.Value(tag=tag, simple_value=float(row[key])) for tag, key in TB_SCALARS]
+        elapsed = max(time.monotonic() - self._started, 1e-9)
         sb3 = {"rollout/ep_len_mean": _mean(self._lengths), "rollout/ep_rew_mean": _mean(self._rewards),
                "rollout/success_rate": _mean(self._successes), "rollout/exploration_rate": row["epsilon"],
-               **stats}
+               "time/fps": int((row["timesteps"] - self._timesteps_at_start) / elapsed),
+               "time/episodes": row["episode"], "eval/success_rate": float(row["greedy_success"]),
+               "eval/mean_ep_length": greedy_episode_length(row, self.time_limit, self.collision_ends), **stats}
         by_timesteps = [Summary.Value(tag=tag, simple_value=float(value)) for tag, value in sb3.items()]
         self._pending.append((Summary(value=per_episode), row["episode"], wall_time))
         self._pending.append((Summary(value=by_timesteps), row["timesteps"], wall_time))
@@ -158,11 +212,41 @@ class TensorBoardEvents:
         self.writer.close()
 
 
+def kept_events(paths: Sequence[Path], episodes: int) -> Iterator[Any]:
+    """The events of the first ``episodes`` episodes in the event files ``paths`` (read in order, as TensorBoard
+    reads a folder): each episode wrote one per-episode summary (step: its number, `TB_SCALARS`) and one
+    timestep-indexed summary (led by ``rollout/ep_len_mean``). A repeat (a copy that a killed continue left
+    beside its original) and everything else (a stopped run's HPARAMS) are left out; a record cut short by a
+    kill ends its file."""
+    from tensorboard.backend.event_processing.event_file_loader import RawEventFileLoader
+    from tensorboard.compat.proto.event_pb2 import Event
+
+    per_episode = {tag for tag, _ in TB_SCALARS}
+    seen: set[int] = set()
+    by_timesteps = 0
+    for path in paths:
+        # Raw records, parsed as written: EventFileLoader would migrate them to TensorBoard's newer form.
+        for record in RawEventFileLoader(str(path)).Load():
+            event = Event.FromString(record)
+            if not event.HasField("summary") or not event.summary.value:
+                continue
+            tag = event.summary.value[0].tag
+            if tag in per_episode and event.step <= episodes and event.step not in seen:
+                seen.add(event.step)
+                yield event
+            elif tag == "rollout/ep_len_mean" and by_timesteps < episodes:
+                by_timesteps += 1
+                yield event
+
+
 class ProgressBar:
     """A tqdm bar's advance and postfix (epsilon, whether the greedy path reaches the goal)."""
 
     def __init__(self, bar: Any) -> None:
         self.bar = bar
+
+    def resume(self, rows: Sequence[Row]) -> None:
+        self.bar.update(len(rows))
 
     def episode(self, row: Row, stats: dict[str, float]) -> None:
         self.bar.update(1)
@@ -185,6 +269,9 @@ class LogLines:
         self.stream = stream
         self.budget = budget
         self._successes: deque[float] = deque(maxlen=SB3_WINDOW)
+
+    def resume(self, rows: Sequence[Row]) -> None:
+        self._successes.extend(float(row["success"]) for row in rows[-SB3_WINDOW:])
 
     def episode(self, row: Row, stats: dict[str, float]) -> None:
         self._successes.append(float(row["success"]))

@@ -35,6 +35,8 @@ class Algorithm:
         on_policy: an on-policy learner whose defaults assume several environments stepping at once
             (``env.n_envs``).
         masked: takes the environment's ``action_masks()`` in its greedy choice by itself (MaskablePPO).
+        resumable: its training loop has a point between updates where a checkpoint is taken
+            (``checkpoint_every``, `harness.checkpoint`); ARS evaluates a population inside one update.
     """
 
     name: str
@@ -45,6 +47,7 @@ class Algorithm:
     replay_buffer: bool = False
     on_policy: bool = False
     masked: bool = False
+    resumable: bool = True
 
     def __post_init__(self) -> None:
         if self.sb3 != (self.library is not None and self.class_name is not None):
@@ -66,7 +69,7 @@ _TABLE = (
     Algorithm("qrdqn", "sb3", "sb3_contrib", "QRDQN", value_based=True, replay_buffer=True),
     Algorithm("maskable_ppo", "sb3", "sb3_contrib", "MaskablePPO", on_policy=True, masked=True),
     Algorithm("trpo", "sb3", "sb3_contrib", "TRPO", on_policy=True),
-    Algorithm("ars", "sb3", "sb3_contrib", "ARS"),
+    Algorithm("ars", "sb3", "sb3_contrib", "ARS", resumable=False),
 )
 
 #: ``algo`` name -> its learner, in the order a config lists their sections.

@@ -17,6 +17,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 from stable_baselines3.dqn.policies import DQNPolicy
 
 from harness.algos.masking import action_masks
+from harness.checkpoint import restore_rng, restore_sb3, sb3_state
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_requested
@@ -135,14 +136,26 @@ class PaperDQN(DQN):
 
 
 class RecorderCallback(BaseCallback):
-    """Feeds every finished episode to the `EpisodeRecorder`, advances the per-episode epsilon, and stops
-    training when the recorder says so (budget, divergence, early stop)."""
+    """Feeds every finished episode to the `EpisodeRecorder`, advances the per-episode epsilon, stops
+    training when the recorder says so (budget, divergence, early stop), and takes the recorder's checkpoints
+    at the start of a rollout, the point between two updates (`harness.checkpoint`)."""
 
     def __init__(self, recorder: EpisodeRecorder, schedule: EpisodeSchedule) -> None:
         super().__init__()
         self.recorder = recorder
         self.schedule = schedule
         self._reward = 0.0
+
+    def _on_rollout_start(self) -> None:
+        if self.recorder.checkpoint_due():
+            self.recorder.checkpoint({"model": sb3_state(self.model), "reward": self._reward})
+
+    def resume(self, state: dict[str, Any]) -> None:
+        """Put the model, the schedule and the episode in progress back where a checkpoint left them."""
+        restore_sb3(self.model, state["model"])
+        self.schedule.__dict__.update(self.model.exploration_schedule.__dict__)
+        self.model.exploration_schedule = self.schedule  # the one the learner and this callback hold
+        self._reward = state["reward"]
 
     def _on_step(self) -> bool:
         info = self.locals["infos"][0]
@@ -238,8 +251,17 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
     recorder = record(DQNLearner(model, schedule, evaluator))
     # SB3's default logger makes an empty /tmp/SB3-<time> folder per run; the recorder does the logging.
     model.set_logger(Logger(folder=None, output_formats=[]))
+    callback = RecorderCallback(recorder, schedule)
+    resumed = recorder.resumed_state
+    if resumed is not None:
+        callback.model = model  # what init_callback sets in learn; restore needs it first
+        callback.resume(resumed)
+        restore_rng(resumed["rng"])
+    elif recorder.start_from is not None:  # harness train --from: a finished run's network and optimizer
+        model.set_parameters(str(recorder.start_from), exact_match=True, device="cpu")
     # The recorder stops training at the end of an episode, as for Q-learning; SB3's own total_timesteps cap
     # would cut the last episode short and leave its steps out of episodes.csv and summary.json.
-    model.learn(total_timesteps=10**12, callback=RecorderCallback(recorder, schedule))
+    model.learn(total_timesteps=10**12 - model.num_timesteps, callback=callback,
+                reset_num_timesteps=resumed is None)
     model.save(run_dir / "model.zip")
     return param_count(model)

@@ -18,6 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from harness.checkpoint import restore_rng
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_requested
@@ -73,6 +74,15 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
                                       train_stats=lambda: stats, blocked=evaluator.blocked if masked else None,
                                       tie_keys=keys))
     timesteps, first = 0, True
+    resumed = recorder.resumed_state
+    if resumed is None and recorder.start_from is not None:  # harness train --from: a finished run's table
+        table[:] = np.load(recorder.start_from)
+    if resumed is not None:  # a checkpoint, taken between two episodes: the same objects, their saved state
+        table[:] = resumed["table"]
+        schedule.__dict__.update(resumed["schedule"].__dict__)
+        stats.update(resumed["stats"])
+        rng, env, timesteps, first = resumed["generator"], resumed["env"], resumed["timesteps"], False
+        restore_rng(resumed["rng"])
     while True:
         _, info = env.reset(seed=config.seed if first else None)
         first, state, reward_sum, done = False, evaluator.state_of(info["position"]), 0.0, False
@@ -103,5 +113,8 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
         schedule.advance()
         if stop or stop_requested():
             break
+        if recorder.checkpoint_due():
+            recorder.checkpoint({"table": table, "schedule": schedule, "stats": stats, "generator": rng,
+                                 "env": env, "timesteps": timesteps})
     np.save(run_dir / "qtable.npy", table)
     return int(table.size)

@@ -22,10 +22,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from harness.algos import ALGORITHMS
+from harness.checkpoint import restore_rng, restore_sb3, sb3_state
 from harness.config import ExperimentConfig
 from harness.environment import make_env
 from harness.errors import ConfigError
@@ -60,10 +62,14 @@ class RecordEpisodes(gym.Wrapper):
     """Reports every finished episode of the wrapped environment to an `EpisodeFeed`, with the paper's reward
     (``info["paper_reward"]`` under shaping), and raises `StopTraining` when training should end."""
 
-    def __init__(self, env: gym.Env, feed: EpisodeFeed) -> None:
+    def __init__(self, env: gym.Env, feed: EpisodeFeed | None) -> None:
         super().__init__(env)
         self.feed = feed
         self._reward = 0.0
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A checkpoint pickles the environments (`harness.checkpoint`), not the run's recorder and writers.
+        return {**self.__dict__, "feed": None}
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         self._reward = 0.0
@@ -78,6 +84,33 @@ class RecordEpisodes(gym.Wrapper):
         if self.feed.stop or stop_requested():  # SIGINT: an unfinished episode is not recorded
             raise StopTraining
         return observation, reward, terminated, truncated, info
+
+
+class CheckpointCallback(BaseCallback):
+    """Takes the recorder's checkpoints at the start of a rollout, the point between two updates of every
+    learner but ARS (`harness.checkpoint`): the model and the steps counted across the environments."""
+
+    def __init__(self, feed: EpisodeFeed) -> None:
+        super().__init__()
+        self.feed = feed
+
+    def _on_rollout_start(self) -> None:
+        recorder = self.feed.recorder
+        if recorder is not None and recorder.checkpoint_due():
+            recorder.checkpoint({"model": sb3_state(self.model), "timesteps": self.feed.timesteps})
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def resume(model: BaseAlgorithm, feed: EpisodeFeed, state: dict[str, Any]) -> None:
+    """Put ``model`` and ``feed`` back where a checkpoint left them (the environments' episodes in progress
+    included), the generators last."""
+    for wrapper in state["model"]["env"].envs:
+        wrapper.feed = feed
+    restore_sb3(model, state["model"])
+    feed.timesteps = state["timesteps"]
+    restore_rng(state["rng"])
 
 
 class PolicyLearner:
@@ -168,8 +201,16 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
     masked = ALGORITHMS[config.algo].masked
     feed.recorder = record(PolicyLearner(model, evaluator, masked))
     model.set_logger(Logger(folder=None, output_formats=[]))  # the recorder does the logging
+    resumed = feed.recorder.resumed_state
+    if resumed is not None:
+        resume(model, feed, resumed)
+    elif feed.recorder.start_from is not None:  # harness train --from: a finished run's network and optimizer
+        model.set_parameters(str(feed.recorder.start_from), exact_match=True, device="cpu")
+    callback = CheckpointCallback(feed) if ALGORITHMS[config.algo].resumable else None
     try:
-        model.learn(total_timesteps=config.budget.timesteps)
+        # From a checkpoint: the steps left, so that SB3's schedules see the same total as the first process.
+        model.learn(total_timesteps=config.budget.timesteps - model.num_timesteps, callback=callback,
+                    reset_num_timesteps=resumed is None)
     except StopTraining:
         pass
     finally:
