@@ -59,8 +59,13 @@ SWEEP ?= runs/sweep-m1
 dashboard: install  ## optuna-dashboard on a sweep's study: make dashboard SWEEP=runs/sweep-m1 (http://127.0.0.1:8080)
 	$(PY) -m harness.sweep.dashboard $(SWEEP)
 
-tensorboard: install  ## TensorBoard on runs/ (every run writes its event files to runs/.../tb/)
-	$(VENV)/bin/tensorboard --logdir runs --bind_all
+# TensorBoard listens on this machine only (http://127.0.0.1:6006); HOST=0.0.0.0 on the command line opens it to
+# every interface, so that anyone who can reach the machine reads every run. Set here, not taken from the
+# environment: some shells hold the machine's name in HOST.
+HOST := 127.0.0.1
+PORT := 6006
+tensorboard: install  ## TensorBoard on runs/ (every run writes its event files to runs/.../tb/); HOST=0.0.0.0 to share it
+	$(VENV)/bin/tensorboard --logdir runs --host $(HOST) --port $(PORT)
 
 ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 seeds), random maps -> results/ablation.md
 	$(SWEEP_CMD) sweeps/best.yaml && $(HARNESS) report runs/best

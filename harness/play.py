@@ -9,6 +9,7 @@ the same RGB arrays.
 from __future__ import annotations
 
 import inspect
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -210,6 +211,9 @@ def play(run_dir: str | Path, episodes: int = 1, gif: str | Path | None = None,
     """
     if episodes < 1:
         raise ConfigError("--episodes", "", "must be >= 1.")
+    for flag, target in (("--gif", gif), ("--mp4", mp4)):
+        if target is not None:
+            check_output(flag, Path(target))
     if mp4 is not None:
         try:
             import imageio_ffmpeg  # noqa: F401 - fail before the rollout, not after
@@ -222,8 +226,23 @@ def play(run_dir: str | Path, episodes: int = 1, gif: str | Path | None = None,
     finally:
         env.close()
     frames = [frame for episode in done for frame in episode.frames]
-    if gif is not None:
-        write_gif(frames, Path(gif))
-    if mp4 is not None:
-        write_mp4(frames, Path(mp4))
+    for flag, target, write in (("--gif", gif, write_gif), ("--mp4", mp4, write_mp4)):
+        if target is not None:
+            try:
+                write(frames, Path(target))
+            except OSError as exc:  # checked before the rollout, but the disk may still refuse (full, quota)
+                raise ConfigError(flag, str(target), f"cannot write it ({exc.strerror or exc}).") from None
     return done, best
+
+
+def check_output(flag: str, path: Path) -> None:
+    """Refuse, before any rollout, an animation file whose folder does not exist or cannot be written, or that
+    is a folder: `ConfigError` naming the option and the path."""
+    folder = path.parent
+    if path.is_dir():
+        raise ConfigError(flag, str(path), "is a folder; give the animation's file name.")
+    if not folder.is_dir():
+        raise ConfigError(flag, str(path), f"its folder {folder} does not exist; create it or choose another "
+                          "path.")
+    if not os.access(folder, os.W_OK):
+        raise ConfigError(flag, str(path), f"its folder {folder} is not writable; choose another path.")

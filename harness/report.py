@@ -207,7 +207,7 @@ def sweep_report(sweep_dir: Path, out: Path | None = None) -> Path:
     its lock), so that a sweep folder on a read-only disk reports into another ``out``.
     """
     from harness.sweep import SweepRun, collect, write_tables
-    from harness.sweep.table import definitions_markdown, definitions_table
+    from harness.sweep.table import budget_text, definitions_markdown, definitions_table
 
     run = SweepRun.from_folder(sweep_dir)
     sweep = read_sweep(sweep_dir)
@@ -233,7 +233,7 @@ def sweep_report(sweep_dir: Path, out: Path | None = None) -> Path:
             animations.append(f"**{cell.title}**\n\n![{cell.title}]({name})\n")
     done = len(summaries)
     total = len(run.targets(sweep))
-    text = f"""# Sweep report: {sweep.spec.name}
+    text = f"""# Sweep report: {sweep.spec.name} ({budget_text(sweep)})
 
 Spec `{run.spec_path}`, {len(sweep.cells)} cells x {run.seeds} seeds ({done}/{total} runs complete),
 overrides {run.overrides or 'none'}. Ours are medians over seeds; the paper's numbers come from one run each.

@@ -62,7 +62,10 @@ def test_sweep_report_holds_the_trend_table_beside_the_paper_and_figures(tmp_pat
     assert "2 cells x 1 seeds (2/2 runs complete)" in text
     assert "| dqn.learning_rate | seeds | converged |" in text
     assert "| 0.01 | 1 | 0/1 | No convergence | not reached | 640 |" in text
-    assert "differs: the paper converges at 640, we do not" in text
+    assert "undecided: budget 3 ends before the paper's 640" in text  # not "we do not converge"
+    assert text.startswith("# Sweep report: report-sweep (budget 3 episodes or 200000 timesteps)\n")
+    assert (Path(run.sweep_dir) / "trend_table.md").read_text().startswith(
+        "# report-sweep (budget 3 episodes or 200000 timesteps)\n")
     assert ("Convergence episode by `convergence.definition`: `greedy_window`, the first episode e such that the "
             "greedy policy reaches G after each of episodes e .. e+19.") in text
     definitions = text.split("## Every convergence definition", 1)[1]

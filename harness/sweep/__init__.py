@@ -15,7 +15,14 @@ from harness.sweep.folder import SWEEP_FILE, TIMING_FILE
 from harness.sweep.run import execute
 from harness.sweep.spec import Sweep, check_seeds, load_sweep
 from harness.sweep.storage import SweepError, check_out_folder, repair_and_warn, write_file
-from harness.sweep.table import comparison_markdown, comparison_table, to_csv_frame, to_markdown, trend_table
+from harness.sweep.table import (
+    budget_text,
+    comparison_markdown,
+    comparison_table,
+    to_csv_frame,
+    to_markdown,
+    trend_table,
+)
 from harness.sweep.workers import Interrupted, SweepRun, stop_signals
 
 __all__ = ["Interrupted", "Sweep", "SweepRun", "load_sweep", "run_sweep", "write_tables"]
@@ -49,7 +56,7 @@ def write_tables(run: SweepRun, sweep: Sweep, summaries: dict[st.Pair, dict[str,
         markdown = to_markdown(table, sweep.swept_keys)
     write_file(sweep_dir / "trend_table.csv", csv)
     path = sweep_dir / "trend_table.md"
-    write_file(path, f"# {sweep.spec.name}\n\n{markdown}")
+    write_file(path, f"# {sweep.spec.name} ({budget_text(sweep)})\n\n{markdown}")
     return path
 
 

@@ -83,6 +83,24 @@ def _final_greedy(runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def episode_budget(config: Any, runs: list[dict[str, Any]]) -> int | None:
+    """The episodes a run of ``config`` may train: ``budget.episodes``, or with a budget in timesteps alone
+    the most episodes any of its ``runs`` (summaries) trained; None when neither is known."""
+    if config.budget.episodes is not None:
+        return int(config.budget.episodes)
+    return max((int(s["episodes"]) for s in runs), default=None)
+
+
+def budget_text(sweep: Sweep) -> str:
+    """The training budget of a sweep's runs, for a heading: ``budget 1000 episodes or 200000 timesteps``
+    (whichever ends first), each cell's when the cells differ."""
+    texts = dict.fromkeys(" or ".join(part for part in (
+        f"{cell.config.budget.episodes} episodes" if cell.config.budget.episodes is not None else "",
+        f"{cell.config.budget.timesteps} timesteps" if cell.config.budget.timesteps is not None else "")
+        if part) for cell in sweep.cells)
+    return "budget " + ("; ".join(texts) + " by cell" if len(texts) > 1 else next(iter(texts), "-"))
+
+
 def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
     """One row per cell from the runs' summaries keyed by (cell, seed).
 
@@ -114,6 +132,7 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
             "paper_min_steps": paper.get("min_steps"),
             **_final_greedy(runs),
             "_conv_values": conv,
+            "_budget_episodes": episode_budget(cell.config, runs),
             "_has_paper": cell.paper is not None,
             "_definition_text": describe(cell.config.convergence),
         })
@@ -164,6 +183,9 @@ def verdict(row: pd.Series) -> str:
     if ours_converged and not paper_converged:
         return "differs: we converge, the paper does not"
     if not ours_converged:
+        budget = row.get("_budget_episodes")
+        if _present(budget) and paper > budget:  # our runs stopped before the episode the paper reports
+            return f"undecided: budget {_fmt(budget)} ends before the paper's {_fmt(paper)}"
         return f"differs: the paper converges at {_fmt(paper)}, we do not"
     interval = median_interval(row["_conv_values"])
     if interval[0] <= paper <= interval[1]:
