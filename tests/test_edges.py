@@ -123,3 +123,60 @@ def test_tensorboard_has_sb3s_time_series_and_the_zoos_eval_series(tmp_path):
     lengths = [float(r.greedy_steps) if r.greedy_success else 40.0 for r in rows.itertuples()]
     assert [s.value for s in events.Scalars("eval/mean_ep_length")] == lengths
     assert [s.step for s in events.Scalars("eval/mean_ep_length")] == timesteps
+
+
+# --- Optuna user attributes: scalars only; old studies with curves still read ----------------------------------
+
+
+def as_old_study(sweep_dir: Path, name: str) -> None:
+    """Rewrite a sweep's journal as a study written before issue 20 stores it: each complete trial's summary as
+    one mapping under ``summary``, its curves under ``curves`` and its values under ``values``."""
+    import optuna
+
+    from harness.run_folder import read_episodes
+    from harness.sweep.attrs import trial_summary, trial_values
+    from harness.sweep.storage import JOURNAL_FILE, open_storage
+
+    old = optuna.load_study(study_name=name, storage=open_storage(None, sweep_dir))
+    trials, attrs, directions = old.get_trials(), old.user_attrs, old.directions
+    system = old._storage.get_study_system_attrs(old._study_id)  # the metric names
+    (sweep_dir / JOURNAL_FILE).unlink()
+    new = optuna.create_study(study_name=name, storage=open_storage(None, sweep_dir), directions=directions)
+    for key, value in attrs.items():
+        new.set_user_attr(key, value)
+    for key, value in system.items():
+        new._storage.set_study_system_attr(new._study_id, key, value)
+    for trial in trials:
+        keep = {k: v for k, v in trial.user_attrs.items() if not k.startswith(("summary.", "value."))}
+        if trial.state.name == "COMPLETE":
+            rows = read_episodes(Path(trial.user_attrs["run_dir"]))
+            keep |= {"summary": trial_summary(trial.user_attrs), "values": trial_values(trial.user_attrs),
+                     "curves": {c: rows[c].astype(int).tolist() for c in ("steps", "success", "greedy_success")}}
+        new.add_trial(optuna.trial.create_trial(state=trial.state, value=trial.value, params=trial.params,
+                                                distributions=trial.distributions, user_attrs=keep))
+
+
+def test_trials_hold_scalars_and_a_study_that_holds_curves_still_reports(tmp_path):
+    from sweep_helpers import journal_trials, write_spec
+
+    from harness.report import write_report
+    from harness.sweep import SweepRun, collect, run_sweep
+    from harness.sweep.folder import read_sweep
+
+    out = tmp_path / "sweep"
+    run_sweep(write_spec(tmp_path, "attrs"), seeds=1, workers=1, overrides={"budget.episodes": 4}, out=out,
+              progress=False)
+    for trial in journal_trials(out, "attrs"):
+        assert all(v is None or isinstance(v, bool | int | float | str) for v in trial.user_attrs.values())
+        assert max(len(str(v)) for v in trial.user_attrs.values()) < 200  # no whole curve in a column
+    new = collect(SweepRun.from_folder(out), read_sweep(out), read_only=True)
+    assert [len(c["steps"]) for c in new[1].values()] == [4, 4]  # read from the run folders
+    write_report(out)
+    table = (out / "trend_table.md").read_text(encoding="utf-8")
+
+    as_old_study(out, "attrs")
+    for episodes in out.glob("cell-*/seed-*/episodes.csv"):
+        episodes.unlink()  # so the curves can come only from the old study
+    assert collect(SweepRun.from_folder(out), read_sweep(out), read_only=True) == new
+    assert "## Steps per episode" in write_report(out).read_text(encoding="utf-8")
+    assert (out / "trend_table.md").read_text(encoding="utf-8") == table

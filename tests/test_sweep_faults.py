@@ -26,6 +26,7 @@ from sweep_helpers import (
     write_spec,
 )
 
+from harness.sweep.attrs import trial_summary
 from harness.sweep.storage import JOURNAL_FILE
 from harness.sweep.study import pair_of
 
@@ -220,7 +221,7 @@ def test_a_torn_journal_tail_is_set_aside_and_the_resume_reruns_only_the_lost_ru
     for number, trial in before.items():
         if number != lost:
             assert after[number].state == TrialState.COMPLETE
-            assert after[number].user_attrs["summary"] == trial.user_attrs["summary"]
+            assert trial_summary(after[number].user_attrs) == trial_summary(trial.user_attrs) is not None
     # Only the trial whose completion was torn off runs again, in one new trial.
     assert after[lost].state == TrialState.FAIL
     assert sorted(set(after) - set(before)) == [lost + 1]

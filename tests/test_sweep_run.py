@@ -26,6 +26,7 @@ from sweep_helpers import (
     write_spec,
 )
 
+from harness.sweep.attrs import trial_curves, trial_summary, trial_values
 from harness.sweep.spec import load_sweep
 from harness.sweep.storage import JOURNAL_FILE
 from harness.sweep.study import pair_of
@@ -69,13 +70,18 @@ def test_each_trial_stores_its_runs_summary_and_folder(three_seeds: tuple[Path, 
         cell, seed = pair_of(trial)
         run_dir = out / f"cell-{cell}" / f"seed-{seed}"
         assert trial.user_attrs["run_dir"] == str(run_dir)
-        assert trial.user_attrs["values"] == {"dqn.learning_rate": [0.01, 0.001][cell]}
+        assert trial_values(trial.user_attrs) == {"dqn.learning_rate": [0.01, 0.001][cell]}
         summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
         summary.pop("versions")
-        assert trial.user_attrs["summary"] == {**summary, "cell": cell}  # the cell, to check it is its trial's
+        assert trial_summary(trial.user_attrs) == {**summary, "cell": cell}  # the cell, to check it is its trial's
         assert summary["seed"] == seed
         assert summary["episodes"] == 3
-        assert len(trial.user_attrs["curves"]["steps"]) == 3
+        # Scalars only (issue 20): the curves stay in the run folder, read from there.
+        assert all(v is None or isinstance(v, bool | int | float | str) for v in trial.user_attrs.values())
+        assert trial.user_attrs["summary.final_greedy.success"] is summary["final_greedy"]["success"]
+        assert "curves" not in trial.user_attrs
+        assert trial_curves(trial.user_attrs, run_dir)["steps"] == pd.read_csv(run_dir / "episodes.csv")[
+            "steps"].tolist()
         # The value Optuna minimises: the convergence episode, or twice the budget for a run that never converged.
         expected = summary["convergence_episode"] if summary["convergence_episode"] is not None else 6.0
         assert trial.value == expected
@@ -176,7 +182,7 @@ def test_resume_after_kill_9_reruns_only_the_runs_in_flight(tmp_path: Path) -> N
     # Runs finished before the kill are kept as they were, not run again.
     for number, pair in done.items():
         assert complete_number[pair] == number
-        assert after[number].user_attrs["summary"] == at_kill[number].user_attrs["summary"]
+        assert trial_summary(after[number].user_attrs) == trial_summary(at_kill[number].user_attrs)
     # Runs in flight are failed, and their pairs run again in a new trial.
     for number, pair in in_flight.items():
         assert after[number].state == TrialState.FAIL

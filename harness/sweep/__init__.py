@@ -11,7 +11,8 @@ from typing import Any
 
 from harness.errors import ConfigError
 from harness.sweep import study as st
-from harness.sweep.folder import SWEEP_FILE, TIMING_FILE
+from harness.sweep.attrs import trial_curves, trial_summary
+from harness.sweep.folder import SWEEP_FILE, TIMING_FILE, seed_dir
 from harness.sweep.run import execute
 from harness.sweep.spec import Sweep, check_seeds, load_sweep
 from harness.sweep.storage import SweepError, check_out_folder, repair_and_warn, write_file
@@ -30,13 +31,14 @@ __all__ = ["Interrupted", "Sweep", "SweepRun", "load_sweep", "run_sweep", "write
 
 def collect(run: SweepRun, sweep: Sweep, *, read_only: bool = False
             ) -> tuple[dict[st.Pair, dict[str, Any]], dict[st.Pair, dict[str, Any]]]:
-    """Summaries and episode curves of every completed (cell, seed), read from the study (``read_only``: the
-    study is only read, `SweepStudy.read`, as a report does)."""
+    """Summaries and episode curves of every completed (cell, seed): the summaries read from the study
+    (``read_only``: the study is only read, `SweepStudy.read`, as a report does), the curves from the run folders
+    (`harness.sweep.attrs.trial_curves`; an older study's stored ones)."""
     study = st.SweepStudy.read(run.storage_url, Path(run.sweep_dir), sweep.spec.name, sweep.fingerprint()) \
         if read_only else run.open(sweep)
     done = study.completed(run.targets(sweep))
-    return ({pair: t.user_attrs["summary"] for pair, t in done.items()},
-            {pair: t.user_attrs.get("curves", {}) for pair, t in done.items()})
+    return ({pair: trial_summary(t.user_attrs) for pair, t in done.items()},  # type: ignore[misc]
+            {pair: trial_curves(t.user_attrs, seed_dir(run.sweep_dir, *pair)) for pair, t in done.items()})
 
 
 def write_tables(run: SweepRun, sweep: Sweep, summaries: dict[st.Pair, dict[str, Any]] | None = None,

@@ -26,6 +26,7 @@ from optuna.trial import FrozenTrial, TrialState
 from harness.errors import ConfigError, os_error_line
 from harness.progress import progress_bar
 from harness.sweep import study as st
+from harness.sweep.attrs import trial_attrs, trial_summary
 from harness.sweep.folder import CELLS_FILE, seed_dir
 from harness.sweep.spec import Sweep
 from harness.sweep.storage import DiskFullError, StorageUnavailableError, SweepError, is_disk_full, write_file
@@ -90,14 +91,12 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
             return
     summary = {**result.summary, "cell": claim.cell}  # with its seed: checked against the trial's pair
     summary.pop("versions", None)
-    curves = {"steps": result.episodes["steps"].astype(int).tolist(),
-              "success": result.episodes["success"].astype(int).tolist(),
-              "greedy_success": result.episodes["greedy_success"].astype(int).tolist()}
     value = objective_value(summary, cell.config.budget.episodes)
     if claim.lost.is_set():
         _drop_lost(claim)
         return
-    study.finish(claim, value, {"summary": summary, "curves": curves, "run_dir": str(out), "values": cell.values},
+    # Scalars only (harness.sweep.attrs): the curves stay in the run folder's episodes.csv.
+    study.finish(claim, value, trial_attrs(summary, out, cell.values),
                  params=cell.values, distributions=space_of(sweep))
 
 
@@ -261,7 +260,7 @@ class RunLog:
     def _outcome(trial: FrozenTrial) -> str | None:
         attrs = trial.user_attrs
         if trial.state == TrialState.COMPLETE:
-            episode = attrs.get("summary", {}).get("convergence_episode")
+            episode = (trial_summary(attrs) or {}).get("convergence_episode")
             return f"converged at episode {episode}" if episode is not None else "no convergence"
         if trial.state == TrialState.FAIL:
             if "error" in attrs:

@@ -35,6 +35,7 @@ from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
 from harness.errors import ConfigError
+from harness.sweep.attrs import trial_summary
 from harness.sweep.storage import (
     DiskFullError,
     Timing,
@@ -62,7 +63,7 @@ def result_matches(trial: FrozenTrial) -> bool:
     """Whether the result stored on a trial is its own pair's: the run's summary names its seed (and, since the
     summary carries it, its cell). A damaged journal record could otherwise hang one run's result on another
     pair's trial."""
-    summary, pair = trial.user_attrs.get("summary"), pair_of(trial)
+    summary, pair = trial_summary(trial.user_attrs), pair_of(trial)
     if not isinstance(summary, dict) or pair is None:
         return summary is None
     return summary.get("seed") == pair[1] and summary.get("cell", pair[0]) == pair[0]

@@ -164,7 +164,8 @@ def make_objective(run: SweepRun, sweep: Sweep) -> Callable[[optuna.Trial], floa
         except KeyboardInterrupt as exc:  # Interrupted (SIGINT, SIGTERM) included; Optuna fails the trial
             trial.set_user_attr(STOPPED_ATTR, f"stopped by {exc}" if str(exc) else "stopped by SIGINT")
             raise
-        trial.set_user_attr("scores", scores)
+        for seed, score in zip(run.seed_range(), scores, strict=True):  # scalars: one attribute per seed
+            trial.set_user_attr(f"score.seed-{seed}", score)
         return float(np.median(scores))
 
     return objective
