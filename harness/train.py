@@ -225,7 +225,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
             (its run files are replaced; files no run writes are left alone), or start again a run that holds
             a checkpoint.
         start_from: a run folder whose trained model (``model.zip``, ``qtable.npy``) the run starts from, as
-            rl-zoo's ``--trained-agent`` (`start_from_run`); the new run counts its episodes and steps from 0.
+            rl-zoo's ``--trained-agent`` (`start_from_run`); the new run counts its episodes and steps afresh.
 
     A folder holding a checkpoint of this config (``checkpoint_every``, `harness.checkpoint`) is continued from
     it: its episodes up to the checkpoint are kept, the rest run again, as a run that never stopped runs them.

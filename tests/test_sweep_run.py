@@ -109,7 +109,7 @@ def test_trend_table_files_have_one_row_per_cell(three_seeds: tuple[Path, Path])
     assert table["paper_convergence_episode"].tolist()[0] == 640
     assert table["paper_max_steps"].tolist() == [108, 315]
     markdown = (out / "trend_table.md").read_text(encoding="utf-8").splitlines()
-    assert markdown[0] == "# once"
+    assert markdown[0] == "# once (budget 3 episodes or 200000 timesteps)"
     assert [line.split("|")[1].strip() for line in markdown if line.startswith("| 0.0")] == ["0.01", "0.001"]
 
 
