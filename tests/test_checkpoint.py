@@ -78,7 +78,8 @@ def test_dqn_killed_and_continued_writes_the_episodes_of_a_run_that_never_stoppe
     kill_after_checkpoint(config, out, after=20)
     assert not (out / "summary.json").exists()
     kept = read_checkpoint(out / CHECKPOINT, validate(DQN, "x").to_yaml())
-    assert len(kept.rows) in (20, 30)  # killed at its second checkpoint, or the next one when it came fast
+    # Killed at its second checkpoint, or a later one on a machine so busy that the poll missed it.
+    assert len(kept.rows) % 10 == 0 and 20 <= len(kept.rows) < 80
     assert main(["train", str(config), "--out", str(out)]) == 0
     assert f"continuing from its checkpoint after episode {len(kept.rows)}" in capsys.readouterr().err
     same_rows(read_episodes(out), never.episodes)
@@ -218,3 +219,16 @@ def test_tensorboard_after_two_continues_holds_each_episode_once_as_a_run_that_n
     wall = [s.wall_time for s in events.Scalars("episode/length")]
     assert wall == sorted(wall)  # the copied events keep their own wall times, before the continue's
     assert [s.step for s in events.Scalars("hparam/convergence_episode")] == [50]  # only the last end's
+
+
+def test_from_alone_trains_that_runs_config_again_and_a_bare_train_is_one_line(tmp_path, capsys):
+    first = train(write(tmp_path / "a.yaml", tiny_dqn(2)), out=tmp_path / "a", progress=False)
+    assert main(["train", "--from", str(first.run_dir), "--out", str(tmp_path / "b"),
+                 "--set", "budget.episodes=3"]) == 0
+    assert read_summary(tmp_path / "b")["episodes"] == 3
+    assert main(["train", "--from", str(first.run_dir), "--out", str(first.run_dir)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"error: --from: {first.run_dir}: is the run folder this run writes; choose another --out."]
+    assert main(["train"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "error: harness train: give a CONFIG, or --from RUN_DIR to train that run's config again from its weights."]
