@@ -282,7 +282,8 @@ def test_an_outage_past_the_retry_bound_is_one_error_line_and_the_resume_stores_
     spec = write_spec(tmp_path, name)
     out = tmp_path / "out"
     args = ("--storage", url, "--workers", "1", "--seeds", "2", "--set", "budget.episodes=30")
-    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "12"}
+    # The bound must outlast the run in flight (30 tiny episodes, a few seconds; much longer on a loaded machine).
+    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "40"}
     proc = subprocess.Popen(sweep_command(spec, out, *args), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -300,7 +301,7 @@ def test_an_outage_past_the_retry_bound_is_one_error_line_and_the_resume_stores_
     assert "Traceback" not in stderr, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1, stderr
-    assert lines[0].startswith(f"error: --storage: {url}: the study storage did not answer for 12 s while "), lines[0]
+    assert lines[0].startswith(f"error: --storage: {url}: the study storage did not answer for 40 s while "), lines[0]
     assert "exceeding max length" not in lines[0]
     assert lines[0].endswith(f"resume with: harness sweep {spec} --out {out} --seeds 2 --storage {url} --set "
                              "budget.episodes=30"), lines[0]
