@@ -1,6 +1,8 @@
 """Grid-world environments of the paper, as Gymnasium environments, with their maps and planners.
 
-``import envs`` registers ``GridNav-M1-v0``, ``GridNav-M2-v0`` and ``GridNav-v0`` (any map via ``map=``).
+``import envs`` registers ``GridNav-M1-v0``, ``GridNav-M2-v0`` and ``GridNav-v0`` (any map via ``map=``), and
+their dynamic versions with moving obstacles ``GridNav-Dynamic-M1-v0``, ``GridNav-Dynamic-M2-v0`` and
+``GridNav-Dynamic-v0``.
 """
 
 from gymnasium.envs.registration import register, registry
@@ -19,6 +21,10 @@ _REGISTERED = {
     "GridNav-M2-v0": {"map": "m2"},
     # No default map: without ``map=`` GridNav-v0 is an error naming the option, not M1 under another name.
     "GridNav-v0": {"map": None},
+    # Issue 21: the same maps with moving obstacles (2 patrols each, given by the map files).
+    "GridNav-Dynamic-M1-v0": {"map": "m1-dynamic", "n_movers": 2},
+    "GridNav-Dynamic-M2-v0": {"map": "m2-dynamic", "n_movers": 2},
+    "GridNav-Dynamic-v0": {"map": None, "n_movers": 2},
 }
 
 for _env_id, _kwargs in _REGISTERED.items():

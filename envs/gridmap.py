@@ -33,8 +33,9 @@ _CHARS = {OBSTACLE_CHAR, FREE_CHAR, START_CHAR, GOAL_CHAR}
 #: Moves in action order: 0 up, 1 down, 2 left, 3 right, as (d_row, d_col).
 MOVES: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
 
-#: Names of the maps shipped in ``envs/maps/`` (`builtin_map_path`): the paper's M1 and M2.
-BUILTIN_MAPS = ("m1", "m2")
+#: Names of the maps shipped in ``envs/maps/`` (`builtin_map_path`): the paper's M1 and M2, and the same maps with
+#: the patrol lines of their moving obstacles (``envs.movers``).
+BUILTIN_MAPS = ("m1", "m2", "m1-dynamic", "m2-dynamic")
 
 #: Most cells a map may have (about 316x316); the paper's maps have 81 and 121. A run holds several arrays of
 #: one value per cell and state, so an unbounded map ends in an out-of-memory kill instead of an error.
@@ -218,6 +219,9 @@ def builtin_map_path(name: str) -> Path:
 
 #: ``random:HxW:DENSITY:SEED``, a procedural map by `random_map`, e.g. ``random:21x21:0.25:3``.
 RANDOM_SPEC = re.compile(r"^random:(\d+)x(\d+):([0-9]*\.?[0-9]+):(\d+)$")
+#: ``random:HxW:DENSITY`` or ``random:H:W:DENSITY`` (no seed): a map distribution, a fresh `random_map` at each
+#: reset of the environment, drawn from the episode's generator (``GridNavEnv``; `load_map` refuses it).
+RANDOM_DRAW = re.compile(r"^random:(\d+)[x:](\d+):([0-9]*\.?[0-9]+)$")
 
 
 def load_map(spec: GridMap | str | Path | None) -> GridMap:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -9,13 +10,17 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.gridmap import MOVES, Cell, GridMap, load_map
+from envs.gridmap import MOVES, RANDOM_DRAW, Cell, GridMap, load_map, random_map
+from envs.movers import MAX_MOVERS, MOVER_RULES, Movers, file_patrols, map_text
+from envs.view import egocentric, parse_view
 
 #: Cell codes of the observation grid (the default ``encoding="codes"``).
 FREE = 0.0
 OBSTACLE = -1.0
 GOAL = 0.5
 AGENT = 1.0
+#: Code of a mover's cell (``encoding="codes"``); 0.25 in ``binary``; its own plane in ``onehot``.
+MOVER = -0.5
 
 ACTION_NAMES = ("up", "down", "left", "right")
 COLLISION_MODES = ("terminate", "stay")
@@ -23,18 +28,24 @@ COLLISION_MODES = ("terminate", "stay")
 #: Observation encodings (``encoding=``), see the class docstring.
 #: ``codes``: one plane, free 0, obstacle -1, goal 0.5, agent 1 (ours since the first round).
 #: ``binary``: one plane, free 1, obstacle 0, agent 0.5, goal unmarked (1, as free): the Keras "qmaze" tutorials'.
-#: ``onehot``: three 0/1 planes, obstacle, goal, agent.
+#: ``onehot``: three 0/1 planes, obstacle, goal, agent (and a fourth, movers, when the env has movers).
 ENCODINGS = ("codes", "binary", "onehot")
 #: (free, obstacle, goal, agent) cell values of the one-plane encodings.
 PLANE_VALUES = {"codes": (FREE, OBSTACLE, GOAL, AGENT), "binary": (1.0, 0.0, 1.0, 0.5)}
-#: Plane index of the obstacle, goal and agent planes of ``onehot``.
-ONEHOT_OBSTACLE, ONEHOT_GOAL, ONEHOT_AGENT = 0, 1, 2
+#: A mover's cell value in the one-plane encodings.
+MOVER_VALUES = {"codes": MOVER, "binary": 0.25}
+#: Plane index of the obstacle, goal, agent and (with movers) mover planes of ``onehot``.
+ONEHOT_OBSTACLE, ONEHOT_GOAL, ONEHOT_AGENT, ONEHOT_MOVER = 0, 1, 2, 3
+
+#: RGB of a mover in ``rgb_array`` images (and in ``harness play``'s GIFs).
+MOVER_RGB = (230, 120, 20)
 
 _COLOURS = {  # RGB for rgb_array rendering
     "free": (255, 255, 255),
     "obstacle": (40, 40, 40),
     "goal": (46, 160, 67),
     "agent": (31, 119, 180),
+    "mover": MOVER_RGB,
     "grid": (200, 200, 200),
 }
 
@@ -59,9 +70,17 @@ class GridNavEnv(gym.Env):
     above, default), ``"binary"`` (``Box(0, 1)``: free 1.0, obstacle 0.0, agent 0.5, the goal unmarked, as in
     the Keras "qmaze" tutorials) or ``"onehot"`` (``Box(0, 1, (3, height, width))``: 0/1 planes of obstacles,
     the goal and the agent). The heading channel, when observed, is appended as one more plane.
+    Movers (``n_movers > 0``) are drawn with their own code: -0.5 in ``codes``, 0.25 in ``binary``, and a fourth
+    0/1 plane (after the agent's) in ``onehot``. With ``view={"radius": r}`` the observation is the robot's
+    (2r+1)x(2r+1) window of those planes, cells outside the map reading as obstacles, plus two planes holding the
+    goal's row and column offset (`envs.view`): ``Box(-1, 1, (planes + 2, 2r + 1, 2r + 1))`` on any map size.
 
     ## Rewards
     +1 on reaching the goal, -1 on moving into an obstacle or off the grid, 0 otherwise (paper Eq. 4).
+    A collision with a mover is a collision too (-1): moving into the cell a mover holds (swapping cells with it
+    included), or a mover moving into the robot's cell. Movers move after the robot, once per step
+    (`envs.movers`: ``patrol`` along a segment of the map file's ``; patrol:`` lines or one chosen at reset,
+    ``random`` to a free neighbour other than the goal and the robot's cell).
     Optional ``step_penalty`` is subtracted on every step that does not reach the goal, and
     ``turn_penalty`` on every move that changes direction. Both default to 0 (the paper's reward).
 
@@ -73,15 +92,20 @@ class GridNavEnv(gym.Env):
 
     ``info`` always holds ``position`` (row, col), ``heading`` (the last move's action, None before the first),
     ``steps`` and ``turns`` so far, ``is_success`` and ``collision``; a turn is a move whose direction differs
-    from the previous move's.
+    from the previous move's. With movers, ``movers`` (their cells, (row, col) each) and, when every episode's
+    movers are the same (patrols from the map file), ``phase``: the step count modulo their common period.
 
     ## Registered Configurations
     - ``GridNav-M1-v0``: map M1 (9x9), ``max_episode_steps=1000``.
     - ``GridNav-M2-v0``: map M2 (11x11), ``max_episode_steps=1000``.
     - ``GridNav-v0``: any map via ``map=`` (a file path or the map text), ``max_episode_steps=1000``.
+    - ``GridNav-Dynamic-M1-v0``, ``GridNav-Dynamic-M2-v0``: M1, M2 with 2 patrolling movers (the patrol lines of
+      ``envs/maps/m1-dynamic.txt``, ``m2-dynamic.txt``); ``GridNav-Dynamic-v0``: any map, 2 movers.
 
     Args:
-        map: the map: a `GridMap`, a built-in name (``"m1"``, ``"m2"``), a file path or map text.
+        map: the map: a `GridMap`, a built-in name (``"m1"``, ``"m2"``...), a file path, map text, or
+            ``random:HxW:DENSITY`` (also ``random:H:W:DENSITY``): a fresh solvable `random_map` at each reset,
+            drawn from the episode's generator (before the first reset, the map of seed 0).
         on_collision: ``"terminate"`` or ``"stay"``.
         step_penalty: reward subtracted on every non-goal step (>= 0).
         turn_penalty: reward subtracted on every change of direction (>= 0).
@@ -89,6 +113,9 @@ class GridNavEnv(gym.Env):
         encoding: the observation encoding, one of `ENCODINGS`.
         render_mode: ``"ansi"``, ``"rgb_array"``, ``"human"`` or None.
         cell_pixels: side of one cell in ``rgb_array`` images, in pixels.
+        n_movers: number of moving obstacles (0: the static map).
+        mover_rule: ``"patrol"`` or ``"random"`` (`envs.movers.MOVER_RULES`).
+        view: ``"full"`` (the whole grid) or ``{"radius": r}`` (the egocentric window and the goal's offset).
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array", "human"], "render_fps": 8}
@@ -103,6 +130,9 @@ class GridNavEnv(gym.Env):
         encoding: Literal["codes", "binary", "onehot"] = "codes",
         render_mode: str | None = None,
         cell_pixels: int = 16,
+        n_movers: int = 0,
+        mover_rule: Literal["patrol", "random"] = "patrol",
+        view: str | dict[str, int] = "full",
     ) -> None:
         if on_collision not in COLLISION_MODES:
             raise ValueError(f"on_collision must be one of {COLLISION_MODES}, got {on_collision!r}")
@@ -112,7 +142,18 @@ class GridNavEnv(gym.Env):
             raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.grid = load_map(map)
+        if isinstance(n_movers, bool) or not isinstance(n_movers, int) or not 0 <= n_movers <= MAX_MOVERS:
+            raise ValueError(f"n_movers must be a whole number from 0 to {MAX_MOVERS}, got {n_movers!r}")
+        if mover_rule not in MOVER_RULES:
+            raise ValueError(f"mover_rule must be one of {MOVER_RULES}, got {mover_rule!r}")
+        self.radius = parse_view(view)
+        draw = RANDOM_DRAW.match(map) if isinstance(map, str) else None
+        #: (height, width, density) of a map drawn afresh at each reset, or None for one fixed map.
+        self.map_draw = (int(draw[1]), int(draw[2]), float(draw[3])) if draw else None
+        grid = random_map(*self.map_draw, seed=0) if self.map_draw else load_map(map)
+        self.n_movers = n_movers
+        self.mover_rule = mover_rule
+        self.movers = Movers(grid, n_movers, mover_rule, file_patrols(grid, map_text(map)) if n_movers else ())
         self.on_collision = on_collision
         self.step_penalty = float(step_penalty)
         self.turn_penalty = float(turn_penalty)
@@ -121,23 +162,44 @@ class GridNavEnv(gym.Env):
         self.render_mode = render_mode
         self.cell_pixels = int(cell_pixels)
         self.action_space = spaces.Discrete(4)
-        self._base = self._background(self.grid, encoding)
+        self._use_map(grid)
         planes = (self._base.shape[0] if self._base.ndim == 3 else 1) + self.observe_heading
-        shape = (planes, *self.grid.shape) if planes > 1 else self.grid.shape
-        low = -1.0 if encoding == "codes" else 0.0
+        if self.radius is None:
+            shape = (planes, *self.grid.shape) if planes > 1 else self.grid.shape
+        else:
+            shape = (planes + 2, 2 * self.radius + 1, 2 * self.radius + 1)
+        low = -1.0 if encoding == "codes" or self.radius is not None else 0.0
         self.observation_space = spaces.Box(low, 1.0, shape=shape, dtype=np.float32)
-        self._free = ~self.grid.obstacles
         self.position: Cell = self.grid.start
         self.heading: int | None = None
         self.steps = 0
         self.turns = 0
         self._window: Any = None
 
+    def _use_map(self, grid: GridMap) -> None:
+        """Make ``grid`` the map of the episodes to come (its observation background, free cells, movers)."""
+        self.grid = grid
+        self.movers.grid = grid
+        self._base = self._background(grid, self.encoding, self.n_movers > 0)
+        self._free = ~grid.obstacles
+        n_planes = (self._base.shape[0] if self._base.ndim == 3 else 1) + self.observe_heading
+        self._pad = np.zeros(n_planes, dtype=np.float32)  # what a cell outside the map reads as in a window
+        self._pad[0] = 1.0 if self.encoding == "onehot" else PLANE_VALUES[self.encoding][1]
+
+    @property
+    def mover_schedule(self) -> np.ndarray | None:
+        """The movers' cells over one period, (period, n_movers, 2), when every episode's are the same (patrols
+        from the map file, on a fixed map); None otherwise. Without movers, an empty (1, 0, 2) schedule."""
+        if self.map_draw is not None and self.n_movers:
+            return None
+        return self.movers.schedule
+
     @staticmethod
-    def _background(grid: GridMap, encoding: str = "codes") -> np.ndarray:
-        """The observation without the agent: (H, W) for the one-plane encodings, (3, H, W) for ``onehot``."""
+    def _background(grid: GridMap, encoding: str = "codes", movers: bool = False) -> np.ndarray:
+        """The observation without the agent: (H, W) for the one-plane encodings, (3, H, W) for ``onehot`` (4 with
+        ``movers``, the mover plane empty)."""
         if encoding == "onehot":
-            base = np.zeros((3, *grid.shape), dtype=np.float32)
+            base = np.zeros((3 + movers, *grid.shape), dtype=np.float32)
             base[ONEHOT_OBSTACLE][grid.obstacles] = 1.0
             base[ONEHOT_GOAL][grid.goal] = 1.0
             return base
@@ -146,44 +208,70 @@ class GridNavEnv(gym.Env):
         base[grid.goal] = goal
         return base
 
-    def observation_at(self, cell: Cell, heading: int | None = None) -> np.ndarray:
-        """The observation with the agent at ``cell`` heading ``heading`` (a fresh array)."""
-        if not self.observe_heading and self._base.ndim == 2:  # the common case, kept to one copy per step
-            obs = self._base.copy()
+    def observation_at(self, cell: Cell, heading: int | None = None,
+                       movers: Sequence[Cell] | np.ndarray = ()) -> np.ndarray:
+        """The observation with the agent at ``cell`` heading ``heading`` and movers on the cells ``movers``
+        (a fresh array)."""
+        if not self.observe_heading and self._base.ndim == 2 and self.radius is None and not len(movers):
+            obs = self._base.copy()  # the common case, kept to one copy per step
             obs[cell] = PLANE_VALUES[self.encoding][3]
             return obs
         planes = self._base if self._base.ndim == 3 else self._base[None]
         obs = np.zeros((len(planes) + self.observe_heading, *self.grid.shape), dtype=np.float32)
         obs[: len(planes)] = planes
+        for mover in movers:
+            if self.encoding == "onehot":
+                obs[ONEHOT_MOVER][tuple(mover)] = 1.0
+            else:
+                obs[0][tuple(mover)] = MOVER_VALUES[self.encoding]
         if self.encoding == "onehot":
             obs[ONEHOT_AGENT][cell] = 1.0
         else:
             obs[0][cell] = PLANE_VALUES[self.encoding][3]
         if self.observe_heading:
             obs[-1][cell] = 0.0 if heading is None else (heading + 1) / 4.0
+        if self.radius is not None:
+            return egocentric(obs, self._pad, cell, self.grid.goal, self.radius)
         return obs if len(obs) > 1 else obs[0]
 
+    def _observe(self) -> np.ndarray:
+        return self.observation_at(self.position, self.heading, self.movers.cells if self.n_movers else ())
+
     def _info(self, success: bool = False, collision: bool = False) -> dict[str, Any]:
-        return {"position": self.position, "heading": self.heading, "steps": self.steps, "turns": self.turns,
+        info = {"position": self.position, "heading": self.heading, "steps": self.steps, "turns": self.turns,
                 "is_success": success, "collision": collision}
+        if self.n_movers:
+            info["movers"] = list(self.movers.cells)
+            schedule = self.mover_schedule
+            if schedule is not None:  # where the movers are in their common period: the rest of the state
+                info["phase"] = self.steps % len(schedule)
+        return info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
+        if self.map_draw is not None:
+            self._use_map(random_map(*self.map_draw, seed=int(self.np_random.integers(2**63 - 1))))
+        if self.n_movers:
+            self.movers.reset(self.np_random)
         self.position = self.grid.start
         self.heading = None
         self.steps = 0
         self.turns = 0
-        return self.observation_at(self.position, self.heading), self._info()
+        return self._observe(), self._info()
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         action = int(action)
         d_row, d_col = MOVES[action]
         row, col = self.position[0] + d_row, self.position[1] + d_col
         self.steps += 1
-        if not (0 <= row < self._free.shape[0] and 0 <= col < self._free.shape[1] and self._free[row, col]):
+        wall = not (0 <= row < self._free.shape[0] and 0 <= col < self._free.shape[1] and self._free[row, col])
+        if self.n_movers:  # a collision too: moving into a mover's cell (a swap included), or one moving into ours
+            wall = wall or (row, col) in self.movers.cells
+            end = self.position if wall else (row, col)
+            wall = end in self.movers.advance(self.steps, end, self.np_random) or wall
+        if wall:
             terminated = self.on_collision == "terminate"
-            return (self.observation_at(self.position, self.heading), -1.0 - self.step_penalty, terminated, False,
-                    self._info(collision=True))
+            return self._observe(), -1.0 - self.step_penalty, terminated, False, self._info(collision=True)
         reward = 0.0
         if self.heading is not None and action != self.heading:
             self.turns += 1
@@ -192,15 +280,19 @@ class GridNavEnv(gym.Env):
         self.position = (row, col)
         success = self.position == self.grid.goal
         reward += 1.0 if success else -self.step_penalty
-        return self.observation_at(self.position, self.heading), reward, success, False, self._info(success=success)
+        return self._observe(), reward, success, False, self._info(success=success)
 
     def action_masks(self) -> np.ndarray:
-        """Bool array of the 4 actions, True where the move leads into a free cell (sb3-contrib convention)."""
+        """Bool array of the 4 actions, True where the move leads into a free cell that no mover occupies now
+        (sb3-contrib convention); when movers occupy every free neighbour, True for every free neighbour (all
+        moves collide then, and a mask with no move allowed breaks the maskable learners)."""
         row, col = self.position
-        mask = np.zeros(4, dtype=bool)
-        for action, (d_row, d_col) in enumerate(MOVES):
-            mask[action] = self.grid.is_free((row + d_row, col + d_col))
-        return mask
+        cells = [(row + d_row, col + d_col) for d_row, d_col in MOVES]
+        free = np.array([self.grid.is_free(cell) for cell in cells])
+        if not self.n_movers:
+            return free
+        clear = free & np.array([cell not in self.movers.cells for cell in cells])
+        return clear if clear.any() else free
 
     def render(self) -> str | np.ndarray | None:
         if self.render_mode == "ansi":
@@ -218,6 +310,8 @@ class GridNavEnv(gym.Env):
             for c in range(self.grid.width):
                 if (r, c) == self.position:
                     row.append("A")
+                elif self.n_movers and (r, c) in self.movers.cells:
+                    row.append("M")
                 elif (r, c) == self.grid.goal:
                     row.append("G")
                 else:
@@ -230,6 +324,8 @@ class GridNavEnv(gym.Env):
         colours[:] = _COLOURS["free"]
         colours[self.grid.obstacles] = _COLOURS["obstacle"]
         colours[self.grid.goal] = _COLOURS["goal"]
+        for mover in self.movers.cells if self.n_movers else ():
+            colours[mover] = _COLOURS["mover"]
         colours[self.position] = _COLOURS["agent"]
         image = np.repeat(np.repeat(colours, self.cell_pixels, axis=0), self.cell_pixels, axis=1)
         image[:: self.cell_pixels, :] = _COLOURS["grid"]

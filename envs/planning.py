@@ -112,3 +112,65 @@ def optimum(spec: MapLike) -> dict[str, int]:
 def path_actions(path: Sequence[Cell]) -> list[int]:
     """The actions (0 up, 1 down, 2 left, 3 right) that follow ``path``."""
     return [MOVES.index((r1 - r0, c1 - c0)) for (r0, c0), (r1, c1) in itertools.pairwise(path)]
+
+
+def space_time_path(spec: MapLike, schedule: np.ndarray) -> list[Cell] | None:
+    """The shortest S-to-G path that never collides with movers whose cells are known at every step; among the
+    shortest, one with the fewest turns; None when there is none.
+
+    ``schedule`` (period, movers, 2) holds the movers' cells at t = 0 .. period - 1 and repeats
+    (`envs.movers.patrol_schedule`). A step from cell x at time t to x' collides when x' holds a mover at t
+    (moving into it, a swap included) or at t + 1 (a mover moving into the robot), the environment's rules. The
+    robot has no wait action, so waiting means a detour. Dijkstra with the cost (steps, turns) compared
+    lexicographically over states (cell, t mod period, heading): finite, so the search ends.
+    """
+    grid = load_map(spec)
+    period = len(schedule)
+    occupied = [set(map(tuple, schedule[t].tolist())) for t in range(period)]
+    start_state = (grid.start, 0, -1)
+    best: dict[tuple[Cell, int, int], tuple[int, int]] = {start_state: (0, 0)}
+    parent: dict[tuple[Cell, int, int], tuple[Cell, int, int]] = {}
+    heap: list[tuple[int, int, Cell, int, int]] = [(0, 0, grid.start, 0, -1)]
+    while heap:
+        steps, turns, cell, phase, heading = heapq.heappop(heap)
+        state = (cell, phase, heading)
+        if best.get(state) != (steps, turns):
+            continue
+        if cell == grid.goal:
+            path = [cell]
+            while state in parent:
+                state = parent[state]
+                path.append(state[0])
+            return path[::-1]
+        after = (phase + 1) % period
+        for action, nxt in grid.neighbours(cell):
+            if nxt in occupied[phase] or nxt in occupied[after]:
+                continue
+            cost = (steps + 1, turns + (heading not in (-1, action)))
+            new = (nxt, after, action)
+            if new not in best or cost < best[new]:
+                best[new] = cost
+                parent[new] = state
+                heapq.heappush(heap, (*cost, nxt, after, action))
+    return None
+
+
+def dynamic_optimum(spec: MapLike, schedule: np.ndarray | None) -> dict[str, int | bool]:
+    """The optimum a learned path on a map with movers is reported against: with the movers' ``schedule``
+    known (patrols), the `space_time_path`'s ``path_length`` and ``turns``, ``lower_bound`` False; without it
+    (random movers, patrols drawn at reset), the static `optimum` with ``lower_bound`` True (movers can only
+    lengthen a path). ``reachable`` is False when no collision-free path exists."""
+    if schedule is None or schedule.shape[1] == 0:
+        return {**optimum(spec), "lower_bound": schedule is None, "reachable": True}
+    path = space_time_path(spec, schedule)
+    if path is None:
+        return {"path_length": -1, "turns": -1, "lower_bound": False, "reachable": False}
+    return {"path_length": len(path) - 1, "turns": count_turns(path), "lower_bound": False, "reachable": True}
+
+
+def env_optimum(env: object) -> dict[str, int | bool]:
+    """The optimum a learned path on a GridNav environment (unwrapped) is reported against: `optimum` of its map
+    without movers (today's ``path_length`` and ``turns``), else `dynamic_optimum` with its `mover_schedule`."""
+    if not getattr(env, "n_movers", 0):
+        return optimum(env.grid)  # type: ignore[attr-defined]
+    return dynamic_optimum(env.grid, env.mover_schedule)  # type: ignore[attr-defined]

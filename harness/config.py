@@ -31,6 +31,7 @@ from envs.gridmap import BUILTIN_MAPS
 from harness import limits, sections
 from harness.algos import ALGORITHMS, SB3_ALGORITHMS
 from harness.errors import ConfigError
+from harness.evaluation_config import EvaluationConfig, resolve_evaluation_maps
 from harness.metrics import CONVERGENCE_DEFINITIONS, DECIDED_AT_END
 from harness.registry import ACTIVATIONS, LOSSES
 
@@ -242,6 +243,7 @@ class ExperimentConfig(_WithSections):
     budget: BudgetConfig = Field(default_factory=BudgetConfig)
     convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
     early_stop: bool = False
+    evaluation: EvaluationConfig | None = None  # held-out maps after training (issue 21, harness.evaluation)
     torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.preflight.check_threads`
 
     @field_validator("early_stop")
@@ -512,6 +514,7 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Ex
     """Read, override and validate an experiment config file."""
     data = apply_overrides(read_yaml(path), overrides or {})
     _resolve_map_path(data, Path(path).parent)
+    resolve_evaluation_maps(data, lambda spec: resolved_map(spec, Path(path).parent))
     return validate_overridden(data, list(overrides or {}), str(path))
 
 

@@ -9,6 +9,7 @@ in chunks of that size for each evaluation, so memory grows with the map, not wi
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
@@ -51,39 +52,61 @@ class GreedyEvaluator:
     """Rolls out the greedy policy of a Q-function on one environment's map.
 
     States are every free cell (times the 5 headings None, up, down, left, right when the env observes its
-    heading), in `states` order; `observation_chunks` gives their observations, `blocked` their moves into
-    obstacles.
-    The rollout stops at the goal, at a collision (a move into an obstacle or off the grid) or when a state
-    repeats (a loop: a deterministic policy on a static map never leaves it).
+    heading; times the phases 0 .. period - 1 of the movers' common period when the env has movers), in `states`
+    order, phase by phase; `states` holds each state's (cell, heading) and `phases` its phase. `observation_chunks`
+    gives their observations, `blocked` their moves the action masks refuse (into obstacles, or into a cell a
+    mover holds now).
+    The rollout stops at the goal, at a collision (a move into an obstacle or off the grid, or one colliding with
+    a mover) or when a state repeats (a loop: a deterministic policy on a map whose movers repeat never leaves it).
+    Movers must be the same in every episode (`GridNavEnv.mover_schedule`); a map drawn at each reset is read as
+    the map the environment holds now (a copy of the environment is kept, so later resets do not change it).
     """
 
     def __init__(self, env: GridNavEnv) -> None:
+        if getattr(env, "map_draw", None) is not None:
+            env = copy.copy(env)  # a reset rebinds the map it draws; the copy keeps this one
         self.grid = env.grid
+        schedule = getattr(env, "mover_schedule", None)
+        if getattr(env, "n_movers", 0) and schedule is None:
+            raise ValueError("a greedy evaluation needs movers that are the same in every episode (mover_rule "
+                             "patrol with the map file's patrol lines)")
+        self.schedule = np.zeros((1, 0, 2), dtype=np.int64) if schedule is None else schedule
+        period = len(self.schedule)
         self.cells: list[Cell] = self.grid.free_cells()
         self.with_heading = bool(env.observe_heading)
         headings: tuple[int | None, ...] = (None, 0, 1, 2, 3) if self.with_heading else (None,)
-        self.states: list[State] = [(cell, h) for cell in self.cells for h in headings]
-        self.index = {state: i for i, state in enumerate(self.states)}
+        self.states: list[State] = [(cell, h) for _ in range(period) for cell in self.cells for h in headings]
+        self.phases: list[int] = [t for t in range(period) for _ in self.cells for _ in headings]
+        self.index = {(*state, t): i for i, (state, t) in enumerate(zip(self.states, self.phases, strict=True))}
         self._observe = env.observation_at
         self._shape = env.observation_space.shape
         self.chunk_states = max(1, CACHE_VALUES // int(np.prod(self._shape)))
         self._cached = self._build(0, len(self.states)) if len(self.states) <= self.chunk_states else None
+        occupied = [set(map(tuple, cells.tolist())) for cells in self.schedule]
         self._next = np.full((len(self.states), 4), -1, dtype=np.int64)  # -1: collision
+        self.blocked = np.ones((len(self.states), 4), dtype=bool)
         for i, ((row, col), _) in enumerate(self.states):
+            now, after = self.phases[i], (self.phases[i] + 1) % period
             for action, (d_row, d_col) in enumerate(MOVES):
-                state = ((row + d_row, col + d_col), action if self.with_heading else None)
-                self._next[i, action] = self.index.get(state, -1)
-        self.blocked = self._next < 0
+                cell = (row + d_row, col + d_col)
+                j = self.index.get((cell, action if self.with_heading else None, after), -1)
+                self.blocked[i, action] = j < 0 or cell in occupied[now]
+                # A mover moving into the robot's new cell collides too, but no mask can know it in advance.
+                self._next[i, action] = -1 if self.blocked[i, action] or cell in occupied[after] else j
+            if self.blocked[i].all():  # movers hold every free neighbour: the masks fall back to the walls'
+                self.blocked[i] = [(cell, a if self.with_heading else None, after) not in self.index
+                                   for a, cell in enumerate((row + dr, col + dc) for dr, dc in MOVES)]
 
-    def state_of(self, cell: Cell, heading: int | None = None) -> int:
-        """Index of the state of an agent at ``cell`` whose last move was ``heading``."""
-        return self.index[(cell, heading if self.with_heading else None)]
+    def state_of(self, cell: Cell, heading: int | None = None, phase: int = 0) -> int:
+        """Index of the state of an agent at ``cell`` whose last move was ``heading``, at the movers' ``phase``."""
+        return self.index[(cell, heading if self.with_heading else None, phase)]
 
     def _build(self, start: int, stop: int) -> np.ndarray:
         states = self.states[start:stop]
         batch = np.empty((len(states), *self._shape), dtype=np.float32)  # filled in place: no list of copies
         for k, (cell, heading) in enumerate(states):
-            batch[k] = self._observe(cell, heading)
+            movers = self.schedule[self.phases[start + k]]
+            batch[k] = self._observe(cell, heading, movers) if len(movers) else self._observe(cell, heading)
         return batch
 
     def observation_chunks(self) -> Iterator[np.ndarray]:

@@ -18,8 +18,8 @@ import gymnasium as gym
 import numpy as np
 
 from envs.gridmap import Cell
-from envs.gridnav import GridNavEnv
-from envs.planning import optimum
+from envs.gridnav import MOVER_RGB, GridNavEnv
+from envs.planning import env_optimum
 from harness.algos import ALGORITHMS
 from harness.algos.qlearning import tie_keys
 from harness.config import ExperimentConfig
@@ -132,14 +132,15 @@ class Episode:
     frames: list[np.ndarray]
 
 
-def greedy_episode(model: Any, env: gym.Env, record: bool = False) -> Episode:
-    """Roll ``model`` out greedily on ``env`` from its start until the goal, a terminating collision, the time
-    limit, or a repeated state (a deterministic policy on a static map would loop for ever)."""
-    obs, info = env.reset(seed=0)
+def greedy_episode(model: Any, env: gym.Env, record: bool = False, seed: int = 0) -> Episode:
+    """Roll ``model`` out greedily on ``env`` from its start (reset with ``seed``) until the goal, a terminating
+    collision, the time limit, or a repeated state (a deterministic policy on a static map would loop for ever;
+    with movers the state includes their phase, and random movers never repeat one for sure)."""
+    obs, info = env.reset(seed=seed)
     canvas = GridNavEnv(map=env.unwrapped.grid, render_mode="rgb_array", cell_pixels=CELL_PIXELS)
     path: list[Cell] = [info["position"]]
     seen = {(info["position"], info["heading"])}
-    frames = [draw(canvas, path)] if record else []
+    frames = [draw(canvas, path, info.get("movers", ()))] if record else []
     masked = "action_masks" in inspect.signature(model.predict).parameters  # MaskablePPO: moves into free cells
     while True:
         masks = {"action_masks": env.unwrapped.action_masks()} if masked else {}
@@ -148,24 +149,25 @@ def greedy_episode(model: Any, env: gym.Env, record: bool = False) -> Episode:
         if info["position"] != path[-1]:
             path.append(info["position"])
         if record:
-            frames.append(draw(canvas, path))
-        state = (info["position"], info["heading"])
+            frames.append(draw(canvas, path, info.get("movers", ())))
+        state = (info["position"], info["heading"], info.get("phase"))
+        looped = state in seen and ("movers" not in info or "phase" in info)
         outcome = ("goal" if info["is_success"] else "collision" if terminated else "time limit" if truncated
-                   else "loop" if state in seen else None)
+                   else "loop" if looped else None)
         if outcome is not None:
             return Episode(path, outcome, info["steps"], info["turns"], frames)
         seen.add(state)
 
 
-def draw(canvas: GridNavEnv, path: Sequence[Cell]) -> np.ndarray:
-    """The map as ``canvas`` renders it (an ``rgb_array`` env), the robot on the last cell of ``path`` and the
-    cells it visited before shaded."""
+def draw(canvas: GridNavEnv, path: Sequence[Cell], movers: Sequence[Cell] = ()) -> np.ndarray:
+    """The map as ``canvas`` renders it (an ``rgb_array`` env), the robot on the last cell of ``path``, the
+    cells it visited before shaded, and the movers on their cells ``movers``."""
     canvas.position = path[-1]
     image = canvas.render()
-    for row, col in path[:-1]:
+    for (row, col), colour in [*((cell, TRAIL) for cell in path[:-1]), *((cell, MOVER_RGB) for cell in movers)]:
         if (row, col) != canvas.grid.goal:
             block = image[row * CELL_PIXELS + 1:(row + 1) * CELL_PIXELS, col * CELL_PIXELS + 1:(col + 1) * CELL_PIXELS]
-            block[:] = TRAIL
+            block[:] = colour
     return image
 
 
@@ -218,7 +220,7 @@ def play(run_dir: str | Path, episodes: int = 1, gif: str | Path | None = None,
     model, env, _ = load_run(run_dir)
     try:
         done = [greedy_episode(model, env, record=gif is not None or mp4 is not None) for _ in range(episodes)]
-        best = optimum(env.unwrapped.grid)
+        best = env_optimum(env.unwrapped)
     finally:
         env.close()
     frames = [frame for episode in done for frame in episode.frames]

@@ -16,6 +16,7 @@ from harness.algos.sb3 import check_build
 from harness.config import ExperimentConfig
 from harness.environment import make_env
 from harness.errors import ConfigError
+from harness.evaluation import check_evaluation
 
 
 def check_threads(config: ExperimentConfig, source: str) -> None:
@@ -51,12 +52,25 @@ def _short(values: Sequence[Any]) -> str:
     return str(list(values)) if len(values) <= 6 else f"[{', '.join(map(str, values[:6]))}, ...]"
 
 
+def check_movers(env: Any, source: str) -> None:
+    """Refuse training with movers that differ from episode to episode: the greedy evaluation after every
+    episode (`harness.greedy`) enumerates the states cell x the movers' phase, which needs their trajectories
+    known (patrols from the map file). Random movers can be judged by ``evaluation:`` episodes instead."""
+    if getattr(env, "n_movers", 0) and env.mover_schedule is None:
+        key = "env.kwargs.mover_rule" if env.mover_rule == "random" else "env.kwargs.n_movers"
+        raise ConfigError(source, key, "training needs movers that are the same in every episode (mover_rule "
+                          "patrol, one '; patrol:' line per mover in the map file, on a fixed map): the greedy "
+                          "evaluation after each episode follows their known trajectories.")
+
+
 def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
     """Build the environment once and close it (and an SB3 learner's model on it), so that a bad option, map,
     thread count, memory estimate or constructor value fails before any run folder exists."""
     check_threads(config, source)
     env = make_env(config, source)
     try:
+        check_movers(env.unwrapped, source)
+        check_evaluation(config, env.observation_space.shape, source)
         check_memory(config, env.observation_space.shape, source)
         if ALGORITHMS[config.algo].sb3:
             check_build(config, env, source)

@@ -14,12 +14,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from envs.planning import optimum
+from envs.planning import env_optimum
 from harness.algos import ALGORITHMS
 from harness.algos.runners import RUNNERS
 from harness.config import ExperimentConfig, apply_overrides, flat_config, load_config, validate_overridden
 from harness.environment import make_env
 from harness.errors import ConfigError
+from harness.evaluation import evaluate_run
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_on_sigint, stop_requested
 from harness.preflight import check_env_config
@@ -205,7 +206,9 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
                 bar.close()
         interrupted = stop_requested()
         (recorder,) = recorders
-        summary = {**recorder.summary(optimum(env.unwrapped.grid), params), "interrupted": interrupted}
+        summary = {**recorder.summary(env_optimum(env.unwrapped), params), "interrupted": interrupted}
+        if config.evaluation is not None and not interrupted:  # issue 21: the final policy on held-out maps
+            summary["evaluation"] = evaluate_run(run_dir, config.evaluation)
         recorder.close(summary)
     result = RunResult(run_dir, summary, recorder.frame())
     if interrupted:

@@ -56,8 +56,9 @@ class PaperDQN(DQN):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": PaperPolicy}
 
     def __init__(self, *args: Any, loss: str = "mse", action_masking: bool = False, mask_target: bool = False,
-                 encoding: str = "codes", **kwargs: Any) -> None:
+                 encoding: str = "codes", movers: bool = False, **kwargs: Any) -> None:
         self.loss = loss
+        self.movers = movers  # mover cells count as blocked in the masks (issue 21)
         self.action_masking = action_masking
         self.mask_target = mask_target
         self.encoding = encoding
@@ -83,7 +84,7 @@ class PaperDQN(DQN):
     def masked_action(self, observations: np.ndarray, explore: bool) -> np.ndarray:
         """A random free move per observation when ``explore``, else the greedy move among the free ones."""
         obs = torch.as_tensor(observations)
-        masks = action_masks(obs, self.encoding)
+        masks = action_masks(obs, self.encoding, self.movers)
         if explore:
             return np.array([np.random.choice(np.flatnonzero(m)) for m in masks.numpy()])
         with torch.no_grad():
@@ -118,7 +119,8 @@ class PaperDQN(DQN):
             with torch.no_grad():
                 next_q = self.q_net_target(replay.next_observations)
                 if self.mask_target:  # no state is boxed in on all four sides, so a finite max remains
-                    next_q = next_q.masked_fill(~action_masks(replay.next_observations, self.encoding), -torch.inf)
+                    next_q = next_q.masked_fill(~action_masks(replay.next_observations, self.encoding,
+                                                                   self.movers), -torch.inf)
                 next_q, _ = next_q.max(dim=1)
                 target_q = replay.rewards + (1 - replay.dones) * discounts * next_q.reshape(-1, 1)
             current_q = torch.gather(self.q_net(replay.observations), dim=1, index=replay.actions.long())
@@ -164,7 +166,8 @@ def build_model(config: ExperimentConfig, env: gym.Env, schedule: EpisodeSchedul
     dqn = config.dqn
     model = PaperDQN(
         "MlpPolicy", env, loss=dqn.loss, action_masking=config.aids.action_masking,
-        mask_target=config.aids.mask_target, encoding=env.unwrapped.encoding, learning_rate=dqn.learning_rate,
+        mask_target=config.aids.mask_target, encoding=env.unwrapped.encoding,
+        movers=env.unwrapped.n_movers > 0, learning_rate=dqn.learning_rate,
         gamma=dqn.gamma, buffer_size=dqn.buffer_size, batch_size=dqn.batch_size,
         train_freq=(dqn.train_freq, dqn.train_freq_unit),
         gradient_steps=dqn.gradient_steps, learning_starts=dqn.learning_starts,

@@ -12,22 +12,39 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from envs.gridmap import MOVES
-from envs.gridnav import ONEHOT_AGENT, ONEHOT_OBSTACLE, PLANE_VALUES
+from envs.gridnav import MOVER_VALUES, ONEHOT_AGENT, ONEHOT_MOVER, ONEHOT_OBSTACLE, PLANE_VALUES
 
 
-def agent_and_obstacles(observations: torch.Tensor, encoding: str = "codes") -> tuple[torch.Tensor, torch.Tensor]:
+def agent_and_obstacles(observations: torch.Tensor, encoding: str = "codes",
+                        movers: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Bool (batch, H, W) planes of the agent's cell and of the obstacles, for observations of ``encoding``:
-    (batch, H, W), or (batch, planes, H, W) with the heading channel or the one-hot planes."""
+    (batch, H, W), or (batch, planes, H, W) with the heading channel, the one-hot planes or an egocentric window
+    (``view``); with ``movers``, the cells movers hold count as obstacles (a move into one is a collision)."""
     if encoding == "onehot":
-        return observations[:, ONEHOT_AGENT] > 0.5, observations[:, ONEHOT_OBSTACLE] > 0.5
+        blocked = observations[:, ONEHOT_OBSTACLE] > 0.5
+        if movers:
+            blocked = blocked | (observations[:, ONEHOT_MOVER] > 0.5)
+        return observations[:, ONEHOT_AGENT] > 0.5, blocked
     grid = observations[:, 0] if observations.dim() == 4 else observations
     _, obstacle, _, agent = PLANE_VALUES[encoding]
-    return grid == agent, grid == obstacle
+    blocked = grid == obstacle
+    if movers:
+        blocked = blocked | (grid == MOVER_VALUES[encoding])
+    return grid == agent, blocked
 
 
-def action_masks(observations: torch.Tensor, encoding: str = "codes") -> torch.Tensor:
-    """Bool (batch, 4) masks, True where a move is into a free cell (see `agent_and_obstacles` for the shapes)."""
-    agent_plane, obstacles = agent_and_obstacles(observations, encoding)
+def action_masks(observations: torch.Tensor, encoding: str = "codes", movers: bool = False) -> torch.Tensor:
+    """Bool (batch, 4) masks, True where a move is into a free cell (see `agent_and_obstacles` for the shapes);
+    with ``movers``, a free cell no mover holds, unless movers block every free move: then only the walls are
+    masked, as in ``GridNavEnv.action_masks()`` (a learner always has a move to take)."""
+    walls = _masks(*agent_and_obstacles(observations, encoding))
+    if not movers:
+        return walls
+    around = _masks(*agent_and_obstacles(observations, encoding, movers=True))
+    return torch.where(around.any(dim=1, keepdim=True), around, walls)
+
+
+def _masks(agent_plane: torch.Tensor, obstacles: torch.Tensor) -> torch.Tensor:
     batch, _, width = obstacles.shape
     agent = agent_plane.flatten(1).to(torch.float32).argmax(dim=1)
     rows, cols = agent // width + 1, agent % width + 1  # +1: coordinates in the padded grid

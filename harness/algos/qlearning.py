@@ -2,12 +2,13 @@
 
 Q_new(s, a) = (1 - alpha) Q_old(s, a) + alpha (r + gamma max_a' Q(s', a')), with no bootstrap from a terminal
 state. The state is the robot's cell (and heading, when the env observes it), which on a static map is all the
-observation holds. With action masking, exploration and the greedy choice only take moves into free cells. The
-greedy move among equal Q-values is drawn at random (``qlearning.tie_break: random``) or is the first in action
-order (``first``). In training each tie is drawn afresh from the run's generator; the greedy evaluation after
-each episode ranks tied moves by keys drawn once from a generator of its own (`tie_keys`), so evaluating does
-not move training's random stream and the greedy policy of a table is one deterministic policy, which
-``harness play`` rebuilds from the saved table and the seed.
+observation holds; with movers that repeat every episode (patrols from the map file), also their phase
+(``info["phase"]``), so the table holds the movers too. With action masking, exploration and the greedy choice
+only take moves into free cells. The greedy move among equal Q-values is drawn at random
+(``qlearning.tie_break: random``) or is the first in action order (``first``). In training each tie is drawn
+afresh from the run's generator; the greedy evaluation after each episode ranks tied moves by keys drawn once
+from a generator of its own (`tie_keys`), so evaluating does not move training's random stream and the greedy
+policy of a table is one deterministic policy, which ``harness play`` rebuilds from the saved table and the seed.
 """
 
 from __future__ import annotations
@@ -75,7 +76,8 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
     timesteps, first = 0, True
     while True:
         _, info = env.reset(seed=config.seed if first else None)
-        first, state, reward_sum, done = False, evaluator.state_of(info["position"]), 0.0, False
+        state = evaluator.state_of(info["position"], None, info.get("phase", 0))
+        first, reward_sum, done = False, 0.0, False
         squared_td, updates = 0.0, 0
         while not done:
             moves = np.flatnonzero(allowed[state])
@@ -86,7 +88,7 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
             _, reward, terminated, truncated, info = env.step(action)
             timesteps += 1
             schedule.step()
-            nxt = evaluator.state_of(info["position"], info["heading"])
+            nxt = evaluator.state_of(info["position"], info["heading"], info.get("phase", 0))
             best = table[nxt, free[nxt]].max() if config.aids.mask_target else table[nxt].max()
             target = td_target(reward, best, terminated, params.gamma)
             squared_td, updates = squared_td + (target - table[state, action]) ** 2, updates + 1
