@@ -156,7 +156,7 @@ def test_a_bad_patrol_line_names_the_map_and_line():
         GridNavEnv(map="; patrol: 0,0 0,2\nS...\n...G\n", n_movers=1)
     with pytest.raises(MapError, match="line 1: a patrol line reads"):
         GridNavEnv(map="; patrol: 0,1\nS...\n...G\n", n_movers=1)
-    with pytest.raises(ValueError, match="^mover_rule must be one of"):
+    with pytest.raises(ValueError, match=r"^mover_rule must be one of"):
         GridNavEnv(map="m1", n_movers=1, mover_rule="teleport")
 
 

@@ -71,7 +71,7 @@ def test_movers_show_in_the_window():
 
 @pytest.mark.parametrize("view", [{"radius": 0}, {"radius": True}, {"size": 2}, "partial", {"radius": 2.0}])
 def test_a_bad_view_is_a_value_error_naming_the_option(view):
-    with pytest.raises(ValueError, match="^view must be"):
+    with pytest.raises(ValueError, match=r"^view must be"):
         GridNavEnv(map=TINY, view=view)
 
 
