@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota clean
+.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota dynamic clean
 
 install: $(STAMP)
 
@@ -138,6 +138,16 @@ sota-qlearning: install  ## issue 17: the tabular learners of make sota again, a
 	$(HARNESS) analyze sota runs/sota-qlearning-m1 runs/sota-qlearning-m2 \
 	  --tuned runs/sota-qlearning-tuned-m1 runs/sota-qlearning-tuned-m2 --out results/sota-qlearning.md \
 	  --note "Issue 17: the tabular learners of results/sota.md again, after the tie-break fix (qlearning.tie_break: random), by make sota-qlearning. No other learner is re-run here (their code did not change): compare with results/sota.md, whose other rows stand."
+
+DYNAMIC_SEEDS ?= 10
+DYNAMIC_SWEEPS := dynamic-m1 dynamic-m2 dynamic-generalise
+
+dynamic: install  ## issue 21: the comparison's learners with moving obstacles and on unseen maps, 10 seeds -> results/dynamic.md (~1 h on 2 cores; DYNAMIC_SEEDS=N for fewer)
+	start=$$(date +%s); \
+	for sweep in $(DYNAMIC_SWEEPS); do $(SWEEP_CMD) sweeps/$$sweep.yaml --seeds $(DYNAMIC_SEEDS); done; \
+	$(HARNESS) analyze dynamic runs/dynamic-m1 runs/dynamic-m2 --generalise runs/dynamic-generalise \
+	  --command "make dynamic$(if $(filter-out 10,$(DYNAMIC_SEEDS)), DYNAMIC_SEEDS=$(DYNAMIC_SEEDS))" \
+	  --wall-seconds $$(( $$(date +%s) - start ))
 
 TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
 TUNE_DIRS := $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)

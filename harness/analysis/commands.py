@@ -25,6 +25,7 @@ def add_parser(commands: Any) -> None:
     _ablation_parser(which)
     _crosscheck_parsers(which)
     _tuned_configs_parser(which)
+    _dynamic_parser(which)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -187,3 +188,29 @@ def _tuned_configs(args: argparse.Namespace) -> int:
             print(f"wrote {path}")
     return 0
 
+
+
+# --- dynamic -------------------------------------------------------------------------------------------------
+
+
+def _dynamic_parser(which: Any) -> None:
+    p = which.add_parser("dynamic", help="issue 21: moving obstacles and unseen maps -> results/dynamic.md",
+                         description="Issue 21's report: the comparison's learners on the dynamic maps and on "
+                                     "held-out maps -> results/dynamic.md, its figures and GIFs.")
+    p.add_argument("sweeps", nargs="+", type=Path, help="sweep folders of sweeps/dynamic-m*.yaml")
+    p.add_argument("--generalise", type=Path, default=None, help="sweep folder of sweeps/dynamic-generalise.yaml")
+    p.add_argument("--definition", default="greedy_window", choices=sorted(CONVERGENCE_DEFINITIONS))
+    p.add_argument("--out", type=Path, default=Path("results/dynamic.md"))
+    p.add_argument("--command", default="make dynamic", help="the command to name in the report")
+    p.add_argument("--wall-seconds", type=float, default=None, help="the command's wall time, for the report")
+    p.add_argument("--note", default="", help="a paragraph on how the runs were made")
+    p.set_defaults(analyze=_dynamic)
+
+
+def _dynamic(args: argparse.Namespace) -> int:
+    from harness.analysis.dynamic import write_dynamic
+
+    out = write_dynamic(args.out, args.sweeps, args.generalise, args.definition, args.command, args.note,
+                        args.wall_seconds)
+    print(f"wrote {out}")
+    return 0

@@ -80,7 +80,16 @@ def _final_greedy(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "path_length": _median([g["path_length"] for g in ok]),
         "turns": _median([g["turns"] for g in ok]),
         "convergence_wall_seconds": _median([s.get("convergence_wall_seconds") for s in runs]),
+        **_held_out(runs),
     }
+
+
+def _held_out(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """``held_out_success_rate``: the mean over seeds of the final policy's success rate on the held-out maps of
+    ``evaluation:`` (issue 21, `harness.evaluation`); nothing when the runs were not evaluated (the tables of
+    other sweeps keep their columns)."""
+    rates = [s["evaluation"]["success_rate"] for s in runs if s.get("evaluation")]
+    return {"held_out_success_rate": float(np.mean(rates))} if rates else {}
 
 
 def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
@@ -202,6 +211,8 @@ def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
     header += ["paper", "max steps", "paper", "min steps", "paper", "verdict"] if with_paper else \
         ["max steps", "min steps"]
     header += ["final greedy reaches G", "path / turns", "s to converge"]
+    held_out = "held_out_success_rate" in table and table["held_out_success_rate"].notna().any()
+    header += ["held-out success"] if held_out else []
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in table.iterrows():
         cells = [*(_fmt(row[k]) for k in keys), _fmt(row["seeds"]), f"{row['converged_seeds']}/{row['seeds']}",
@@ -215,6 +226,9 @@ def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
         cells += [f"{row['greedy_success_rate']:.0%}" if row["seeds"] else "-",
                   f"{_fmt(row['path_length'])} / {_fmt(row['turns'])}",
                   _fmt(None if wall is None or math.isnan(wall) else round(wall, 1))]
+        if held_out:
+            rate = row["held_out_success_rate"]
+            cells.append("-" if rate is None or math.isnan(rate) else f"{rate:.0%}")
         lines.append("| " + " | ".join(cells) + " |")
     return definition_line(table) + KM_LINE + "\n".join(lines) + "\n"
 
@@ -254,6 +268,7 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
             "turns": _median([s["final_greedy"]["turns"] for s in ok]),
             "wall_seconds": _median([s["wall_seconds"] for s in runs]),
             "convergence_wall_seconds": _median([s.get("convergence_wall_seconds") for s in runs]),
+            **_held_out(runs),
             "optimal_paths": sum(1 for s in ok if s["final_greedy"]["path_length"] == s["optimal"]["path_length"]
                                  and s["final_greedy"]["turns"] == s["optimal"]["turns"]),
             "paper_convergence_episode": paper.get("convergence_episode"), "paper_turns": paper.get("turns"),
@@ -276,6 +291,8 @@ def comparison_markdown(table: pd.DataFrame) -> str:
     header = ["config", "algo", "converged", "convergence episode", "KM median (95% CI)", "log-rank p vs first",
               "paper", "greedy success", "path length", "turns", "paper turns", "optimal paths", "s to converge",
               "wall s"]
+    held_out = "held_out_success_rate" in table and table["held_out_success_rate"].notna().any()
+    header += ["held-out success"] if held_out else []
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in table.iterrows():
         planner = row["algo"] == "planner"
@@ -288,6 +305,9 @@ def comparison_markdown(table: pd.DataFrame) -> str:
                  _fmt(row["path_length"]), _fmt(row["turns"]), _fmt(row.get("paper_turns")),
                  "-" if planner else f"{int(row['optimal_paths'])}/{int(row['seeds'])}",
                  _fmt(_round(row.get("convergence_wall_seconds"))), _fmt(_round(row.get("wall_seconds")))]
+        if held_out:
+            rate = row.get("held_out_success_rate")
+            cells.append("-" if rate is None or (isinstance(rate, float) and math.isnan(rate)) else f"{rate:.0%}")
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     first = table["config"].iloc[0] if len(table) else ""
     logrank_line = (f"log-rank p: the log-rank test of each row's convergence episodes (censored as for the KM "
