@@ -146,7 +146,7 @@ dynamic: install  ## issue 21: the comparison's learners with moving obstacles a
 	start=$$(date +%s); \
 	for sweep in $(DYNAMIC_SWEEPS); do $(SWEEP_CMD) sweeps/$$sweep.yaml --seeds $(DYNAMIC_SEEDS); done; \
 	$(HARNESS) analyze dynamic runs/dynamic-m1 runs/dynamic-m2 --generalise runs/dynamic-generalise \
-	  --command "make dynamic$(if $(filter-out 10,$(DYNAMIC_SEEDS)), DYNAMIC_SEEDS=$(DYNAMIC_SEEDS))" \
+	  --command-line "make dynamic$(if $(filter-out 10,$(DYNAMIC_SEEDS)), DYNAMIC_SEEDS=$(DYNAMIC_SEEDS))" \
 	  --wall-seconds $$(( $$(date +%s) - start ))
 
 TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked

@@ -59,23 +59,26 @@ class QTablePolicy:
         self.evaluator = evaluator
         self.masked = masked
         self._actions = argmax_actions(table, evaluator.blocked if masked else None, tie_keys)
-        self._rows = {np.ascontiguousarray(obs).tobytes(): i for i, obs in enumerate(evaluator.observations)}
+        # With movers, two phases can show the same cells (a patrol passes a cell both ways): the phase decides.
+        self._rows = {(np.ascontiguousarray(obs).tobytes(), phase): i
+                      for i, (obs, phase) in enumerate(zip(evaluator.observations, evaluator.phases, strict=True))}
         self._dtype = evaluator.observations.dtype
 
-    def state(self, observation: np.ndarray) -> int:
-        """The table row of one observation."""
-        return self._rows[np.ascontiguousarray(observation, dtype=self._dtype).tobytes()]
+    def state(self, observation: np.ndarray, phase: int = 0) -> int:
+        """The table row of one observation at the movers' ``phase`` (``info["phase"]``; 0 without movers)."""
+        return self._rows[(np.ascontiguousarray(observation, dtype=self._dtype).tobytes(), phase)]
 
-    def q_values(self, observation: np.ndarray) -> np.ndarray:
+    def q_values(self, observation: np.ndarray, phase: int = 0) -> np.ndarray:
         """The 4 Q-values of one observation (-inf for blocked moves when ``masked``)."""
-        row = self.state(observation)
+        row = self.state(observation, phase)
         q = self.table[row].astype(np.float64)
         return np.where(self.evaluator.blocked[row], -np.inf, q) if self.masked else q
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        """SB3's signature; always the greedy action (a table keeps no exploration state)."""
-        return np.asarray(int(self._actions[self.state(observation)])), state
+                deterministic: bool = True, phase: int = 0) -> tuple[np.ndarray, Any]:
+        """SB3's signature (and the movers' ``phase``); always the greedy action (a table keeps no exploration
+        state)."""
+        return np.asarray(int(self._actions[self.state(observation, phase)])), state
 
 
 class LoadedRun(NamedTuple):
@@ -144,6 +147,8 @@ def greedy_episode(model: Any, env: gym.Env, record: bool = False, seed: int = 0
     masked = "action_masks" in inspect.signature(model.predict).parameters  # MaskablePPO: moves into free cells
     while True:
         masks = {"action_masks": env.unwrapped.action_masks()} if masked else {}
+        if isinstance(model, QTablePolicy):  # its state holds the movers' phase, which no observation shows
+            masks["phase"] = info.get("phase", 0)
         action, _ = model.predict(obs, deterministic=True, **masks)
         obs, _, terminated, truncated, info = env.step(int(action))
         if info["position"] != path[-1]:
@@ -164,7 +169,8 @@ def draw(canvas: GridNavEnv, path: Sequence[Cell], movers: Sequence[Cell] = ()) 
     cells it visited before shaded, and the movers on their cells ``movers``."""
     canvas.position = path[-1]
     image = canvas.render()
-    for (row, col), colour in [*((cell, TRAIL) for cell in path[:-1]), *((cell, MOVER_RGB) for cell in movers)]:
+    trail = [cell for cell in path[:-1] if tuple(cell) != tuple(path[-1])]  # with movers a path revisits cells
+    for (row, col), colour in [*((cell, TRAIL) for cell in trail), *((cell, MOVER_RGB) for cell in movers)]:
         if (row, col) != canvas.grid.goal:
             block = image[row * CELL_PIXELS + 1:(row + 1) * CELL_PIXELS, col * CELL_PIXELS + 1:(col + 1) * CELL_PIXELS]
             block[:] = colour

@@ -201,7 +201,7 @@ def _dynamic_parser(which: Any) -> None:
     p.add_argument("--generalise", type=Path, default=None, help="sweep folder of sweeps/dynamic-generalise.yaml")
     p.add_argument("--definition", default="greedy_window", choices=sorted(CONVERGENCE_DEFINITIONS))
     p.add_argument("--out", type=Path, default=Path("results/dynamic.md"))
-    p.add_argument("--command", default="make dynamic", help="the command to name in the report")
+    p.add_argument("--command-line", default="make dynamic", help="the command to name in the report")
     p.add_argument("--wall-seconds", type=float, default=None, help="the command's wall time, for the report")
     p.add_argument("--note", default="", help="a paragraph on how the runs were made")
     p.set_defaults(analyze=_dynamic)
@@ -210,7 +210,7 @@ def _dynamic_parser(which: Any) -> None:
 def _dynamic(args: argparse.Namespace) -> int:
     from harness.analysis.dynamic import write_dynamic
 
-    out = write_dynamic(args.out, args.sweeps, args.generalise, args.definition, args.command, args.note,
+    out = write_dynamic(args.out, args.sweeps, args.generalise, args.definition, args.command_line, args.note,
                         args.wall_seconds)
     print(f"wrote {out}")
     return 0
