@@ -140,13 +140,15 @@ sota-qlearning: install  ## issue 17: the tabular learners of make sota again, a
 	  --note "Issue 17: the tabular learners of results/sota.md again, after the tie-break fix (qlearning.tie_break: random), by make sota-qlearning. No other learner is re-run here (their code did not change): compare with results/sota.md, whose other rows stand."
 
 DYNAMIC_SEEDS ?= 10
+DYNAMIC_STEPS ?= 15000
 DYNAMIC_SWEEPS := dynamic-m1 dynamic-m2 dynamic-generalise
 
-dynamic: install  ## issue 21: the comparison's learners with moving obstacles and on unseen maps, 10 seeds -> results/dynamic.md (~1 h on 2 cores; DYNAMIC_SEEDS=N for fewer)
+dynamic: install  ## issue 21: the comparison's learners with moving obstacles and on unseen maps, 10 seeds x 15,000 steps -> results/dynamic.md (~1 h on 2 cores; DYNAMIC_SEEDS=N, DYNAMIC_STEPS=N for less)
 	start=$$(date +%s); \
-	for sweep in $(DYNAMIC_SWEEPS); do $(SWEEP_CMD) sweeps/$$sweep.yaml --seeds $(DYNAMIC_SEEDS); done; \
+	for sweep in $(DYNAMIC_SWEEPS); do \
+	  $(SWEEP_CMD) sweeps/$$sweep.yaml --seeds $(DYNAMIC_SEEDS) --set budget.timesteps=$(DYNAMIC_STEPS); done; \
 	$(HARNESS) analyze dynamic runs/dynamic-m1 runs/dynamic-m2 --generalise runs/dynamic-generalise \
-	  --command-line "make dynamic$(if $(filter-out 10,$(DYNAMIC_SEEDS)), DYNAMIC_SEEDS=$(DYNAMIC_SEEDS))" \
+	  --command-line "make dynamic$(if $(filter-out 10,$(DYNAMIC_SEEDS)), DYNAMIC_SEEDS=$(DYNAMIC_SEEDS))$(if $(filter-out 15000,$(DYNAMIC_STEPS)), DYNAMIC_STEPS=$(DYNAMIC_STEPS))" \
 	  --wall-seconds $$(( $$(date +%s) - start ))
 
 TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
