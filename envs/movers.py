@@ -136,6 +136,8 @@ def choose_patrols(grid: GridMap, count: int, taken: set[Cell], rng: np.random.G
         patrols.append(patrol)
         blocked |= set(cells)
         free = [c for c in free if c not in blocked]
+    if len(patrols) == count:
+        return patrols
     raise MapError(f"{grid.source}: no room for {count} more patrol segment(s) of 2 or more free cells that avoid "
                    "the start, the goal and each other.")
 
@@ -191,14 +193,10 @@ class Movers:
         self.fixed = list(fixed)[:count] if rule == "patrol" else []
         self.patrols: list[Patrol] = list(self.fixed)
         self.cells: list[Cell] = [p.at(0) for p in self.patrols]
-
-    @property
-    def schedule(self) -> np.ndarray | None:
-        """The movers' cells over one period (`patrol_schedule`) when they are the same in every episode (every
-        mover a patrol of the map file); None otherwise (random movers, or patrols chosen at reset)."""
-        if self.rule != "patrol" or len(self.fixed) < self.count:
-            return None
-        return patrol_schedule(self.fixed)
+        #: The movers' cells over one period (`patrol_schedule`) when they are the same in every episode (every
+        #: mover a patrol of the map file); None otherwise (random movers, or patrols chosen at reset).
+        self.schedule: np.ndarray | None = patrol_schedule(self.fixed) \
+            if rule == "patrol" and len(self.fixed) == count else None
 
     def reset(self, rng: np.random.Generator) -> list[Cell]:
         """Place the movers for a new episode (t = 0) from ``rng``; their cells."""
