@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.gridmap import MOVES, RANDOM_DRAW, Cell, GridMap, load_map, random_map
+from envs.gridmap import MOVES, RANDOM_DRAW, Cell, GridMap, MapError, load_map, random_map
 from envs.movers import MAX_MOVERS, MOVER_RULES, Movers, file_patrols, map_text
 from envs.view import egocentric, parse_view
 
@@ -150,7 +150,12 @@ class GridNavEnv(gym.Env):
         draw = RANDOM_DRAW.match(map) if isinstance(map, str) else None
         #: (height, width, density) of a map drawn afresh at each reset, or None for one fixed map.
         self.map_draw = (int(draw[1]), int(draw[2]), float(draw[3])) if draw else None
-        grid = random_map(*self.map_draw, seed=0) if self.map_draw else load_map(map)
+        try:
+            grid = random_map(*self.map_draw, seed=0) if self.map_draw else load_map(map)
+        except MapError:
+            raise
+        except ValueError as exc:  # random_map's own checks (size, density): a bad map option
+            raise MapError(f"{map}: {exc}.") from None
         self.n_movers = n_movers
         self.mover_rule = mover_rule
         self.movers = Movers(grid, n_movers, mover_rule, file_patrols(grid, map_text(map)) if n_movers else ())

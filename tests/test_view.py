@@ -85,3 +85,10 @@ def test_a_map_drawn_at_each_reset_follows_the_seed():
     assert not np.array_equal(first, second)
     np.testing.assert_array_equal(env.grid.obstacles, first)
     assert GridNavEnv(map="random:9:9:0.3").map_draw == (9, 9, 0.3)
+
+
+def test_a_bad_map_distribution_is_a_map_error():
+    from envs import MapError
+
+    with pytest.raises(MapError, match=r"random:9x9:1\.5: density must be in \[0, 1\)"):
+        GridNavEnv(map="random:9x9:1.5")
