@@ -176,3 +176,22 @@ def test_a_run_records_its_evaluation_in_summary_json(tmp_path):
     assert [m["optimum"] for m in evaluation["maps"][:2]] == [16, 20]
     assert all(m["episodes"] == 2 and 0 <= m["collisions"] <= 2 for m in evaluation["maps"])
     assert evaluation["success_rate"] == np.mean([m["success_rate"] for m in evaluation["maps"]])
+
+
+def test_play_follows_a_q_tables_greedy_path_among_the_movers(tmp_path):
+    import json
+
+    from harness.play import greedy_episode, load_run
+    from harness.train import train
+
+    data = {"name": "q", "env": {"id": "GridNav-Dynamic-M1-v0", "kwargs": {"on_collision": "terminate"}},
+            "algo": "qlearning", "qlearning": {"alpha": 0.5, "initial_q": 1.0}, "budget": {"episodes": 300}}
+    path = tmp_path / "q.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    train(path, seed=0, out=tmp_path / "run")
+    trained = json.loads((tmp_path / "run" / "summary.json").read_text(encoding="utf-8"))["final_greedy"]["path"]
+    model, env, _ = load_run(tmp_path / "run")
+    played = greedy_episode(model, env).path
+    # the same moves while the training rollout lasted (play may detect a loop a step later: it keys on heading)
+    n = min(len(trained), len(played))
+    assert n > 5 and [list(c) for c in played[:n]] == trained[:n]
