@@ -49,10 +49,19 @@ def _first_config(sweep_dir: Path) -> Any:
     return validate(cell.config, str(sweep_dir / folder.CELLS_FILE))
 
 
+def _rank(learner: sota.Learner) -> tuple[float, int]:
+    return float(sota.iqm(np.array(learner.steps))), -sum(learner.success)
+
+
+def fmt_iqm(learner: sota.Learner) -> str:
+    return sota.fmt(float(sota.iqm(np.array(learner.steps))))
+
+
 def best_learner(learners: list[sota.Learner]) -> sota.Learner | None:
-    """The learner of the lowest IQM steps to converge, ties to more final successes; None without runs."""
+    """The learner of the lowest IQM steps to converge, ties to more final successes, then to the first in the
+    table; None without runs."""
     ran = [lr for lr in learners if lr.steps]
-    return min(ran, key=lambda lr: (float(sota.iqm(np.array(lr.steps))), -sum(lr.success))) if ran else None
+    return min(ran, key=_rank) if ran else None
 
 
 def best_path_gif(sweep_dir: Path, learner_index: int, config: Any, out: Path) -> str:
@@ -99,8 +108,12 @@ def dynamic_section(sweep_dir: Path, definition: str, out: Path) -> tuple[list[s
              f"{sota.optimum(grid_map)['path_length']}.", "",
              *sota.learner_table(learners, best_opt, baseline), ""]
     if best is not None:
-        lines += [f"Best learner by IQM: {best.name}. The GIF shows {shown} (the robot blue, its trail light "
-                  "blue, the movers orange).", "", f"![{sweep_dir.name}]({gif.name})", ""]
+        tied = [lr.name for lr in learners if lr.steps and _rank(lr) == _rank(best)]
+        why = (f"Best learner by IQM: {best.name}" if len(tied) == 1 else
+               f"No learner is best: {len(tied)} tie on IQM {fmt_iqm(best)} with {sum(best.success)} final "
+               f"successes; here is the first of them, {best.name}")
+        lines += [f"{why}. The GIF shows {shown} (the robot blue, its trail light blue, the movers orange).", "",
+                  f"![{sweep_dir.name}]({gif.name})", ""]
     return [*lines, f"![{sweep_dir.name} curves]({png.name})", ""], learners
 
 
@@ -170,8 +183,11 @@ def write_dynamic(out: Path, sweeps: Sequence[Path], generalise: Path | None, de
             "2000 resamples; the KM median episode (Kaplan-Meier, runs that did not converge censored at their "
             "own episode count) with its 95% Brookmeyer-Crowley interval; log-rank p of each learner's steps "
             f"to converge against {sota.BASELINE}'s on the same map. Tabular Q-learning applies here: the "
-            "patrols repeat every episode, so its state (cell x phase) holds them. A collision with a mover is "
-            "the paper's -1 and ends the episode (`on_collision: terminate`).", "",
+            "patrols repeat every episode, so its state (cell x phase) holds them: it knows the movers' phase (a "
+            "clock of the step count), which the network learners do not see (their observation shows the movers' "
+            "cells, the same at two phases where a patrol passes a cell both ways). A collision with a mover is "
+            "the paper's -1 and ends the episode (`on_collision: terminate`). In the figures the dashed line is "
+            "the static optimum (without movers); the tables give the space-time optimum.", "",
             "## Both dynamic maps", "", *sota.aggregate_table(maps), "",
             f"![performance profiles]({profile.name})", "", "## Per dynamic map", "", *sections]
     if generalise is not None:
