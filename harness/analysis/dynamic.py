@@ -198,7 +198,8 @@ def write_dynamic(out: Path, sweeps: Sequence[Path], generalise: Path | None, de
                  "random maps of seeds 100000-100009 (9x9 and 11x11), which no training draw uses (a training "
                  "map's seed is a 63-bit draw of the run's generator). Success: the share of those maps whose "
                  "episode reaches the goal, mean over seeds [95% bootstrap interval over seeds]; path / optimum: "
-                 "the successful episodes' steps over the BFS optimum; collisions: episodes ending on a wall.",
+                 "the successful episodes' steps over the BFS optimum; collisions: a run's episodes (one per map) that "
+                 "ended on a wall.",
                  "", *generalise_section(generalise)]
     out.write_text("\n".join(text) + "\n", encoding="utf-8")
     return out
