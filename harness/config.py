@@ -31,6 +31,7 @@ from envs.gridmap import BUILTIN_MAPS
 from harness import limits, sections
 from harness.algos import ALGORITHMS, SB3_ALGORITHMS
 from harness.errors import ConfigError, close_keys, model_keys
+from harness.evaluation_config import EvaluationConfig, resolve_evaluation_maps
 from harness.metrics import CONVERGENCE_DEFINITIONS, DECIDED_AT_END
 from harness.registry import ACTIVATIONS, LOSSES
 
@@ -262,6 +263,7 @@ class ExperimentConfig(_WithSections):
     early_stop: bool = False
     #: Write a checkpoint every this many episodes (`harness.checkpoint`); None: none.
     checkpoint_every: int | None = Field(None, ge=1)
+    evaluation: EvaluationConfig | None = None  # held-out maps after training (issue 21, harness.evaluation)
     torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.preflight.check_threads`
 
     @field_validator("early_stop")
@@ -538,6 +540,7 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Ex
     """Read, override and validate an experiment config file."""
     data = apply_overrides(read_yaml(path), overrides or {})
     _resolve_map_path(data, Path(path).parent)
+    resolve_evaluation_maps(data, lambda spec: resolved_map(spec, Path(path).parent))
     return validate_overridden(data, list(overrides or {}), str(path))
 
 

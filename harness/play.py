@@ -19,8 +19,8 @@ import gymnasium as gym
 import numpy as np
 
 from envs.gridmap import Cell
-from envs.gridnav import GridNavEnv
-from envs.planning import optimum
+from envs.gridnav import MOVER_RGB, GridNavEnv
+from envs.planning import env_optimum
 from harness.algos import ALGORITHMS
 from harness.algos.qlearning import tie_keys
 from harness.config import ExperimentConfig
@@ -60,23 +60,26 @@ class QTablePolicy:
         self.evaluator = evaluator
         self.masked = masked
         self._actions = argmax_actions(table, evaluator.blocked if masked else None, tie_keys)
-        self._rows = {np.ascontiguousarray(obs).tobytes(): i for i, obs in enumerate(evaluator.observations)}
+        # With movers, two phases can show the same cells (a patrol passes a cell both ways): the phase decides.
+        self._rows = {(np.ascontiguousarray(obs).tobytes(), phase): i
+                      for i, (obs, phase) in enumerate(zip(evaluator.observations, evaluator.phases, strict=True))}
         self._dtype = evaluator.observations.dtype
 
-    def state(self, observation: np.ndarray) -> int:
-        """The table row of one observation."""
-        return self._rows[np.ascontiguousarray(observation, dtype=self._dtype).tobytes()]
+    def state(self, observation: np.ndarray, phase: int = 0) -> int:
+        """The table row of one observation at the movers' ``phase`` (``info["phase"]``; 0 without movers)."""
+        return self._rows[(np.ascontiguousarray(observation, dtype=self._dtype).tobytes(), phase)]
 
-    def q_values(self, observation: np.ndarray) -> np.ndarray:
+    def q_values(self, observation: np.ndarray, phase: int = 0) -> np.ndarray:
         """The 4 Q-values of one observation (-inf for blocked moves when ``masked``)."""
-        row = self.state(observation)
+        row = self.state(observation, phase)
         q = self.table[row].astype(np.float64)
         return np.where(self.evaluator.blocked[row], -np.inf, q) if self.masked else q
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        """SB3's signature; always the greedy action (a table keeps no exploration state)."""
-        return np.asarray(int(self._actions[self.state(observation)])), state
+                deterministic: bool = True, phase: int = 0) -> tuple[np.ndarray, Any]:
+        """SB3's signature (and the movers' ``phase``); always the greedy action (a table keeps no exploration
+        state)."""
+        return np.asarray(int(self._actions[self.state(observation, phase)])), state
 
 
 class LoadedRun(NamedTuple):
@@ -133,40 +136,45 @@ class Episode:
     frames: list[np.ndarray]
 
 
-def greedy_episode(model: Any, env: gym.Env, record: bool = False) -> Episode:
-    """Roll ``model`` out greedily on ``env`` from its start until the goal, a terminating collision, the time
-    limit, or a repeated state (a deterministic policy on a static map would loop for ever)."""
-    obs, info = env.reset(seed=0)
+def greedy_episode(model: Any, env: gym.Env, record: bool = False, seed: int = 0) -> Episode:
+    """Roll ``model`` out greedily on ``env`` from its start (reset with ``seed``) until the goal, a terminating
+    collision, the time limit, or a repeated state (a deterministic policy on a static map would loop for ever;
+    with movers the state includes their phase, and random movers never repeat one for sure)."""
+    obs, info = env.reset(seed=seed)
     canvas = GridNavEnv(map=env.unwrapped.grid, render_mode="rgb_array", cell_pixels=CELL_PIXELS)
     path: list[Cell] = [info["position"]]
     seen = {(info["position"], info["heading"])}
-    frames = [draw(canvas, path)] if record else []
+    frames = [draw(canvas, path, info.get("movers", ()))] if record else []
     masked = "action_masks" in inspect.signature(model.predict).parameters  # MaskablePPO: moves into free cells
     while True:
         masks = {"action_masks": env.unwrapped.action_masks()} if masked else {}
+        if isinstance(model, QTablePolicy):  # its state holds the movers' phase, which no observation shows
+            masks["phase"] = info.get("phase", 0)
         action, _ = model.predict(obs, deterministic=True, **masks)
         obs, _, terminated, truncated, info = env.step(int(action))
         if info["position"] != path[-1]:
             path.append(info["position"])
         if record:
-            frames.append(draw(canvas, path))
-        state = (info["position"], info["heading"])
+            frames.append(draw(canvas, path, info.get("movers", ())))
+        state = (info["position"], info["heading"], info.get("phase"))
+        looped = state in seen and ("movers" not in info or "phase" in info)
         outcome = ("goal" if info["is_success"] else "collision" if terminated else "time limit" if truncated
-                   else "loop" if state in seen else None)
+                   else "loop" if looped else None)
         if outcome is not None:
             return Episode(path, outcome, info["steps"], info["turns"], frames)
         seen.add(state)
 
 
-def draw(canvas: GridNavEnv, path: Sequence[Cell]) -> np.ndarray:
-    """The map as ``canvas`` renders it (an ``rgb_array`` env), the robot on the last cell of ``path`` and the
-    cells it visited before shaded."""
+def draw(canvas: GridNavEnv, path: Sequence[Cell], movers: Sequence[Cell] = ()) -> np.ndarray:
+    """The map as ``canvas`` renders it (an ``rgb_array`` env), the robot on the last cell of ``path``, the
+    cells it visited before shaded, and the movers on their cells ``movers``."""
     canvas.position = path[-1]
     image = canvas.render()
-    for row, col in path[:-1]:
+    trail = [cell for cell in path[:-1] if tuple(cell) != tuple(path[-1])]  # with movers a path revisits cells
+    for (row, col), colour in [*((cell, TRAIL) for cell in trail), *((cell, MOVER_RGB) for cell in movers)]:
         if (row, col) != canvas.grid.goal:
             block = image[row * CELL_PIXELS + 1:(row + 1) * CELL_PIXELS, col * CELL_PIXELS + 1:(col + 1) * CELL_PIXELS]
-            block[:] = TRAIL
+            block[:] = colour
     return image
 
 
@@ -222,7 +230,7 @@ def play(run_dir: str | Path, episodes: int = 1, gif: str | Path | None = None,
     model, env, _ = load_run(run_dir)
     try:
         done = [greedy_episode(model, env, record=gif is not None or mp4 is not None) for _ in range(episodes)]
-        best = optimum(env.unwrapped.grid)
+        best = env_optimum(env.unwrapped)
     finally:
         env.close()
     frames = [frame for episode in done for frame in episode.frames]

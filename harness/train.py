@@ -14,13 +14,14 @@ import numpy as np
 import pandas as pd
 import torch
 
-from envs.planning import optimum
+from envs.planning import env_optimum
 from harness.algos import ALGORITHMS
 from harness.algos.runners import RUNNERS
 from harness.checkpoint import Checkpoint, capture_rng, read_checkpoint, write_checkpoint
 from harness.config import ExperimentConfig, apply_overrides, flat_config, load_config, validate_overridden
 from harness.environment import make_env
 from harness.errors import ConfigError
+from harness.evaluation import evaluate_run
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_on_sigint, stop_requested
 from harness.preflight import check_env_config
@@ -293,8 +294,10 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
                 bar.close()
         interrupted = stop_requested()
         (recorder,) = recorders
-        summary = {**recorder.summary(optimum(env.unwrapped.grid), params), "interrupted": interrupted,
+        summary = {**recorder.summary(env_optimum(env.unwrapped), params), "interrupted": interrupted,
                    "continued_from": continued_from, "started_from": str(start_from) if start_from else None}
+        if config.evaluation is not None and not interrupted:  # issue 21: the final policy on held-out maps
+            summary["evaluation"] = evaluate_run(run_dir, config.evaluation)
         recorder.close(summary)
     if not interrupted:  # a run that ended needs no checkpoint; a stopped one keeps it, to be continued
         (run_dir / CHECKPOINT).unlink(missing_ok=True)
