@@ -1,0 +1,252 @@
+"""The batch loop: every run of a batch takes one step in its own environment, then the network work of all of
+them (action choice, target updates, one TD update each) is done at once on stacked weights.
+
+Per run, one iteration of `BatchGroup.step` is one iteration of SB3 2.9's ``OffPolicyAlgorithm.learn`` with
+``train_freq=1`` step and ``gradient_steps=1``, in SB3's order (``collect_rollouts``, ``DQN._on_step``,
+``PaperDQN.train``):
+
+1. action: during the first ``learning_starts`` steps a uniform random move (the action space's own generator;
+   with action masking a uniform free move, ``rng.choice``); then with probability epsilon (``rng.rand()``) a
+   random move, else the greedy one (among free moves with masking);
+2. environment step; the episode's reward; the epsilon schedule's step; at the end of an episode the recorder
+   (greedy rollout with the weights as they are before this step's update) and the schedule's episode advance;
+   a run the recorder stops leaves the batch here, as SB3's callback stops ``learn`` before the transition is
+   stored;
+3. the transition into the run's replay memory (done = terminated, not time-limit truncated:
+   ``handle_timeout_termination``), the environment reset after an episode;
+4. target update when the run's step count is a multiple of its ``target_update_interval`` (Polyak with tau);
+5. once the run's timesteps exceed ``learning_starts``: one TD update on a uniform minibatch of its memory,
+   loss MSE or Huber (``dqn.loss``), target max over free moves with ``mask_target``, gradient norm clipped at
+   ``max_grad_norm``, the run's own Adam (`harness.engines.adam.PerRunAdam`).
+
+Every random number a run uses comes from its own generators, seeded with its seed exactly as SB3 seeds the
+global ones (`harness.engines.run.RunState`), so runs of one batch draw independently of each other.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+
+from harness.algos.masking import action_masks
+from harness.engines.adam import PerRunAdam
+from harness.engines.network import BatchedQNets
+from harness.engines.run import RunState
+from harness.recorder import argmax_actions
+
+#: What must be equal for runs to share a batch: observation shape, encoding, hidden sizes, activation,
+#: minibatch size, number of actions.
+BatchKey = tuple[tuple[int, ...], str, tuple[int, ...], str, int, int]
+
+
+def batch_key(run: RunState) -> BatchKey:
+    """The `BatchKey` of a run."""
+    config = run.config
+    return (run.obs_shape, run.encoding, tuple(config.policy.net_arch), config.policy.activation,
+            config.dqn.batch_size, run.n_actions)
+
+
+@dataclass(frozen=True)
+class BatchedLearner:
+    """The recorder's view of one run of a batch (`harness.recorder.Learner`)."""
+
+    group: BatchGroup
+    run: RunState
+
+    def q_values(self) -> np.ndarray:
+        return self.run.evaluator.q_values(lambda obs: self.group.q_of(self.run, obs))
+
+    def greedy_actions(self) -> np.ndarray | None:
+        blocked = self.run.evaluator.blocked if self.run.masking else None
+        return argmax_actions(self.q_values(), blocked)
+
+    def epsilon(self) -> float:
+        return self.run.schedule.value
+
+    def train_stats(self) -> dict[str, float]:
+        if self.run.n_updates == 0:
+            return {}
+        return {"train/loss": float(self.run.last_loss), "train/learning_rate": float(self.run.lr)}
+
+
+class BatchGroup:
+    """Runs of one `BatchKey` trained together (see the module docstring)."""
+
+    def __init__(self, key: BatchKey) -> None:
+        obs_shape, self.encoding, arch, activation, self.batch_size, n_actions = key
+        self.obs_shape = obs_shape
+        self.features = int(np.prod(obs_shape))
+        self.nets = BatchedQNets([self.features, *arch, n_actions], activation)
+        self.adam = PerRunAdam([p.shape for p in self.nets.online.params])
+        self.runs: list[RunState] = []
+        self._hyper: dict[str, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+    def add(self, run: RunState, make_recorder: Callable[[BatchedLearner], object]) -> None:
+        """Take ``run`` into the batch, its weights copied from its SB3 model; ``make_recorder`` builds its
+        recorder around its learner."""
+        self.nets.add(run.model.q_net, run.model.q_net_target)
+        self.adam.add(run.lr, run.config.dqn.adam_eps)
+        self.runs.append(run)
+        run.recorder = make_recorder(BatchedLearner(self, run))
+        self._rebuild()
+
+    def remove(self, leaving: list[RunState]) -> None:
+        """Let ``leaving`` go; the others keep their order."""
+        if not leaving:
+            return
+        gone = {id(r) for r in leaving}
+        rows = np.array([i for i, r in enumerate(self.runs) if id(r) not in gone], dtype=np.int64)
+        self.nets.keep(rows)
+        self.adam.keep(rows)
+        self.runs = [self.runs[i] for i in rows]
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        for i, run in enumerate(self.runs):
+            run.row = i
+        dqn = [r.config.dqn for r in self.runs]
+        self._hyper = {
+            "gamma": np.array([d.gamma for d in dqn], dtype=np.float32),
+            "huber": np.array([d.loss == "huber" for d in dqn]),
+            "mask_target": np.array([r.config.aids.mask_target for r in self.runs]),
+            "max_norm": np.array([np.inf if d.max_grad_norm is None else d.max_grad_norm for d in dqn]),
+            "tau": np.array([d.tau for d in dqn]),
+        }
+        b, bs = len(self.runs), self.batch_size
+        self._obs = np.zeros((b, bs, *self.obs_shape), dtype=np.float32)
+        self._next = np.zeros((b, bs, *self.obs_shape), dtype=np.float32)
+        self._actions = np.zeros((b, bs), dtype=np.int64)
+        self._rewards = np.zeros((b, bs), dtype=np.float32)
+        self._dones = np.zeros((b, bs), dtype=np.float32)
+
+    @torch.no_grad()
+    def q_of(self, run: RunState, observations: np.ndarray) -> np.ndarray:
+        """Q-values (N, actions) of one run's online network for observations (N, *obs shape)."""
+        x = torch.as_tensor(observations, dtype=torch.float32).reshape(len(observations), -1)
+        return self.nets.online.forward_one(run.row, x).numpy()
+
+    # --- one iteration ---------------------------------------------------------------------------------------
+
+    def step(self, finish: Callable[[RunState, BatchedQNets, PerRunAdam], None]) -> list[RunState]:
+        """One environment step and one update of every run; returns the runs that left the batch (their
+        recorder stopped them, or ``error`` holds what went wrong), each handed to ``finish`` with the batch's
+        networks and Adam state before it leaves (its ``row`` still its own)."""
+        if not self.runs:
+            return []
+        actions = self._choose_actions()
+        leaving, due = [], []
+        for run, action in zip(self.runs, actions, strict=True):
+            try:
+                if run.env_step(int(action)):
+                    due.append(run)
+            except Exception as exc:  # one run's fault is its own: the caller records it
+                run.error = exc
+            if run.stopped or run.error is not None:
+                leaving.append(run)
+        for run in leaving:
+            finish(run, self.nets, self.adam)
+        self.remove(leaving)
+        due = [r for r in due if r.error is None and not r.stopped]
+        rows = np.array([r.row for r in due], dtype=np.int64)
+        self.nets.update_target(rows, self._hyper["tau"][rows])
+        self._train()
+        return leaving
+
+    @torch.no_grad()
+    def _choose_actions(self) -> np.ndarray:
+        obs = np.stack([run.last_obs for run in self.runs])
+        choice = np.full(len(self.runs), -1, dtype=np.int64)
+        masks = None
+        if any(run.masking for run in self.runs):
+            masks = action_masks(torch.from_numpy(obs), self.encoding).numpy()
+        for k, run in enumerate(self.runs):
+            warmup = run.timesteps < run.learning_starts
+            # SB3 draws epsilon's coin only after the warm-up (PaperDQN: the same, by short-circuit)
+            explore = warmup or run.rng.rand() < run.schedule.value
+            if explore:
+                choice[k] = (run.rng.choice(np.flatnonzero(masks[k])) if run.masking
+                             else int(run.action_space.sample()))
+        greedy = choice < 0
+        if greedy.any():
+            q = self.nets.online.forward(torch.from_numpy(obs).reshape(len(obs), 1, -1))[:, 0]
+            if masks is not None:
+                masked = torch.from_numpy(np.array([r.masking for r in self.runs]))[:, None] & ~torch.from_numpy(masks)
+                q = q.masked_fill(masked, -torch.inf)
+            best = q.argmax(dim=1).numpy()
+            choice[greedy] = best[greedy]
+        return choice
+
+    def _sample(self, active: np.ndarray) -> None:
+        bs = self.batch_size
+        for k, run in enumerate(self.runs):
+            if not active[k]:
+                continue
+            replay = run.replay
+            idx = replay.sample_indices(run.rng, bs)
+            np.take(replay.obs, idx, axis=0, out=self._obs[k])
+            np.take(replay.next_obs, idx, axis=0, out=self._next[k])
+            np.take(replay.actions, idx, out=self._actions[k])
+            np.take(replay.rewards, idx, out=self._rewards[k])
+            np.take(replay.dones, idx, out=self._dones[k])
+
+    def _train(self) -> None:
+        if not self.runs:
+            return
+        active = np.array([run.timesteps > run.learning_starts for run in self.runs])
+        if not active.any():
+            return
+        self._sample(active)
+        losses = self.td_update(active)
+        for k, run in enumerate(self.runs):
+            if active[k]:
+                run.last_loss = float(losses[k])
+                run.n_updates += 1
+
+    def td_update(self, active: np.ndarray) -> np.ndarray:
+        """One TD update of the ``active`` runs from the minibatches in the sample arrays; returns every run's
+        loss (B,) (meaningless where not active)."""
+        b, bs = len(self.runs), self.batch_size
+        h = self._hyper
+        x = torch.from_numpy(self._obs).reshape(b, bs, -1)
+        with torch.no_grad():
+            next_q = self.nets.target.forward(torch.from_numpy(self._next).reshape(b, bs, -1))
+            if h["mask_target"].any():
+                free = action_masks(torch.from_numpy(self._next).reshape(b * bs, *self.obs_shape), self.encoding)
+                masked = next_q.masked_fill(~free.reshape(b, bs, -1), -torch.inf)
+                next_q = torch.where(torch.from_numpy(h["mask_target"])[:, None, None], masked, next_q)
+            next_max = next_q.max(dim=2).values
+            dones = torch.from_numpy(self._dones)
+            target = torch.from_numpy(self._rewards) + (1 - dones) * torch.from_numpy(h["gamma"])[:, None] * next_max
+        current = torch.gather(self.nets.online.forward(x), dim=2, index=torch.from_numpy(self._actions)[..., None])
+        current = current[..., 0]
+        loss = (current - target).square().mean(dim=1)
+        if h["huber"].any():
+            huber = F.smooth_l1_loss(current, target, reduction="none").mean(dim=1)
+            loss = torch.where(torch.from_numpy(h["huber"]), huber, loss)
+        weight = torch.from_numpy(active.astype(np.float32))
+        params = self.nets.online.params
+        for p in params:
+            p.grad = None
+        (loss * weight).sum().backward()
+        self._clip(params)
+        self.adam.step(params, active)
+        return loss.detach().numpy()
+
+    @torch.no_grad()
+    def _clip(self, params: list[torch.Tensor]) -> None:
+        """``torch.nn.utils.clip_grad_norm_`` per run: scale run k's gradients by min(1, max_norm / (norm +
+        1e-6)), norm the 2-norm of all its gradients together."""
+        max_norm = self._hyper["max_norm"]
+        if np.isinf(max_norm).all():
+            return
+        norms = torch.stack([p.grad.flatten(1).norm(dim=1) for p in params], dim=1).norm(dim=1)
+        coef = torch.clamp(torch.from_numpy(max_norm.astype(np.float32)) / (norms + 1e-6), max=1.0)
+        for p in params:
+            p.grad.mul_(coef.view(-1, *([1] * (p.dim() - 1))))

@@ -1,0 +1,109 @@
+"""Many runs in one process: groups of batchable runs (`harness.engines.batch.BatchGroup`, one per
+`BatchKey`), stepped in turn until every run has left; finished runs write their folders.
+
+`BatchTrainer` is what a batched sweep worker drives (`harness.engines.worker`); `train_batched` trains a fixed
+list of runs to the end (tests, benchmarks).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from harness.config import ExperimentConfig
+from harness.engines.adam import PerRunAdam
+from harness.engines.batch import BatchGroup, BatchKey, batch_key
+from harness.engines.network import BatchedQNets
+from harness.engines.replay import replay_bytes
+from harness.engines.run import RunState, abandon_run, close_run, open_run, recorder_for, save_model
+from harness.recorder import Row
+from harness.train import RunResult
+
+#: A worker's memory budget (bytes) for its runs' replay memories, by default (``--batch-size-runs``).
+WORKER_BYTES = 2 * 1024**3
+#: What a worker process holds besides its runs' memories (interpreter, torch, SB3), bytes.
+BASE_BYTES = 600 * 1024**2
+#: Per run besides its replay memory (SB3 model, environment, evaluator, writers), bytes.
+RUN_OVERHEAD_BYTES = 4 * 1024**2
+
+
+def run_bytes(config: ExperimentConfig, obs_shape: tuple[int, ...]) -> int:
+    """The memory one run takes in a batched worker, bytes (replay memory plus `RUN_OVERHEAD_BYTES`)."""
+    return replay_bytes(config.dqn.buffer_size, obs_shape) + RUN_OVERHEAD_BYTES
+
+
+def default_batch_size(config: ExperimentConfig, obs_shape: tuple[int, ...]) -> int:
+    """Runs of ``config``'s kind a worker holds at once within `WORKER_BYTES` (at least 1)."""
+    return max(1, (WORKER_BYTES - BASE_BYTES) // run_bytes(config, obs_shape))
+
+
+def finish_run(run: RunState, nets: BatchedQNets, adam: PerRunAdam) -> None:
+    """Write a stopped run's folder while its weights are still in the batch: ``model.zip``, then the other
+    files, ``summary.json`` last; failures (and failed runs) release the run."""
+    if run.error is None:
+        try:
+            save_model(run, nets, adam)
+            summary = close_run(run)
+            run.result = RunResult(run.run_dir, summary, run.recorder.frame())
+        except Exception as exc:
+            run.error = exc
+    if run.error is not None:
+        abandon_run(run)
+
+
+class BatchTrainer:
+    """The runs one process trains, grouped by `BatchKey`."""
+
+    def __init__(self) -> None:
+        self.groups: dict[BatchKey, BatchGroup] = {}
+
+    def __len__(self) -> int:
+        return sum(len(g) for g in self.groups.values())
+
+    @property
+    def runs(self) -> list[RunState]:
+        return [run for group in self.groups.values() for run in group.runs]
+
+    def add(self, run: RunState) -> None:
+        """Take an opened run (`harness.engines.run.open_run`) into the batch of its kind."""
+        key = batch_key(run)
+        group = self.groups.get(key)
+        if group is None:
+            group = self.groups[key] = BatchGroup(key)
+        group.add(run, recorder_for(run))
+
+    def step(self) -> list[RunState]:
+        """One iteration of every group; the runs that left (finished: ``stopped``, with ``result`` its
+        `RunResult`; or failed: ``error``, also for an error while its folder was written)."""
+        leaving: list[RunState] = []
+        for key, group in list(self.groups.items()):
+            leaving += group.step(finish_run)
+            if not group.runs:
+                del self.groups[key]
+        return leaving
+
+    def drop(self, run: RunState) -> None:
+        """Take ``run`` out of its batch unfinished (its claim was lost); its files are left as they are."""
+        for key, group in list(self.groups.items()):
+            if run in group.runs:
+                group.remove([run])
+                abandon_run(run)
+                if not group.runs:
+                    del self.groups[key]
+                return
+
+
+def train_batched(items: Sequence[tuple[ExperimentConfig, Path]], *,
+                  on_episode: Callable[[Row], None] | None = None, **outputs: Any) -> list[RunResult]:
+    """Train every (config with its seed, run folder) of ``items`` in one batch to the end; their results in
+    order. ``outputs``: `harness.engines.run.open_run`'s ``hparam_keys`` and ``tb_dir``."""
+    trainer = BatchTrainer()
+    runs = [open_run(config, Path(run_dir), on_episode=on_episode, **outputs) for config, run_dir in items]
+    for run in runs:
+        trainer.add(run)
+    while len(trainer):
+        for run in trainer.step():
+            if run.error is not None:
+                raise run.error
+    return [run.result for run in runs]
