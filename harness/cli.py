@@ -96,6 +96,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "in the sweep folder)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of every cell's base config")
     p.add_argument("--out", default=None, help="sweep folder (default runs/<name>/)")
+    p.add_argument("--engine", choices=("sb3", "batched"), default=None,
+                   help="sb3: one run per worker at a time; batched: many runs of the paper's DQN per worker at "
+                        "once (default: the spec's engine, else sb3)")
+    p.add_argument("--batch-size-runs", type=int, default=None, metavar="B",
+                   help="batched engine: runs per worker (default: as many as fit in about 2 GB)")
     p = sub.add_parser("tune", help="Optuna TPE search over a sweep spec's params ranges")
     p.add_argument("spec", help="sweep spec (YAML) whose params are ranges {low, high, log} or lists")
     p.add_argument("--trials", type=int, required=True, help="finished trials to reach")
@@ -140,7 +145,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     try:
         run, final = run_sweep(args.spec, seeds=args.seeds, workers=args.workers, storage=args.storage,
-                               overrides=_overrides(args.set), out=args.out)
+                               overrides=_overrides(args.set), out=args.out, engine=args.engine,
+                               batch_runs=args.batch_size_runs)
     except Interrupted as exc:
         print(f"interrupted by {signal_name(exc.signum)}: {_how_far(exc)}; the stopped runs' trials are marked "
               f"failed; resume with: {exc.run.resume_command()}", file=sys.stderr)

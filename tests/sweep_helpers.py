@@ -14,6 +14,14 @@ from optuna.trial import FrozenTrial, TrialState
 from harness.sweep.storage import open_storage
 from harness.sweep.study import pair_of
 
+#: The training engines the sweep tests run on (``harness sweep --engine``), and the options that pick each.
+ENGINES = ("sb3", "batched")
+
+
+def engine_args(engine: str) -> tuple[str, ...]:
+    """The command-line options of ``engine`` (none for the default, sb3)."""
+    return () if engine == "sb3" else ("--engine", engine)
+
 
 def write_spec(folder: Path, name: str) -> Path:
     """A two-cell zip sweep over M1's learning rate; its base is the repository's ``experiments/m1.yaml``."""

@@ -17,8 +17,10 @@ from pathlib import Path
 import pytest
 from optuna.trial import TrialState
 from sweep_helpers import (
+    ENGINES,
     all_pairs,
     complete_pairs,
+    engine_args,
     journal_trials,
     run_sweep_cli,
     summary_line,
@@ -80,10 +82,11 @@ def finish(proc: subprocess.Popen, timeout: float = 180) -> tuple[str, str]:
         pytest.fail(f"the sweep hung (killed after {timeout} s); stderr:\n{err[-3000:]}")
 
 
-def test_kill_9_of_one_worker_fails_its_trial_reruns_it_and_the_sweep_completes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("engine", ENGINES)
+def test_kill_9_of_one_worker_fails_its_trial_reruns_it_and_the_sweep_completes(tmp_path: Path, engine: str) -> None:
     spec = write_spec(tmp_path, "onedead")
     out = tmp_path / "onedead"
-    proc = start_sweep(spec, out, "--workers", "2", "--seeds", "3", "--set", "budget.episodes=60")
+    proc = start_sweep(spec, out, "--workers", "2", "--seeds", "3", "--set", "budget.episodes=60", *engine_args(engine))
     running: list = []
 
     def one_running() -> bool:
@@ -99,21 +102,28 @@ def test_kill_9_of_one_worker_fails_its_trial_reruns_it_and_the_sweep_completes(
     assert proc.returncode == 0, stderr
     assert summary_line(stdout, out).startswith(f"{out}: 6 runs complete, 0 failed;")
     pid = victim.user_attrs["pid"]
-    assert f"warning: sweep worker {pid} was killed by SIGKILL (cell {victim.user_attrs['cell']} seed " \
-           f"{victim.user_attrs['seed']} in flight); starting a new worker" in stderr
+    # a batched worker has all its runs in flight: each is failed, and runs again
+    warning = re.search(rf"warning: sweep worker {pid} was killed by SIGKILL \((.*) in flight\); starting a new "
+                        "worker", stderr)
+    assert warning, stderr
+    assert f"cell {victim.user_attrs['cell']} seed {victim.user_attrs['seed']}" in warning[1].split(", ")
     trials = {t.number: t for t in journal_trials(out, "onedead")}
     assert trials[victim.number].state == TrialState.FAIL
     assert trials[victim.number].user_attrs["died"] == f"its worker (pid {pid}) was killed by SIGKILL"
+    killed = [t for t in trials.values() if t.user_attrs.get("pid") == pid and t.state != TrialState.COMPLETE]
+    assert len(killed) == len(warning[1].split(", "))
+    assert all(t.user_attrs["died"] == f"its worker (pid {pid}) was killed by SIGKILL" for t in killed)
     assert complete_pairs(list(trials.values())) == all_pairs(cells=2, seeds=3)
     rerun = [t for t in trials.values() if t.state == TrialState.COMPLETE and pair_of(t) == pair_of(victim)]
     assert rerun[0].number > victim.number
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 def test_a_sweep_whose_workers_keep_dying_exits_nonzero_says_what_is_missing_and_how_to_resume(
-        tmp_path: Path) -> None:
+        tmp_path: Path, engine: str) -> None:
     spec = write_spec(tmp_path, "alldead")
     out = tmp_path / "alldead"
-    args = ("--workers", "1", "--set", "budget.episodes=3")
+    args = ("--workers", "1", "--set", "budget.episodes=3", *engine_args(engine))
     proc = start_sweep(spec, out, *args)
     killed: set[int] = set()
     deadline = time.monotonic() + 120
@@ -142,6 +152,7 @@ def test_a_sweep_whose_workers_keep_dying_exits_nonzero_says_what_is_missing_and
     # The command it names resumes the sweep.
     command = shlex.split(found[4])
     assert command[:2] == ["harness", "sweep"]
+    assert ("--engine" in command) == (engine != "sb3")
     resumed = subprocess.run([sys.executable, "-m", "harness", *command[1:]], cwd=tmp_path, capture_output=True,
                              text=True, timeout=240)
     assert resumed.returncode == 0, resumed.stderr
@@ -151,12 +162,16 @@ def test_a_sweep_whose_workers_keep_dying_exits_nonzero_says_what_is_missing_and
 
 @pytest.mark.parametrize(("sig", "code", "to_group"), [(signal.SIGTERM, 143, False), (signal.SIGINT, 130, True)],
                          ids=["SIGTERM-to-the-sweep", "SIGINT-to-the-terminal-group"])
+@pytest.mark.parametrize("engine", ENGINES)
 def test_a_signal_stops_every_worker_fails_their_trials_and_says_how_to_resume(
-        tmp_path: Path, sig: signal.Signals, code: int, to_group: bool) -> None:
+        tmp_path: Path, sig: signal.Signals, code: int, to_group: bool, engine: str) -> None:
     spec = write_spec(tmp_path, "stopped")
     out = tmp_path / "stopped"
-    proc = start_sweep(spec, out, "--workers", "2", "--seeds", "3", "--set", "budget.episodes=400")
-    wait_until(proc, lambda: states(out, "stopped")[TrialState.RUNNING] >= 2, "two trials ran")
+    proc = start_sweep(spec, out, "--workers", "2", "--seeds", "3", "--set", "budget.episodes=400",
+                       *engine_args(engine))
+    # a batched worker holds its share of the runs (3 of 6) at once
+    in_flight = 2 if engine == "sb3" else 6
+    wait_until(proc, lambda: states(out, "stopped")[TrialState.RUNNING] >= in_flight, "the trials ran")
     workers = worker_pids(proc.pid)
     assert len(workers) == 2
     time.sleep(1.0)  # well inside training
@@ -175,22 +190,25 @@ def test_a_signal_stops_every_worker_fails_their_trials_and_says_how_to_resume(
     assert len(lines) == 1, stderr
     assert re.fullmatch(rf"interrupted by {sig.name}: \d of 6 runs complete, 0 failed, \d left; the stopped runs' "
                         rf"trials are marked failed; resume with: harness sweep \S+ --out {re.escape(str(out))} "
-                        r"--seeds 3 --set budget.episodes=400", lines[0]), lines[0]
+                        rf"--seeds 3{' --engine batched' if engine != 'sb3' else ''} --set budget.episodes=400",
+                        lines[0]), lines[0]
     for pid in workers:  # no orphan: every worker is gone, not merely reparented
         assert not Path(f"/proc/{pid}").exists(), f"worker {pid} outlived the sweep"
     trials = journal_trials(out, "stopped")
     assert not [t for t in trials if t.state == TrialState.RUNNING]
     stopped = [t for t in trials if t.state == TrialState.FAIL]
-    assert len(stopped) == 2
+    assert len(stopped) == in_flight
     for trial in stopped:
         assert trial.user_attrs["interrupted"] == f"stopped by {sig.name} while training"
         assert "error" not in trial.user_attrs  # not a failed run: its pair runs again on resume
 
 
-def test_a_torn_journal_tail_is_set_aside_and_the_resume_reruns_only_the_lost_run(tmp_path: Path) -> None:
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_torn_journal_tail_is_set_aside_and_the_resume_reruns_only_the_lost_run(tmp_path: Path,
+                                                                                 engine: str) -> None:
     spec = write_spec(tmp_path, "torn")
     out = tmp_path / "torn"
-    args = ("--workers", "1", "--set", "budget.episodes=3")
+    args = ("--workers", "1", "--set", "budget.episodes=3", *engine_args(engine))
     first = run_sweep_cli(spec, out, *args)
     assert first.returncode == 0, first.stderr
     before = {t.number: t for t in journal_trials(out, "torn")}
@@ -228,10 +246,11 @@ def test_a_torn_journal_tail_is_set_aside_and_the_resume_reruns_only_the_lost_ru
     assert complete_pairs(list(after.values())) == all_pairs(cells=2, seeds=2)
 
 
-def test_a_full_disk_ends_the_sweep_with_one_error_line_and_whole_records(small_disk: Path) -> None:
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_full_disk_ends_the_sweep_with_one_error_line_and_whole_records(small_disk: Path, engine: str) -> None:
     spec = write_spec(small_disk.parent, "full")
     out = small_disk / "full"
-    args = ("--workers", "1", "--set", "budget.episodes=3")
+    args = ("--workers", "1", "--set", "budget.episodes=3", *engine_args(engine))
     result = run_sweep_cli(spec, out, *args)
     # Each run writes about 0.5 MB (model.zip), so the second or third run finds the disk full.
     assert result.returncode == 1, result.stdout + result.stderr

@@ -25,6 +25,7 @@ def add_parser(commands: Any) -> None:
     _ablation_parser(which)
     _crosscheck_parsers(which)
     _tuned_configs_parser(which)
+    _engines_parser(which)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -187,3 +188,24 @@ def _tuned_configs(args: argparse.Namespace) -> int:
             print(f"wrote {path}")
     return 0
 
+
+# --- engines -------------------------------------------------------------------------------------------------
+
+
+def _engines_parser(which: Any) -> None:
+    p = which.add_parser("engines", help="issue 18: the SB3 engine against the batched engine -> results/engines.md",
+                         description="Issue 18's report: convergence of the same configs and seeds on the SB3 and "
+                                     "the batched engine (Kaplan-Meier, log-rank) -> results/engines.md.")
+    p.add_argument("pairs", nargs="+", metavar="LABEL=SB3_DIR,BATCHED_DIR",
+                   help="a label and the two sweep folders of one config")
+    p.add_argument("--out", type=Path, default=Path("results/engines.md"))
+    p.add_argument("--note", default="", help="a paragraph on how the runs were made (command, machine)")
+    p.set_defaults(analyze=_engines)
+
+
+def _engines(args: argparse.Namespace) -> int:
+    from harness.analysis.engines import parse_pair, write_engines
+
+    out = write_engines(args.out, [parse_pair(text) for text in args.pairs], args.note)
+    print(f"wrote {out}")
+    return 0

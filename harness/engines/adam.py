@@ -83,13 +83,18 @@ class PerRunAdam:
         self.steps = self.steps + mask
         t = np.maximum(self.steps, 1).astype(np.float64)
         bias1, bias2 = 1 - beta1**t, 1 - beta2**t
-        step_size, bias2_sqrt = self.lr / bias1, np.sqrt(bias2)
+        per_run = {}  # by number of dimensions: (-step size, sqrt of bias correction 2, eps), broadcastable
+        for p in params:
+            if p.dim() not in per_run:
+                per_run[p.dim()] = (_per_run(-self.lr / bias1, p), _per_run(np.sqrt(bias2), p),
+                                    _per_run(self.eps, p))
         for i, p in enumerate(params):
             grad, m, v = p.grad, self.exp_avg[i], self.exp_avg_sq[i]
+            neg_step, bias2_sqrt, eps = per_run[p.dim()]
             new_m = m.lerp(grad, 1 - beta1)
             new_v = (v * beta2).addcmul_(grad, grad, value=1 - beta2)
-            denom = (new_v.sqrt() / _per_run(bias2_sqrt, p)).add_(_per_run(self.eps, p))
-            new_p = p.addcdiv(new_m * _per_run(-step_size, p), denom)
+            denom = (new_v.sqrt() / bias2_sqrt).add_(eps)
+            new_p = p.addcdiv(new_m * neg_step, denom)
             if every:
                 m.copy_(new_m)
                 v.copy_(new_v)

@@ -105,13 +105,19 @@ class BatchedQNets:
         """Polyak-update the targets of runs ``rows`` with their ``tau`` (same length)."""
         if len(rows) == 0:
             return
+        every = len(rows) == len(self)  # rows are ascending: all of them is the whole batch, updated in place
         index = torch.as_tensor(rows, dtype=torch.long)
         copy = bool(np.all(tau == 1.0))
+        rate = torch.as_tensor(tau, dtype=torch.float32)
+        keep = torch.as_tensor(1 - tau, dtype=torch.float32)  # 1 - tau in double, as SB3's polyak_update
         for t, o in zip(self.target.params, self.online.params, strict=True):
-            if copy:
-                t[index] = o[index]
-                continue
             shape = (-1, *([1] * (t.dim() - 1)))
-            rate = torch.as_tensor(tau, dtype=torch.float32).view(shape)
-            keep = torch.as_tensor(1 - tau, dtype=torch.float32).view(shape)  # 1 - tau in double, as SB3's
-            t[index] = t[index] * keep + o[index] * rate
+            if copy:
+                if every:
+                    t.copy_(o)
+                else:
+                    t[index] = o[index]
+            elif every:
+                t.mul_(keep.view(shape)).add_(o * rate.view(shape))
+            else:
+                t[index] = t[index] * keep.view(shape) + o[index] * rate.view(shape)

@@ -55,9 +55,11 @@ def write_tables(run: SweepRun, sweep: Sweep, summaries: dict[st.Pair, dict[str,
 
 def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int = 1, storage: str | None = None,
               overrides: dict[str, Any] | None = None, out: str | Path | None = None,
-              progress: bool | None = None) -> tuple[SweepRun, st.Progress]:
+              progress: bool | None = None, engine: str | None = None,
+              batch_runs: int | None = None) -> tuple[SweepRun, st.Progress]:
     """Run (or resume, or join) a sweep and write its trend table; return where it is and how it ended. No table
-    is written when no run is complete.
+    is written when no run is complete. ``engine`` (default: the spec's ``engine``) and ``batch_runs``: see
+    `SweepRun`.
 
     Raises:
         ConfigError: a bad spec or option, before the sweep folder is created.
@@ -66,6 +68,8 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
     """
     if workers < 1:
         raise ConfigError("--workers", str(workers), "must be at least 1.")
+    if batch_runs is not None and batch_runs < 1:
+        raise ConfigError("--batch-size-runs", str(batch_runs), "must be at least 1.")
     loaded = load_sweep(spec_path, overrides)
     check_seeds(seeds, len(loaded.cells))
     ranges = [key for key, value in loaded.spec.params.items() if not isinstance(value, list)]
@@ -78,7 +82,8 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
     sweep_dir = Path(out) if out is not None else Path("runs") / loaded.spec.name
     check_out_folder(sweep_dir, SWEEP_FILE, loaded.spec.name, legacy=("study.journal",))
     run = SweepRun(str(spec_path), dict(overrides or {}), str(sweep_dir), storage,
-                   seeds if seeds is not None else loaded.spec.seeds)
+                   seeds if seeds is not None else loaded.spec.seeds, engine=engine or loaded.spec.engine,
+                   batch_runs=batch_runs)
     with stop_signals():
         try:
             return _run(run, loaded, workers, progress)

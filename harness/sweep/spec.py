@@ -90,6 +90,8 @@ class SweepSpec(BaseModel):
     set: dict[str, Any] = Field(default_factory=dict)
     labels: list[str] | None = None
     paper: list[PaperRow | None] | None = None
+    #: the training engine (`harness.engines.ENGINES`); ``harness sweep --engine`` wins over it
+    engine: Literal["sb3", "batched"] = "sb3"
 
     @model_validator(mode="after")
     def _consistent(self) -> SweepSpec:

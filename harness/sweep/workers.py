@@ -65,6 +65,9 @@ class SweepRun:
         trials: a search only: it runs until the study counts this many trials (``harness.sweep.tune.counted``);
             None for a sweep.
         first_seed: a search only: the spec's ``first_seed``; a sweep's seeds always start at 0.
+        engine: a sweep's training engine (`harness.engines.ENGINES`): ``sb3`` one run at a time per worker,
+            ``batched`` up to ``batch_runs`` runs at once per worker (`harness.sweep.batched`).
+        batch_runs: the batched engine's runs per worker (None: as many as fit its memory budget).
     """
 
     spec_path: str
@@ -74,6 +77,8 @@ class SweepRun:
     seeds: int
     trials: int | None = None
     first_seed: int = 0
+    engine: str = "sb3"
+    batch_runs: int | None = None
 
     def seed_range(self) -> range:
         """The seeds every cell (a sweep) or every trial (a search) runs."""
@@ -90,13 +95,15 @@ class SweepRun:
         """The sweep that ``sweep_dir`` holds, from the ``sweep.json`` its last invocation wrote (`save`; a masked
         password there is read by the driver from ``PGPASSWORD`` or ``~/.pgpass``)."""
         meta = read_meta(sweep_dir)
-        return cls(meta["spec"], meta["overrides"], str(sweep_dir), url_to_open(meta["storage"]), meta["seeds"])
+        return cls(meta["spec"], meta["overrides"], str(sweep_dir), url_to_open(meta["storage"]), meta["seeds"],
+                   engine=meta.get("engine", "sb3"), batch_runs=meta.get("batch_runs"))
 
     def save(self, sweep: Sweep) -> None:
         """Write the sweep folder's ``sweep.json``, which `from_folder` reads back (the spec's path resolved, the
         storage URL's password masked) and ``--out`` checks the name of (`check_out_folder`)."""
         meta = {"name": sweep.spec.name, "spec": str(Path(self.spec_path).resolve()),
                 "storage": url_to_save(self.storage_url), "seeds": self.seeds, "overrides": self.overrides,
+                "engine": self.engine, "batch_runs": self.batch_runs,
                 "fingerprint": sweep.fingerprint(), "spec_data": sweep.spec.model_dump(mode="json")}
         write_file(Path(self.sweep_dir) / SWEEP_FILE, json.dumps(meta, indent=2) + "\n")
 
@@ -114,6 +121,10 @@ class SweepRun:
         words = ["harness", "sweep", self.spec_path, "--out", self.sweep_dir, "--seeds", str(self.seeds)]
         if self.storage_url is not None:
             words += ["--storage", mask_url(self.storage_url)]
+        if self.engine != "sb3":
+            words += ["--engine", self.engine]
+        if self.batch_runs is not None:
+            words += ["--batch-size-runs", str(self.batch_runs)]
         for key, value in self.overrides.items():
             words += ["--set", f"{key}={json.dumps(value) if not isinstance(value, str) else value}"]
         return shlex.join(words)

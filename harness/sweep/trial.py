@@ -1,0 +1,107 @@
+"""One trial of a sweep on the SB3 engine (`run_trial`), and what every engine does with a finished or failed run:
+store its result on its trial (`store_result`), record its failure (`record_failure`), drop a run whose claim
+was lost (`drop_lost`)."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import traceback
+from typing import Any
+
+from harness.errors import ConfigError, os_error_line
+from harness.sweep import study as st
+from harness.sweep.folder import seed_dir
+from harness.sweep.spec import Sweep
+from harness.sweep.storage import DiskFullError, SweepError, is_disk_full
+from harness.sweep.workers import SweepRun, stop_signum
+
+
+def space_of(sweep: Sweep) -> dict[str, Any]:
+    """The sweep's search space as Optuna distributions (one categorical per swept key)."""
+    return st.search_space([cell.values for cell in sweep.cells])
+
+
+def objective_value(summary: dict[str, Any], episode_budget: int | None) -> float:
+    """The trial's value: the convergence episode, or twice the episodes budget when the run never converged."""
+    if summary["convergence_episode"] is not None:
+        return float(summary["convergence_episode"])
+    return 2.0 * float(episode_budget or summary["episodes"])
+
+
+def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim) -> None:
+    """Train the claim's (cell, seed) into ``cell-<i>/seed-<s>/`` and store its results on the trial."""
+    from harness.train import train
+
+    cell = sweep.cells[claim.cell]
+    out = seed_dir(run.sweep_dir, claim.cell, claim.seed)
+
+    def still_ours(row: dict[str, Any]) -> None:
+        if claim.lost.is_set():  # checked after every episode: no file of the run is written after this
+            raise st.ClaimLostError(f"trial {claim.number}")
+
+    with study.heartbeat(claim):
+        try:
+            result = train(cell.config, seed=claim.seed, out=out, progress=False, on_episode=still_ours,
+                           **sweep.outputs(run.sweep_dir, cell, claim.seed))
+        except st.ClaimLostError:
+            drop_lost(claim)
+            return
+        except KeyboardInterrupt:  # harness.train.TrainingInterrupted included: the run folder holds what ran
+            signum = stop_signum()
+            name = signal.Signals(signum).name if signum else "SIGINT"
+            study.fail(claim, interrupted=f"stopped by {name} while training")
+            raise
+        except OSError as exc:
+            if is_disk_full(exc):
+                with contextlib.suppress(SweepError, OSError):
+                    study.fail(claim, died="no space left on the device")
+                raise DiskFullError(str(out), "no space left on the device while writing the run; free some "
+                                    "space") from None
+            record_failure(study, claim, exc)
+            return
+        except Exception as exc:  # a crash of one run is recorded on its trial, not the end of the sweep
+            record_failure(study, claim, exc)
+            return
+    store_result(run, sweep, study, claim, result)
+
+
+def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim, result: Any) -> None:
+    """Store a finished run's `harness.train.RunResult` on the claim's trial (unless the claim was lost)."""
+    cell = sweep.cells[claim.cell]
+    out = seed_dir(run.sweep_dir, claim.cell, claim.seed)
+    summary = {**result.summary, "cell": claim.cell}  # with its seed: checked against the trial's pair
+    summary.pop("versions", None)
+    curves = {"steps": result.episodes["steps"].astype(int).tolist(),
+              "success": result.episodes["success"].astype(int).tolist(),
+              "greedy_success": result.episodes["greedy_success"].astype(int).tolist()}
+    value = objective_value(summary, cell.config.budget.episodes)
+    if claim.lost.is_set():
+        drop_lost(claim)
+        return
+    study.finish(claim, value, {"summary": summary, "curves": curves, "run_dir": str(out), "values": cell.values},
+                 params=cell.values, distributions=space_of(sweep))
+
+
+def drop_lost(claim: st.Claim) -> None:
+    print(f"warning: run cell {claim.cell} seed {claim.seed}: its trial {claim.number} was failed by another "
+          "process (its heartbeats stopped past the grace) and runs again there; this worker drops its work",
+          file=sys.stderr)
+
+
+def record_failure(study: st.SweepStudy, claim: st.Claim, exc: Exception) -> None:
+    """Fail the claim's trial with ``exc`` as its ``error``, and say why on stderr: one line for what a user or
+    the system can cause (a folder in the way, a bad value, a file the system refused), a traceback for a bug."""
+    from harness.train import RunFolderRefusedError
+
+    study.fail(claim, error=f"{exc.__class__.__name__}: {exc}")
+    where = f"run cell {claim.cell} seed {claim.seed} failed"
+    if isinstance(exc, RunFolderRefusedError):
+        print(f"error: {where}: {exc.run_dir} {exc.reason} Move it away, then resume.", file=sys.stderr)
+    elif isinstance(exc, ConfigError):
+        print(f"error: {where}: {exc.line().removeprefix('error: ')}", file=sys.stderr)
+    elif isinstance(exc, OSError):
+        print(f"error: {where}: {os_error_line(exc, 'sweep')}", file=sys.stderr)
+    else:
+        traceback.print_exc()
