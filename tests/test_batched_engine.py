@@ -35,12 +35,14 @@ from harness.schedules import EpisodeSchedule
 from harness.train import train
 
 
-def test_per_run_adam_equals_torch_adam_per_run() -> None:
+@pytest.mark.parametrize("fused", [True, False], ids=["fused-as-SB3s", "single-tensor"])
+def test_per_run_adam_equals_torch_adam_per_run(fused: bool) -> None:
+    """Bit for bit the fused Adam SB3's optimiser is (`build_model`), and the default one to rounding."""
     torch.manual_seed(0)
     lrs, eps = [1e-3, 1e-2, 0.3], [1e-8, 1e-7, 1e-8]
     start = torch.randn(3, 5, 4)
     refs = [start[i].clone().requires_grad_() for i in range(3)]
-    optims = [torch.optim.Adam([p], lr=lr, eps=e) for p, lr, e in zip(refs, lrs, eps, strict=True)]
+    optims = [torch.optim.Adam([p], lr=lr, eps=e, fused=fused) for p, lr, e in zip(refs, lrs, eps, strict=True)]
     stacked = start.clone().requires_grad_()
     adam = PerRunAdam([stacked.shape])
     for lr, e in zip(lrs, eps, strict=True):
@@ -55,7 +57,10 @@ def test_per_run_adam_equals_torch_adam_per_run() -> None:
         stacked.grad = grads
         adam.step([stacked], active)
         for i in range(3):
-            assert torch.allclose(stacked[i], refs[i], rtol=0, atol=1e-7), (step, i)
+            if fused:
+                assert torch.equal(stacked[i], refs[i]), (step, i)
+            else:
+                assert torch.allclose(stacked[i], refs[i], rtol=0, atol=1e-6), (step, i)
     assert adam.steps.tolist() == [6, 3, 4]
 
 

@@ -53,12 +53,15 @@ def _episodes(summaries: list[dict[str, Any]], definition: str) -> tuple[list[in
     return episodes, points
 
 
+def _fmt(value: float | None) -> str:
+    return "-" if value is None else f"{value:g}"
+
+
 def _km(summaries: list[dict[str, Any]], definition: str) -> str:
     episodes, points = _episodes(summaries, definition)
     km = km_median(episodes, points)
-    fmt = (lambda v: "-" if v is None else f"{v:g}")
     converged = sum(e is not None and e <= p for e, p in zip(episodes, points, strict=True))
-    return f"{converged}/{len(episodes)}, KM median {fmt(km.median)} [{fmt(km.low)}, {fmt(km.high)}]"
+    return f"{converged}/{len(episodes)}, KM median {_fmt(km.median)} [{_fmt(km.low)}, {_fmt(km.high)}]"
 
 
 def pair_rows(label: str, sb3_dir: Path, batched_dir: Path) -> tuple[list[str], list[str]]:

@@ -11,8 +11,9 @@ step t_k (counted from 1), with gradient g of its parameters:
     v <- beta2 v + (1 - beta2) g^2
     p <- p - (lr_k / (1 - beta1^t_k)) m / (sqrt(v) / sqrt(1 - beta2^t_k) + eps_k)
 
-The last line is computed as ``p.addcdiv_(m * -(lr_k / (1 - beta1^t_k)), denominator)``, in PyTorch's order of
-operations, so that a run's update rounds as the single-tensor Adam's does (tests/test_batched_engine.py).
+It is computed by PyTorch's fused Adam kernel (``torch._fused_adam_``, what ``torch.optim.Adam(fused=True)``
+runs, and what SB3's optimiser is here), on each run's rows with that run's step count, so a run's update is
+bit for bit the one ``torch.optim.Adam(fused=True)`` makes (tests/test_batched_engine.py).
 """
 
 from __future__ import annotations
@@ -24,11 +25,6 @@ import torch
 
 #: SB3's (and torch's) Adam betas; the config has no key for them.
 BETAS = (0.9, 0.999)
-
-
-def _per_run(values: np.ndarray, like: torch.Tensor) -> torch.Tensor:
-    """A (B,) float64 array as a float32 tensor that broadcasts over ``like`` (B, ...)."""
-    return torch.as_tensor(values, dtype=torch.float32).view(-1, *([1] * (like.dim() - 1)))
 
 
 class PerRunAdam:
@@ -47,6 +43,8 @@ class PerRunAdam:
         self.steps = np.zeros(0, dtype=np.int64)
         self.lr = np.zeros(0)
         self.eps = np.zeros(0)
+        self._step_tensors: list[torch.Tensor] = []
+        self._cached: tuple[tuple[int, ...], list] | None = None
 
     def add(self, lr: float, eps: float, state: Sequence[tuple[torch.Tensor, torch.Tensor]] | None = None,
             steps: int = 0) -> None:
@@ -57,6 +55,7 @@ class PerRunAdam:
             self.exp_avg[i] = torch.cat([self.exp_avg[i], m[None].float()])
             self.exp_avg_sq[i] = torch.cat([self.exp_avg_sq[i], v[None].float()])
         self.steps = np.append(self.steps, steps)
+        self._step_tensors.append(torch.tensor(float(steps)))
         self.lr = np.append(self.lr, lr)
         self.eps = np.append(self.eps, eps)
 
@@ -66,6 +65,7 @@ class PerRunAdam:
         self.exp_avg = [m[index] for m in self.exp_avg]
         self.exp_avg_sq = [v[index] for v in self.exp_avg_sq]
         self.steps, self.lr, self.eps = self.steps[rows], self.lr[rows], self.eps[rows]
+        self._step_tensors = [self._step_tensors[int(row)] for row in rows]
 
     def run_state(self, row: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """Run ``row``'s (exp_avg, exp_avg_sq) per parameter (copies)."""
@@ -74,31 +74,39 @@ class PerRunAdam:
     @torch.no_grad()
     def step(self, params: Sequence[torch.Tensor], active: np.ndarray | None = None) -> None:
         """One Adam update of the runs where ``active`` (B,) is True (all when None), from ``params``' ``.grad``;
-        the other runs' parameters, moments and step counts stay as they are."""
-        beta1, beta2 = self.betas
-        every = active is None or bool(active.all())
-        if not every and not active.any():
+        the other runs' parameters, moments and step counts stay as they are.
+
+        Each run's rows go through ``torch._fused_adam_``, the kernel of ``torch.optim.Adam(fused=True)`` that
+        SB3's optimiser runs here (`harness.algos.dqn.build_model`), called once per (learning rate, eps) among
+        the runs, with each run's own step count: the update is the one SB3's Adam makes, to the bit, and it
+        works through one run's tensors at a time (a few hundred kB, in cache) rather than through the whole
+        batch's per elementwise operation.
+        """
+        mask = np.ones(len(self.steps), dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        if not mask.any():
             return
-        mask = np.ones(len(self.steps), dtype=bool) if every else active
         self.steps = self.steps + mask
-        t = np.maximum(self.steps, 1).astype(np.float64)
-        bias1, bias2 = 1 - beta1**t, 1 - beta2**t
-        per_run = {}  # by number of dimensions: (-step size, sqrt of bias correction 2, eps), broadcastable
-        for p in params:
-            if p.dim() not in per_run:
-                per_run[p.dim()] = (_per_run(-self.lr / bias1, p), _per_run(np.sqrt(bias2), p),
-                                    _per_run(self.eps, p))
-        for i, p in enumerate(params):
-            grad, m, v = p.grad, self.exp_avg[i], self.exp_avg_sq[i]
-            neg_step, bias2_sqrt, eps = per_run[p.dim()]
-            new_m = m.lerp(grad, 1 - beta1)
-            new_v = (v * beta2).addcmul_(grad, grad, value=1 - beta2)
-            denom = (new_v.sqrt() / bias2_sqrt).add_(eps)
-            new_p = p.addcdiv(new_m * neg_step, denom)
-            if every:
-                m.copy_(new_m)
-                v.copy_(new_v)
-                p.copy_(new_p)
-            else:
-                rows = torch.as_tensor(np.flatnonzero(mask))
-                m[rows], v[rows], p[rows] = new_m[rows], new_v[rows], new_p[rows]
+        rows = np.flatnonzero(mask)
+        for row in rows:
+            self._step_tensors[row] += 1
+        views = self._views(params)
+        groups: dict[tuple[float, float], list[int]] = {}
+        for row in rows:
+            groups.setdefault((float(self.lr[row]), float(self.eps[row])), []).append(int(row))
+        beta1, beta2 = self.betas
+        for (lr, eps), members in groups.items():
+            lists = [[t for row in members for t in views[row][j]] for j in range(4)]
+            steps = [self._step_tensors[row] for row in members for _ in params]
+            torch._fused_adam_(*lists, [], steps, amsgrad=False, lr=lr, beta1=beta1, beta2=beta2,
+                               weight_decay=0.0, eps=eps, maximize=False, grad_scale=None, found_inf=None)
+
+    def _views(self, params: Sequence[torch.Tensor]) -> list[tuple[list[torch.Tensor], ...]]:
+        """Per run: its rows of the parameters, gradients, first and second moments (views, kept while the
+        tensors stay the same)."""
+        key = tuple(id(t) for p in params for t in (p, p.grad)) + tuple(id(t) for t in self.exp_avg + self.exp_avg_sq)
+        if self._cached is None or self._cached[0] != key:
+            views = [tuple([t[row] for t in tensors] for tensors in
+                           (list(params), [p.grad for p in params], self.exp_avg, self.exp_avg_sq))
+                     for row in range(len(self.steps))]
+            self._cached = (key, views)
+        return self._cached[1]

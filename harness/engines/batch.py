@@ -232,8 +232,9 @@ class BatchGroup:
             loss = torch.where(torch.from_numpy(h["huber"]), huber, loss)
         weight = torch.from_numpy(active.astype(np.float32))
         params = self.nets.online.params
-        for p in params:
-            p.grad = None
+        for p in params:  # zeroed in place: the gradients' tensors (and the Adam views of them) stay the same
+            if p.grad is not None:
+                p.grad.zero_()
         (loss * weight).sum().backward()
         self._clip(params)
         self.adam.step(params, active)
