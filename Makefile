@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota clean
+.PHONY: install test lint smoke engines sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota clean
 
 install: $(STAMP)
 
@@ -68,6 +68,15 @@ ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 see
 	$(SWEEP_CMD) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
 	$(SWEEP_CMD) sweeps/robust.yaml && $(HARNESS) report runs/robust
 	$(HARNESS) analyze ablation
+
+# Issue 18: the SB3 engine against the batched engine, experiments/m1.yaml and m2-best.yaml on 30 seeds each
+# -> results/engines.md (Kaplan-Meier, log-rank by first_success and greedy_window). CPU heavy: 120 runs.
+ENGINE_SWEEPS := m1 m2
+engines: install  ## issue 18: both engines on 30 seeds of m1 and m2-best -> results/engines.md
+	@set -e; $(foreach m,$(ENGINE_SWEEPS),$(foreach e,sb3 batched,\
+	  $(SWEEP_CMD) sweeps/engines-$(m).yaml --engine $(e) --out runs/engines-$(m)-$(e);))
+	$(HARNESS) analyze engines $(foreach m,$(ENGINE_SWEEPS),$(m)=runs/engines-$(m)-sb3,runs/engines-$(m)-batched) \
+	  --out results/engines.md --note "By make engines."
 
 # Tables 3 and 4 re-run under the choice and definition that come closest to the paper's final-setting episode
 # (results/audit.md, "Verdicts", from the two stages): M1 exploration floor 0.1 judged by first_success, M2

@@ -1,7 +1,8 @@
 """Run every benchmark of issue 6 and rewrite ``BENCHMARKS.md``: figures, their commands, the machine, the goals.
 
 Runs, each as ``python bench/NAME.py ... --json PATH`` in its own process, one after the other: ``env_speed``
-(item 1), ``train_overhead`` (2), ``sweep_scaling`` (3), ``end_to_end`` (4), ``growth`` (5), ``memory`` (6). Then
+(item 1), ``train_overhead`` (2), ``sweep_scaling`` (3), ``end_to_end`` (4), ``growth`` (5), ``memory`` (6),
+``batched`` (issue 18). Then
 writes ``--out`` (default ``BENCHMARKS.md``): date, machine (cores, CPU model, memory, load, library versions, git
 commit), the exact command of every figure, a table per item with the median and the spread, and the issue's goals
 with pass / fail. The section ``## Where the time goes`` (written by hand from a profile) is kept from the existing
@@ -64,6 +65,8 @@ BENCHES = (
           ("--sizes", "9", "21", "--timesteps", "200", "--evals", "10")),
     Bench("memory", "6. Memory", (),
           ("--timesteps", "200", "--sweep-episodes", "5", "--sweep-cells", "1")),
+    Bench("batched", "7. Batched engine (issue 18)", (),
+          ("--timesteps", "200", "--batch-sizes", "1", "5", "--sb3-runs", "1")),
 )
 
 
@@ -187,6 +190,16 @@ def section_growth(data: dict[str, Any], png: str) -> list[str]:
                        "ms / greedy evaluation", "ms / Q forward alone"], rows), "", f"![growth]({png})"]
 
 
+def section_batched(data: dict[str, Any]) -> list[str]:
+    from batched import table
+
+    cfg = data["config"]
+    return [f"`{cfg['config']}`, {cfg['timesteps']:,} environment steps per run; steady-state run-steps per CPU "
+            "second of the one-thread process (per core), SB3 engine (`harness train`, runs one after the other) "
+            "against the batched engine at each batch size B; env share: time inside `env.step`; peak RSS of "
+            "the process.", "", table(data["results"])]
+
+
 def section_memory(data: dict[str, Any]) -> list[str]:
     train, sweep = data["results"]["train"], data["results"]["sweep"]
     rows = [[p["pid"], p["role"], f"{p['peak_mb']:.1f}"] for p in sweep["processes"]]
@@ -202,7 +215,7 @@ def section_memory(data: dict[str, Any]) -> list[str]:
 SECTIONS: dict[str, Callable[..., list[str]]] = {
     "env_speed": section_env_speed, "train_overhead": section_train_overhead,
     "sweep_scaling": section_sweep_scaling, "end_to_end": section_end_to_end, "growth": section_growth,
-    "memory": section_memory,
+    "memory": section_memory, "batched": section_batched,
 }
 
 
@@ -270,9 +283,20 @@ def goal_rss(results: dict[str, Any]) -> list[list[str]]:
              f"{peak:.1f} MB (full buffer: ~{train['estimated_full_buffer_peak_mb']:.1f} MB)", verdict(peak < 600)]]
 
 
+def goal_batched(results: dict[str, Any]) -> list[list[str]]:
+    data = results.get("batched", {})
+    label = "Batched engine >= 5x the SB3 engine per core at B = 25 (issue 18)"
+    rows = {r["runs"]: r for r in data.get("results", []) if r["variant"] == "batched"}
+    sb3 = [r for r in data.get("results", []) if r["variant"] == "sb3"]
+    if 25 not in rows or not sb3:
+        return [[label, "-", verdict(None)]]
+    value = rows[25]["rate_cpu"] / sb3[0]["rate_cpu"]
+    return [[label, f"{value:.1f}x", verdict(value >= 5.0)]]
+
+
 def goals(results: dict[str, Any]) -> list[str]:
     rows = [*goal_overhead(results), *goal_speedup(results), *goal_env(results), *goal_sweep_m1(results),
-            *goal_rss(results)]
+            *goal_rss(results), *goal_batched(results)]
     return md_table(["goal", "measured", "verdict"], rows)
 
 

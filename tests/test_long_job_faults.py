@@ -391,16 +391,20 @@ def _running_pid(out: Path, name: str, timeout: float = 120) -> int:
     raise AssertionError("no trial ran")
 
 
-def test_a_worker_frozen_by_sigstop_is_killed_after_the_grace_and_its_run_done_again(tmp_path):
+@pytest.mark.parametrize("engine", ["sb3", "batched"])
+def test_a_worker_frozen_by_sigstop_is_killed_after_the_grace_and_its_run_done_again(tmp_path, engine):
     """A worker stopped by SIGSTOP hung the sweep forever with no message: it is not dead, so no exit came. Its
-    parent sees it stop beating, kills it after the grace, fails its trial and runs the (cell, seed) again."""
+    parent sees it stop beating, kills it after the grace, fails its trial(s: a batched worker's runs in flight)
+    and runs the (cell, seed) pairs again."""
     import signal
 
-    from sweep_helpers import all_pairs, complete_pairs, journal_trials, summary_line, sweep_command
+    from optuna.trial import TrialState
+    from sweep_helpers import all_pairs, complete_pairs, engine_args, journal_trials, summary_line, sweep_command
 
     spec, out = write_spec(tmp_path, "frozen"), tmp_path / "out"
     env = {**os.environ, "GRIDNAV_HEARTBEAT_SECONDS": "1", "GRIDNAV_HEARTBEAT_GRACE_SECONDS": "4"}
-    proc = subprocess.Popen(sweep_command(spec, out, "--workers", "1", "--set", "budget.episodes=6"), env=env,
+    args = ("--workers", "1", "--set", "budget.episodes=6", *engine_args(engine))
+    proc = subprocess.Popen(sweep_command(spec, out, *args), env=env,
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     victim = _running_pid(out, "frozen")
     os.kill(victim, signal.SIGSTOP)
@@ -416,7 +420,9 @@ def test_a_worker_frozen_by_sigstop_is_killed_after_the_grace_and_its_run_done_a
     trials = journal_trials(out, "frozen")
     assert complete_pairs(trials) == all_pairs(cells=2, seeds=2)
     died = [t for t in trials if "died" in t.user_attrs]
-    assert [t.user_attrs["died"] for t in died] == [f"its worker (pid {victim}) was killed by SIGKILL"]
+    in_flight = [t for t in trials if t.user_attrs.get("pid") == victim and t.state != TrialState.COMPLETE]
+    assert died and len(died) == len(in_flight) == (1 if engine == "sb3" else len(died))
+    assert {t.user_attrs["died"] for t in died} == {f"its worker (pid {victim}) was killed by SIGKILL"}
 
 
 def test_a_stopped_process_group_whose_parent_is_killed_leaves_no_worker_holding_its_trial(tmp_path):

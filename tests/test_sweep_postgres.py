@@ -19,7 +19,7 @@ import optuna
 import pandas as pd
 import pytest
 from optuna.trial import TrialState
-from sweep_helpers import all_pairs, complete_pairs, summary_line, sweep_command, write_spec
+from sweep_helpers import ENGINES, all_pairs, complete_pairs, engine_args, summary_line, sweep_command, write_spec
 
 from harness.cli import main
 from harness.sweep.storage import open_storage
@@ -68,10 +68,14 @@ def study_name(pg_url: str):
         storage.engine.dispose()
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 def test_two_sweep_processes_share_one_study_and_run_every_pair_once(tmp_path: Path, pg_url: str,
-                                                                      study_name: str) -> None:
+                                                                      study_name: str, engine: str) -> None:
     spec = write_spec(tmp_path, study_name)
-    args = ("--storage", pg_url, "--workers", "1", "--seeds", "4", "--set", "budget.episodes=30")
+    # a batched worker of 2 runs, so that the first process does not claim all 8 before the second starts
+    batch = ("--batch-size-runs", "2") if engine != "sb3" else ()
+    args = ("--storage", pg_url, "--workers", "1", "--seeds", "4", "--set", "budget.episodes=30",
+            *engine_args(engine), *batch)
     outs = [tmp_path / "machine-a", tmp_path / "machine-b"]
     logs = [(tmp_path / f"{out.name}.log").open("w") for out in outs]
     try:
@@ -383,8 +387,9 @@ def test_a_password_in_the_storage_url_is_masked_everywhere_and_the_folder_still
     assert meta["storage"] == f"postgresql+psycopg2://{user}:***@{rest}"
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 def test_a_worker_whose_trial_another_process_failed_drops_its_work(tmp_path: Path, pg_url: str,
-                                                                     study_name: str) -> None:
+                                                                     study_name: str, engine: str) -> None:
     """A worker frozen past the grace on one host (SIGSTOP, a stalled network) has its trial failed by another
     host, which runs the pair again; after SIGCONT it trained on, rewrote that run folder and stored a second
     COMPLETE trial for the pair. Its heartbeat now sees the trial is no longer its own: it stops at the end of the
@@ -394,7 +399,7 @@ def test_a_worker_whose_trial_another_process_failed_drops_its_work(tmp_path: Pa
     spec, out = write_spec(tmp_path, study_name), tmp_path / "out"
     env = {**os.environ, "GRIDNAV_HEARTBEAT_SECONDS": "1", "GRIDNAV_HEARTBEAT_GRACE_SECONDS": "60"}
     args = ("--storage", pg_url, "--workers", "1", "--seeds", "1", "--set", "budget.episodes=null", "--set",
-            "budget.timesteps=3000")  # about 20 s a run: the trial is failed while it trains
+            "budget.timesteps=3000", *engine_args(engine))  # about 20 s a run: the trial is failed while it trains
     proc = subprocess.Popen(sweep_command(spec, out, *args), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline, victim = time.monotonic() + 120, None
