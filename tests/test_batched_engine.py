@@ -146,3 +146,26 @@ def test_run_folder_is_the_sb3_engines_and_dqn_load_reads_the_trained_model(tmp_
     moved = max(float((a - c).abs().max()) for a, c in zip(loaded.q_net.parameters(), initial.q_net.parameters(),
                                                             strict=True))
     assert moved > 1e-3
+
+
+def test_a_batched_sweep_says_in_one_line_which_cells_run_on_sb3_and_shares_the_runs(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from harness.sweep.batched import plan
+    from harness.sweep.spec import load_sweep
+    from harness.sweep.workers import SweepRun
+
+    spec = tmp_path / "mixed.yaml"
+    spec.write_text(f"name: mixed\nmode: configs\nengine: batched\nseeds: 5\n"
+                    f"configs: [{EXPERIMENTS / 'm1.yaml'}, {EXPERIMENTS / 'm1-qlearning.yaml'}]\n", encoding="utf-8")
+    sweep = load_sweep(spec)
+    assert sweep.spec.engine == "batched"
+    run = SweepRun(str(spec), {}, str(tmp_path / "out"), None, 5, engine="batched")
+    planned = plan(run, sweep, workers=2)
+    assert planned.batch_runs == 3  # 5 batchable runs over 2 workers
+    assert plan(run, sweep, workers=1).batch_runs == 5
+    small = plan(SweepRun(str(spec), {}, str(tmp_path / "out"), None, 5, engine="batched", batch_runs=2), sweep, 1)
+    assert small.batch_runs == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[0] == "engine batched: 1 of 2 cells cannot be batched and run on the SB3 engine: cell 1 (algo " \
+                       "'qlearning' is not the paper's DQN)"
+    assert "--engine batched" in run.resume_command()
