@@ -24,8 +24,9 @@ from harness.train import RunResult
 WORKER_BYTES = 2 * 1024**3
 #: What a worker process holds besides its runs' memories (interpreter, torch, SB3), bytes.
 BASE_BYTES = 600 * 1024**2
-#: Per run besides its replay memory (SB3 model, environment, evaluator, writers), bytes.
-RUN_OVERHEAD_BYTES = 4 * 1024**2
+#: Per run besides its replay memory (SB3 model, environment, evaluator, writers, batch tensors), bytes: measured
+#: by bench/batched.py, 100 M1 runs with almost empty memories took 14 MiB each above the process's base.
+RUN_OVERHEAD_BYTES = 14 * 1024**2
 
 
 def run_bytes(config: ExperimentConfig, obs_shape: tuple[int, ...]) -> int:
