@@ -160,5 +160,5 @@ tune-sota: install  ## issue 12: one equal TPE search (16 trials x 2 seeds on M2
 	  $(HARNESS) tune sweeps/tune-sota/m2-$$learner.yaml --trials 16 --workers 2 || exit $$?; done
 	$(HARNESS) analyze tuned-configs $(foreach l,$(TUNE_SOTA),sweeps/tune-sota/m2-$(l).yaml)
 
-bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
+bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~21 min on 2 cores, bench/batched.py ~9 of them)
 	$(PY) bench/run_all.py
