@@ -1,4 +1,5 @@
-"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``, ``analyze``."""
+"""The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``, ``analyze``,
+``import-zoo``, ``export-zoo``."""
 
 from __future__ import annotations
 
@@ -41,12 +42,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
     # A log file, a pipe or CI gets a line every --log-every episodes; a terminal has the progress bar.
     log_every = None if sys.stdout.isatty() else args.log_every
     try:
-        result = train(args.config, seed=args.seed, out=args.out, overrides=_overrides(args.set),
-                       overwrite=args.overwrite, log_every=log_every)
+        result = train(_train_config(args), seed=args.seed, out=args.out, overrides=_overrides(args.set),
+                       overwrite=args.overwrite, log_every=log_every, start_from=args.start_from)
     except TrainingInterrupted as stopped:
         s = stopped.result.summary
+        kept = (stopped.result.run_dir / "checkpoint.pt").is_file()
+        again = "; the same command continues it from its last checkpoint" if kept else ""
         print(f"{stopped.result.run_dir}: interrupted after {s['episodes']} episodes ({s['timesteps']} timesteps); "
-              "its episodes, summary, model and TensorBoard events so far are written", file=sys.stderr)
+              f"its episodes, summary, model and TensorBoard events so far are written{again}", file=sys.stderr)
         return EXIT_INTERRUPTED
     s = result.summary
     greedy = {k: v for k, v in s["final_greedy"].items() if k != "path"}
@@ -54,6 +57,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
           f"timesteps={s['timesteps']} final_greedy={json.dumps(greedy)} optimal={json.dumps(s['optimal'])} "
           f"wall_seconds={s['wall_seconds']} fps={s['fps']}{' DIVERGED' if s['diverged'] else ''}")
     return 0
+
+
+def _train_config(args: argparse.Namespace) -> str:
+    """``harness train``'s config: the one given, or with ``--from`` alone, that run's own ``config.yaml``."""
+    if args.config is not None:
+        return args.config
+    if args.start_from is None:
+        raise ConfigError("harness train", "", "give a CONFIG, or --from RUN_DIR to train that run's config again "
+                          "from its weights.")
+    return str(Path(args.start_from) / "config.yaml")
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -75,7 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     for name, helptext in (("train", "train one run from a YAML config"),
                            ("check", "validate a config and print the resolved config")):
         p = sub.add_parser(name, help=helptext)
-        p.add_argument("config", help="experiment config (YAML)")
+        p.add_argument("config", nargs="?" if name == "train" else None,
+                       help="experiment config (YAML)" + (" (default with --from: that run's config)"
+                                                          if name == "train" else ""))
         p.add_argument("--seed", type=int, default=None, help="seed (overrides the config's seed)")
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted key (repeatable)")
         p.add_argument("--gym-packages", nargs="+", metavar="MODULE", default=None,
@@ -85,7 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--log-every", type=_positive, default=50, metavar="N",
                            help="when stdout is not a terminal, print a line every N episodes (default 50)")
             p.add_argument("--overwrite", action="store_true",
-                           help="write into a folder that holds something other than a run of this config and seed")
+                           help="write into a folder that holds something other than a run of this config and "
+                           "seed, or start again a run that holds a checkpoint")
+            p.add_argument("--from", dest="start_from", default=None, metavar="RUN_DIR",
+                           help="start from the trained weights of this run folder (rl-zoo's --trained-agent)")
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
     p.add_argument("spec", help="sweep spec (YAML)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")
@@ -120,6 +138,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="folder for a sweep's report, tables and figures (default: the sweep "
                    "folder; another one for a sweep folder on a read-only disk)")
     add_analyze_parser(sub)
+    p = sub.add_parser("import-zoo", help="one entry of an rl-baselines3-zoo hyperparams file (or a zoo run's "
+                       "config.yml) as an experiment config")
+    p.add_argument("hyperparams", help="zoo hyperparams file (hyperparams/ppo.yml) or a zoo run's config.yml")
+    p.add_argument("--env-id", required=True, help="the config's environment (and the entry taken, unless --entry)")
+    p.add_argument("--algo", required=True, help="the zoo's algorithm name (a2c, dqn, ppo, qrdqn, trpo, ars)")
+    p.add_argument("--entry", default=None, help="take this entry of the file instead of --env-id's")
+    p.add_argument("--name", default=None, help="the config's name (default zoo-ALGO-ENV)")
+    p.add_argument("--out", default=None, help="write the config here (default: stdout)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    p = sub.add_parser("export-zoo", help="a config (or a run folder's) as an rl-baselines3-zoo hyperparams file")
+    p.add_argument("config", help="an experiment config (YAML) or a run folder")
+    p.add_argument("--out", default=None, help="write the hyperparams file here (default: stdout)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     return parser
 
 
@@ -185,7 +216,7 @@ def signal_name(signum: int) -> str:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from optuna.trial import TrialState
 
-    from harness.sweep.tune import TuneInterrupted, counted, describe, tune
+    from harness.sweep.tune import TuneInterrupted, TuneStorageError, counted, describe, tune
 
     try:
         tune_dir, study = tune(args.spec, trials=args.trials, seeds=args.seeds, workers=args.workers,
@@ -195,6 +226,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
               f"the stopped trials are marked failed; resume with: {_tune_command(args, exc.tune_dir)}",
               file=sys.stderr)
         return exc.exit_code
+    except TuneStorageError as exc:
+        print(f"{exc.line()}; the trials left running are failed on resume; resume with: "
+              f"{_tune_command(args, exc.tune_dir)}", file=sys.stderr)
+        return 1
     print(f"{tune_dir}: {describe(study)}")
     if not any(t.state in (TrialState.COMPLETE, TrialState.PRUNED) for t in study.get_trials(deepcopy=False)):
         print(f"error: {tune_dir}: no trial completed (every one failed; tune.csv has each trial's state)",
@@ -251,8 +286,25 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _cmd_import_zoo(args: argparse.Namespace) -> int:
+    from harness.zoo import imported_yaml, write_output
+
+    text = imported_yaml(args.hyperparams, args.env_id, args.algo, entry=args.entry, name=args.name)
+    write_output(text, args.out, args.overwrite)
+    return 0
+
+
+def _cmd_export_zoo(args: argparse.Namespace) -> int:
+    from harness.zoo import exported_yaml, load_config_or_run, write_output
+
+    text = exported_yaml(load_config_or_run(args.config), args.config, args.out or "hyperparams.yml")
+    write_output(text, args.out, args.overwrite)
+    return 0
+
+
 COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "tune": _cmd_tune,
-            "play": _cmd_play, "report": _cmd_report, "analyze": _cmd_analyze}
+            "play": _cmd_play, "report": _cmd_report, "analyze": _cmd_analyze, "import-zoo": _cmd_import_zoo,
+            "export-zoo": _cmd_export_zoo}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

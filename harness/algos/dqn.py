@@ -17,6 +17,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 from stable_baselines3.dqn.policies import DQNPolicy
 
 from harness.algos.masking import action_masks
+from harness.checkpoint import restore_rng, restore_sb3, sb3_state
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_requested
@@ -56,8 +57,9 @@ class PaperDQN(DQN):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": PaperPolicy}
 
     def __init__(self, *args: Any, loss: str = "mse", action_masking: bool = False, mask_target: bool = False,
-                 encoding: str = "codes", **kwargs: Any) -> None:
+                 encoding: str = "codes", movers: bool = False, **kwargs: Any) -> None:
         self.loss = loss
+        self.movers = movers  # mover cells count as blocked in the masks (issue 21)
         self.action_masking = action_masking
         self.mask_target = mask_target
         self.encoding = encoding
@@ -83,7 +85,7 @@ class PaperDQN(DQN):
     def masked_action(self, observations: np.ndarray, explore: bool) -> np.ndarray:
         """A random free move per observation when ``explore``, else the greedy move among the free ones."""
         obs = torch.as_tensor(observations)
-        masks = action_masks(obs, self.encoding)
+        masks = action_masks(obs, self.encoding, self.movers)
         if explore:
             return np.array([np.random.choice(np.flatnonzero(m)) for m in masks.numpy()])
         with torch.no_grad():
@@ -118,7 +120,8 @@ class PaperDQN(DQN):
             with torch.no_grad():
                 next_q = self.q_net_target(replay.next_observations)
                 if self.mask_target:  # no state is boxed in on all four sides, so a finite max remains
-                    next_q = next_q.masked_fill(~action_masks(replay.next_observations, self.encoding), -torch.inf)
+                    next_q = next_q.masked_fill(~action_masks(replay.next_observations, self.encoding,
+                                                                   self.movers), -torch.inf)
                 next_q, _ = next_q.max(dim=1)
                 target_q = replay.rewards + (1 - replay.dones) * discounts * next_q.reshape(-1, 1)
             current_q = torch.gather(self.q_net(replay.observations), dim=1, index=replay.actions.long())
@@ -135,14 +138,26 @@ class PaperDQN(DQN):
 
 
 class RecorderCallback(BaseCallback):
-    """Feeds every finished episode to the `EpisodeRecorder`, advances the per-episode epsilon, and stops
-    training when the recorder says so (budget, divergence, early stop)."""
+    """Feeds every finished episode to the `EpisodeRecorder`, advances the per-episode epsilon, stops
+    training when the recorder says so (budget, divergence, early stop), and takes the recorder's checkpoints
+    at the start of a rollout, the point between two updates (`harness.checkpoint`)."""
 
     def __init__(self, recorder: EpisodeRecorder, schedule: EpisodeSchedule) -> None:
         super().__init__()
         self.recorder = recorder
         self.schedule = schedule
         self._reward = 0.0
+
+    def _on_rollout_start(self) -> None:
+        if self.recorder.checkpoint_due():
+            self.recorder.checkpoint({"model": sb3_state(self.model), "reward": self._reward})
+
+    def resume(self, state: dict[str, Any]) -> None:
+        """Put the model, the schedule and the episode in progress back where a checkpoint left them."""
+        restore_sb3(self.model, state["model"])
+        self.schedule.__dict__.update(self.model.exploration_schedule.__dict__)
+        self.model.exploration_schedule = self.schedule  # the one the learner and this callback hold
+        self._reward = state["reward"]
 
     def _on_step(self) -> bool:
         info = self.locals["infos"][0]
@@ -164,7 +179,8 @@ def build_model(config: ExperimentConfig, env: gym.Env, schedule: EpisodeSchedul
     dqn = config.dqn
     model = PaperDQN(
         "MlpPolicy", env, loss=dqn.loss, action_masking=config.aids.action_masking,
-        mask_target=config.aids.mask_target, encoding=env.unwrapped.encoding, learning_rate=dqn.learning_rate,
+        mask_target=config.aids.mask_target, encoding=env.unwrapped.encoding,
+        movers=env.unwrapped.n_movers > 0, learning_rate=dqn.learning_rate,
         gamma=dqn.gamma, buffer_size=dqn.buffer_size, batch_size=dqn.batch_size,
         train_freq=(dqn.train_freq, dqn.train_freq_unit),
         gradient_steps=dqn.gradient_steps, learning_starts=dqn.learning_starts,
@@ -238,8 +254,17 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
     recorder = record(DQNLearner(model, schedule, evaluator))
     # SB3's default logger makes an empty /tmp/SB3-<time> folder per run; the recorder does the logging.
     model.set_logger(Logger(folder=None, output_formats=[]))
+    callback = RecorderCallback(recorder, schedule)
+    resumed = recorder.resumed_state
+    if resumed is not None:
+        callback.model = model  # what init_callback sets in learn; restore needs it first
+        callback.resume(resumed)
+        restore_rng(resumed["rng"])
+    elif recorder.start_from is not None:  # harness train --from: a finished run's network and optimizer
+        model.set_parameters(str(recorder.start_from), exact_match=True, device="cpu")
     # The recorder stops training at the end of an episode, as for Q-learning; SB3's own total_timesteps cap
     # would cut the last episode short and leave its steps out of episodes.csv and summary.json.
-    model.learn(total_timesteps=10**12, callback=RecorderCallback(recorder, schedule))
+    model.learn(total_timesteps=10**12 - model.num_timesteps, callback=callback,
+                reset_num_timesteps=resumed is None)
     model.save(run_dir / "model.zip")
     return param_count(model)

@@ -22,4 +22,14 @@ def unbatchable(config: ExperimentConfig) -> str | None:
         return "dqn.n_steps > 1 (n-step returns)"
     if dqn.train_freq != 1 or dqn.train_freq_unit != "step" or dqn.gradient_steps != 1:
         return "not one update per environment step (dqn.train_freq, train_freq_unit, gradient_steps)"
+    if config.checkpoint_every is not None:
+        return "checkpoint_every (checkpoints are the SB3 engine's)"
+    import gymnasium as gym
+
+    import envs  # noqa: F401 - registers the GridNav ids, whose kwargs may hold movers
+
+    spec = gym.registry.get(config.env.id)
+    kwargs = {**(spec.kwargs if spec is not None else {}), **config.env.kwargs}
+    if kwargs.get("n_movers", 0) or kwargs.get("view", "full") != "full":
+        return "moving obstacles or an egocentric view (env.kwargs.n_movers, view)"
     return None

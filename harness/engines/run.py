@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from envs.planning import optimum
+from envs.planning import env_optimum
 from harness.algos.dqn import PaperDQN, build_model, param_count
 from harness.config import ExperimentConfig
 from harness.engines.replay import RunReplay
@@ -143,9 +143,12 @@ def open_run(config: ExperimentConfig, run_dir: Path, *, hparam_keys: Sequence[s
              tb_dir: Path | None = None, on_episode: Callable[[Row], None] | None = None) -> RunState:
     """Prepare ``run_dir`` as `harness.train.train` does (a folder of another config or seed is refused) and
     build the run's environment, SB3 model (initial weights) and generators. ``config`` carries its seed."""
-    from harness.train import _prepare_run_dir, run_hparams
+    from harness.train import RunFolderRefusedError, _prepare_run_dir, foreign_content, run_hparams
 
-    _prepare_run_dir(run_dir, config, False, "--out")
+    problem = foreign_content(run_dir, config)
+    if problem is not None:
+        raise RunFolderRefusedError("--out", run_dir, problem, "")
+    _prepare_run_dir(run_dir)  # an SB3-engine checkpoint there is not continued: the run starts over
     tb_path = tb_dir if tb_dir is not None else run_dir / TB
     shutil.rmtree(tb_path, ignore_errors=True)
     atomic_write(run_dir / CONFIG, config.to_yaml())
@@ -154,7 +157,9 @@ def open_run(config: ExperimentConfig, run_dir: Path, *, hparam_keys: Sequence[s
     model = build_model(config, env, schedule)  # seeds numpy's and torch's global generators and the action space
     model.replay_buffer = None  # the run's memory is its RunReplay; SB3's would double it
     writers = [EpisodesCsv(run_dir / EPISODES), SummaryJson(run_dir / SUMMARY),
-               TensorBoardEvents(tb_path, run_hparams(config, hparam_keys))]
+               TensorBoardEvents(tb_path, run_hparams(config, hparam_keys),
+                                 time_limit=env.spec.max_episode_steps if env.spec is not None else None,
+                                 collision_ends=env.unwrapped.on_collision == "terminate")]
     run = RunState(config=config, run_dir=run_dir, env=env, evaluator=GreedyEvaluator(env.unwrapped), model=model,
                    schedule=schedule, replay=RunReplay(model.buffer_size, tuple(env.observation_space.shape)),
                    rng=np.random.RandomState(config.seed), writers=writers, on_episode=on_episode)
@@ -187,8 +192,13 @@ def save_model(run: RunState, nets: Any, adam: Any) -> None:
 
 def close_run(run: RunState) -> dict[str, Any]:
     """Write the run's summary (last, as train does) and close its environment; return the summary."""
+    from harness.evaluation import evaluate_run
+
     recorder = run.recorder
-    summary = {**recorder.summary(optimum(run.env.unwrapped.grid), param_count(run.model)), "interrupted": False}
+    summary = {**recorder.summary(env_optimum(run.env.unwrapped), param_count(run.model)), "interrupted": False,
+               "continued_from": [], "started_from": None}
+    if run.config.evaluation is not None:  # the final policy on held-out maps, from model.zip (issue 21)
+        summary["evaluation"] = evaluate_run(run.run_dir, run.config.evaluation)
     recorder.close(summary)
     run.env.close()
     return summary

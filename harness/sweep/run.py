@@ -24,6 +24,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from harness.progress import progress_bar
 from harness.sweep import study as st
+from harness.sweep.attrs import trial_summary
 from harness.sweep.folder import CELLS_FILE
 from harness.sweep.spec import Sweep
 from harness.sweep.storage import DiskFullError, StorageUnavailableError, SweepError, write_file
@@ -190,7 +191,7 @@ class RunLog:
     def _outcome(trial: FrozenTrial) -> str | None:
         attrs = trial.user_attrs
         if trial.state == TrialState.COMPLETE:
-            episode = attrs.get("summary", {}).get("convergence_episode")
+            episode = (trial_summary(attrs) or {}).get("convergence_episode")
             return f"converged at episode {episode}" if episode is not None else "no convergence"
         if trial.state == TrialState.FAIL:
             if "error" in attrs:

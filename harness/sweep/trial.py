@@ -12,6 +12,7 @@ from typing import Any
 
 from harness.errors import ConfigError, os_error_line
 from harness.sweep import study as st
+from harness.sweep.attrs import trial_attrs
 from harness.sweep.folder import seed_dir
 from harness.sweep.spec import Sweep
 from harness.sweep.storage import DiskFullError, SweepError, is_disk_full
@@ -73,14 +74,12 @@ def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Cl
     out = seed_dir(run.sweep_dir, claim.cell, claim.seed)
     summary = {**result.summary, "cell": claim.cell}  # with its seed: checked against the trial's pair
     summary.pop("versions", None)
-    curves = {"steps": result.episodes["steps"].astype(int).tolist(),
-              "success": result.episodes["success"].astype(int).tolist(),
-              "greedy_success": result.episodes["greedy_success"].astype(int).tolist()}
     value = objective_value(summary, cell.config.budget.episodes)
     if claim.lost.is_set():
         drop_lost(claim)
         return
-    study.finish(claim, value, {"summary": summary, "curves": curves, "run_dir": str(out), "values": cell.values},
+    # Scalars only (harness.sweep.attrs): the curves stay in the run folder's episodes.csv.
+    study.finish(claim, value, trial_attrs(summary, out, cell.values),
                  params=cell.values, distributions=space_of(sweep))
 
 
