@@ -235,15 +235,16 @@ def test_a_torn_journal_tail_is_set_aside_and_the_resume_reruns_only_the_lost_ru
         json.loads(line)
     assert journal.read_bytes().startswith(kept)  # every complete record kept, in order
     after = {t.number: t for t in journal_trials(out, "torn")}
-    lost = max(before)
+    # the trial whose completion was cut (the last to finish: a batched worker's runs finish in any order)
+    lost = next(n for n, t in before.items() if t._trial_id == json.loads(lines[cut])["trial_id"])
     for number, trial in before.items():
         if number != lost:
             assert after[number].state == TrialState.COMPLETE
             assert trial_summary(after[number].user_attrs) == trial_summary(trial.user_attrs) is not None
     # Only the trial whose completion was torn off runs again, in one new trial.
     assert after[lost].state == TrialState.FAIL
-    assert sorted(set(after) - set(before)) == [lost + 1]
-    assert pair_of(after[lost + 1]) == pair_of(before[lost])
+    assert sorted(set(after) - set(before)) == [max(before) + 1]
+    assert pair_of(after[max(before) + 1]) == pair_of(before[lost])
     assert complete_pairs(list(after.values())) == all_pairs(cells=2, seeds=2)
 
 
