@@ -17,9 +17,14 @@ import platform
 from pathlib import Path
 from typing import Any
 
+import optuna
+
 from harness.errors import ConfigError
 from harness.survival import censoring_point, km_median, logrank
-from harness.sweep import SweepRun, collect, folder
+from harness.sweep import SweepRun, folder
+from harness.sweep import study as st
+from harness.sweep.attrs import trial_summary
+from harness.sweep.storage import Timing, open_storage
 
 #: The convergence definitions the report compares (issue 18).
 DEFINITIONS = ("first_success", "greedy_window")
@@ -37,10 +42,16 @@ def parse_pair(text: str) -> tuple[str, Path, Path]:
 
 
 def _runs(sweep_dir: Path) -> tuple[list[dict[str, Any]], dict[str, Any], int]:
-    """The completed runs' summaries of a sweep folder, its timing.json and its target run count."""
+    """The completed runs' summaries of a sweep folder, its timing.json and its target run count.
+
+    The study is read as it is, without the check that its cells' configs are the ones the harness would make
+    of the spec today (`SweepStudy.read`): a report of runs made before a config key was added still reads."""
     run = SweepRun.from_folder(sweep_dir)
     sweep = folder.read_sweep(sweep_dir)
-    summaries, _ = collect(run, sweep)
+    storage = open_storage(run.storage_url, Path(sweep_dir), read_only=True)
+    study = st.SweepStudy(optuna.load_study(study_name=sweep.spec.name, storage=storage), run.storage_url,
+                          Path(sweep_dir), Timing.from_env())
+    summaries = {pair: trial_summary(t.user_attrs) for pair, t in study.completed(run.targets(sweep)).items()}
     budget = sweep.cells[0].config.budget.episodes
     for summary in summaries.values():
         summary["_budget"] = budget
@@ -68,14 +79,18 @@ def pair_rows(label: str, sb3_dir: Path, batched_dir: Path) -> tuple[list[str], 
     """The comparison rows and the timing rows of one pair of sweeps."""
     sb3, sb3_timing, sb3_targets = _runs(sb3_dir)
     batched, batched_timing, batched_targets = _runs(batched_dir)
+    common = {s["seed"] for s in sb3} & {s["seed"] for s in batched}
     rows = []
-    for definition in DEFINITIONS:
-        test = logrank(*_episodes(sb3, definition), *_episodes(batched, definition))
-        p = "-" if test is None else f"{test.pvalue:.3f}"
-        z = "-" if test is None else f"{test.statistic:+.2f}"
-        verdict = "-" if test is None else ("differ" if test.pvalue < ALPHA else "not told apart")
-        rows.append(f"| {label} | `{definition}` | {_km(sb3, definition)} | {_km(batched, definition)} | {z} | {p} "
-                    f"| {verdict} |")
+    for which, a, b in (("all finished", sb3, batched),
+                        ("seeds finished on both", [s for s in sb3 if s["seed"] in common],
+                         [s for s in batched if s["seed"] in common])):
+        for definition in DEFINITIONS:
+            test = logrank(*_episodes(a, definition), *_episodes(b, definition)) if a and b else None
+            p = "-" if test is None else f"{test.pvalue:.3f}"
+            z = "-" if test is None else f"{test.statistic:+.2f}"
+            verdict = "-" if test is None else ("differ" if test.pvalue < ALPHA else "not told apart")
+            rows.append(f"| {label} | {which} | `{definition}` | {_km(a, definition)} | {_km(b, definition)} | {z} "
+                        f"| {p} | {verdict} |")
     timing = []
     for engine, where, t, n, target in (("sb3", sb3_dir, sb3_timing, len(sb3), sb3_targets),
                                        ("batched", batched_dir, batched_timing, len(batched), batched_targets)):
@@ -100,9 +115,11 @@ def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = ""
         "their budget; Kaplan-Meier median with its 95% interval (`harness/survival.py`); log-rank test "
         f"(`scipy.stats.logrank`, two-sided): z > 0 when the SB3 engine's runs converge earlier; p < {ALPHA} "
         "would say the engines' convergence curves differ.", "",
-        "| config | definition | SB3 engine: converged, KM median [95% CI] | batched engine | log-rank z | p | "
-        "verdict |",
-        "|---|---|---|---|---|---|---|", *rows, "",
+        "Runs compared: every finished run of each engine, and only the seeds that finished on both (the fair "
+        "comparison while a sweep is unfinished: a batch finishes first the runs with the fewest steps).", "",
+        "| config | runs | definition | SB3 engine: converged, KM median [95% CI] | batched engine | log-rank z | p "
+        "| verdict |",
+        "|---|---|---|---|---|---|---|---|", *rows, "",
         "## Runs and time", "",
         "Sweep wall time from each sweep folder's `timing.json` (seconds, from start to the last run stored), "
         f"on {platform.node() or 'this machine'} (a 2-core machine shared with other jobs while these ran: compare "
