@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota dynamic clean
+.PHONY: install test lint smoke engines sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota dynamic clean
 
 install: $(STAMP)
 
@@ -73,6 +73,15 @@ ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 see
 	$(SWEEP_CMD) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
 	$(SWEEP_CMD) sweeps/robust.yaml && $(HARNESS) report runs/robust
 	$(HARNESS) analyze ablation
+
+# Issue 18: the SB3 engine against the batched engine, experiments/m1.yaml and m2-best.yaml on 30 seeds each
+# -> results/engines.md (Kaplan-Meier, log-rank by first_success and greedy_window). CPU heavy: 120 runs.
+ENGINE_SWEEPS := m1 m2
+engines: install  ## issue 18: both engines on 30 seeds of m1 and m2-best -> results/engines.md
+	@set -e; $(foreach m,$(ENGINE_SWEEPS),$(foreach e,sb3 batched,\
+	  $(SWEEP_CMD) sweeps/engines-$(m).yaml --engine $(e) --out runs/engines-$(m)-$(e);))
+	$(HARNESS) analyze engines $(foreach m,$(ENGINE_SWEEPS),$(m)=runs/engines-$(m)-sb3,runs/engines-$(m)-batched) \
+	  --out results/engines.md --note "By make engines."
 
 # Tables 3 and 4 re-run under the choice and definition that come closest to the paper's final-setting episode
 # (results/audit.md, "Verdicts", from the two stages): M1 exploration floor 0.1 judged by first_success, M2
@@ -168,5 +177,5 @@ tune-sota: install  ## issue 12: one equal TPE search (16 trials x 2 seeds on M2
 	  $(HARNESS) tune sweeps/tune-sota/m2-$$learner.yaml --trials 16 --workers 2 || exit $$?; done
 	$(HARNESS) analyze tuned-configs $(foreach l,$(TUNE_SOTA),sweeps/tune-sota/m2-$(l).yaml)
 
-bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~12 min on 2 cores)
+bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~21 min on 2 cores, bench/batched.py ~9 of them)
 	$(PY) bench/run_all.py
