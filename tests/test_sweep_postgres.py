@@ -242,6 +242,23 @@ def pg_ctl(server: dict[str, str], action: str) -> None:
     subprocess.run(["su", "postgres", "-c", command], check=True, capture_output=True)
 
 
+def away_until_it_ends(proc: subprocess.Popen, server: dict[str, str], check, what: str,
+                       timeout: float = 120) -> tuple[list, str]:
+    """Once ``check()`` finds trials (``what``), stop the server until ``proc`` ends; return what ``check``
+    found and ``proc``'s stderr. The server is started again, and ``proc`` killed, whatever happens."""
+    try:
+        found = wait_for(proc, check, what)
+        pg_ctl(server, "stop")
+        try:
+            _, stderr = proc.communicate(timeout=timeout)
+        finally:
+            pg_ctl(server, "start")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return found, stderr
+
+
 def test_an_outage_mid_sweep_is_retried_and_a_result_finished_meanwhile_is_kept_and_stored(
         tmp_path: Path, own_server: dict[str, str]) -> None:
     url = own_server["url"]
@@ -290,17 +307,8 @@ def test_an_outage_past_the_retry_bound_is_one_error_line_and_the_resume_stores_
     env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "40"}
     proc = subprocess.Popen(sweep_command(spec, out, *args), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    try:
-        running = wait_for(proc, lambda: [t for t in pg_trials(url, name) if t.state == TrialState.RUNNING
-                                          and "pid" in t.user_attrs], "a trial ran")
-        pg_ctl(own_server, "stop")
-        try:
-            _, stderr = proc.communicate(timeout=120)
-        finally:
-            pg_ctl(own_server, "start")
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    running, stderr = away_until_it_ends(proc, own_server, lambda: [
+        t for t in pg_trials(url, name) if t.state == TrialState.RUNNING and "pid" in t.user_attrs], "a trial ran")
     assert proc.returncode == 1, stderr
     assert "Traceback" not in stderr, stderr
     lines = stderr.strip().splitlines()
@@ -480,18 +488,9 @@ def test_an_outage_past_the_bound_during_tune_is_one_line_and_the_resume_fails_t
     env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "6"}
     proc = subprocess.Popen(tune_command(spec, out, url, trials=2), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    try:
-        running = wait_for(proc, lambda: [t for t in pg_trials(url, f"{name}-tune")
-                                          if t.state == TrialState.RUNNING and t.intermediate_values],
-                           "a trial reported its progress")
-        pg_ctl(own_server, "stop")
-        try:
-            _, stderr = proc.communicate(timeout=120)
-        finally:
-            pg_ctl(own_server, "start")
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    running, stderr = away_until_it_ends(proc, own_server, lambda: [
+        t for t in pg_trials(url, f"{name}-tune") if t.state == TrialState.RUNNING and t.intermediate_values],
+        "a trial reported its progress")
     assert proc.returncode == 1, stderr
     assert "Traceback" not in stderr, stderr
     lines = stderr.strip().splitlines()
