@@ -455,17 +455,25 @@ def tune_command(spec: Path, out: Path, url: str, trials: int) -> list[str]:
             "--out", str(out), "--storage", url]
 
 
+def start_tune(spec: Path, out: Path, url: str, trials: int, retry_seconds: int) -> subprocess.Popen:
+    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": str(retry_seconds)}
+    return subprocess.Popen(tune_command(spec, out, url, trials), cwd=out.parent, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def reporting(url: str, study: str):
+    """A check for `wait_for`: the study's running trials that reported progress."""
+    return lambda: [t for t in pg_trials(url, study) if t.state == TrialState.RUNNING and t.intermediate_values]
+
+
 def test_a_server_restart_during_tune_is_retried_and_the_search_finishes(
         tmp_path: Path, own_server: dict[str, str]) -> None:
     url = own_server["url"]
     name = f"tune-restart-{uuid.uuid4().hex[:8]}"
     spec, out = write_tune_spec(tmp_path, name, timesteps=1500), tmp_path / "out"
-    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "90"}
-    proc = subprocess.Popen(tune_command(spec, out, url, trials=3), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = start_tune(spec, out, url, trials=3, retry_seconds=90)
     try:
-        wait_for(proc, lambda: [t for t in pg_trials(url, f"{name}-tune") if t.state == TrialState.RUNNING
-                                and t.intermediate_values], "a trial reported its progress")
+        wait_for(proc, reporting(url, f"{name}-tune"), "a trial reported its progress")
         pg_ctl(own_server, "stop")  # a restart: every connection dropped, the server away for a while
         time.sleep(4)
         pg_ctl(own_server, "start")
@@ -485,12 +493,9 @@ def test_an_outage_past_the_bound_during_tune_is_one_line_and_the_resume_fails_t
     url = own_server["url"]
     name = f"tune-away-{uuid.uuid4().hex[:8]}"
     spec, out = write_tune_spec(tmp_path, name, timesteps=1500), tmp_path / "out"
-    env = {**os.environ, "GRIDNAV_STORAGE_RETRY_SECONDS": "6"}
-    proc = subprocess.Popen(tune_command(spec, out, url, trials=2), cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    running, stderr = away_until_it_ends(proc, own_server, lambda: [
-        t for t in pg_trials(url, f"{name}-tune") if t.state == TrialState.RUNNING and t.intermediate_values],
-        "a trial reported its progress")
+    proc = start_tune(spec, out, url, trials=2, retry_seconds=6)
+    running, stderr = away_until_it_ends(proc, own_server, reporting(url, f"{name}-tune"),
+                                         "a trial reported its progress")
     assert proc.returncode == 1, stderr
     assert "Traceback" not in stderr, stderr
     lines = stderr.strip().splitlines()

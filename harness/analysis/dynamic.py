@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.stats
 
 from envs.gridnav import GridNavEnv
 from envs.planning import env_optimum
@@ -118,16 +117,13 @@ def dynamic_section(sweep_dir: Path, definition: str, out: Path) -> tuple[list[s
 
 
 def _mean_interval(values: Sequence[float]) -> str:
-    """``mean [low, high]``: the mean over seeds with its 95% percentile bootstrap interval ("-" for none)."""
-    data = np.asarray(values, dtype=float)
-    if not len(data):
+    """``mean [low, high]``: the mean over seeds with its 95% percentile bootstrap interval (`sota.stratified_interval`
+    with one stratum; the mean alone where the interval is a point, "-" for no value)."""
+    if not len(values):
         return "-"
-    if len(data) < 2 or np.all(data == data[0]):
-        return f"{data.mean():.2f}"
-    result = scipy.stats.bootstrap((data,), np.mean, n_resamples=sota.RESAMPLES, method="percentile",
-                                   rng=np.random.default_rng(sota.SEED))
-    low, high = result.confidence_interval
-    return f"{data.mean():.2f} [{low:.2f}, {high:.2f}]"
+    mean = float(np.mean(values))
+    low, high = sota.stratified_interval([values], sota.pooled_mean)
+    return f"{mean:.2f}" if low == high else f"{mean:.2f} [{low:.2f}, {high:.2f}]"
 
 
 def generalise_row(name: str, runs: list[dict[str, Any]]) -> str:
