@@ -118,6 +118,12 @@ class GreedyEvaluator:
             yield self._build(start, start + self.chunk_states)
 
     @property
+    def cached_observations(self) -> np.ndarray | None:
+        """Every state's observation, built once (shape (states, *observation shape)); None on a map too large
+        for the cache."""
+        return self._cached
+
+    @property
     def observations(self) -> np.ndarray:
         """Every state's observation in one array, shape (states, *observation shape); on a map too large for
         the cache this allocates states x cells values (`q_values` does not need it)."""

@@ -117,6 +117,23 @@ def test_one_batched_update_equals_paper_dqn_train_step(tmp_path: Path) -> None:
     assert max(moved) > 1e-4  # the update did change the weights (the target still holds the initial ones)
 
 
+def test_the_batched_greedy_evaluation_equals_each_runs_own(tmp_path: Path) -> None:
+    """The Q-values of every state for the runs whose episodes end in one step, from one batched pass, are each
+    run's own evaluation (`GreedyEvaluator.q_values` on its network alone), and so are their greedy moves."""
+    runs = [open_run(load_config(EXPERIMENTS / "m1.yaml").with_seed(s), tmp_path / f"run-{s}") for s in range(3)]
+    group = BatchGroup(batch_key(runs[0]))
+    for run in runs:
+        group.add(run, lambda learner: None)
+    group._evaluate_greedy(runs[1:])
+    assert runs[0].q_cache is None
+    for run in runs[1:]:
+        own = run.evaluator.q_values(lambda obs, run=run: group.q_of(run, obs))
+        assert run.q_cache.shape == own.shape == (len(run.evaluator.states), 4)
+        assert np.allclose(run.q_cache, own, rtol=0, atol=1e-6)
+        assert np.array_equal(run.q_cache.argmax(axis=1), own.argmax(axis=1))
+    assert not np.allclose(runs[1].q_cache, runs[2].q_cache)  # each run's own weights, not one run's twice
+
+
 @pytest.mark.parametrize(("config", "seeds", "episodes"), [("m1.yaml", (3, 4), 25), ("m2-best.yaml", (3,), 2)])
 def test_batch_of_one_is_the_sb3_run(tmp_path: Path, config: str, seeds: tuple[int, ...], episodes: int) -> None:
     """Runs of one batch draw independently: each equals the SB3 engine's run of its seed."""

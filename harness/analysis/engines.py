@@ -8,18 +8,26 @@ by their Kaplan-Meier medians and the two-sided log-rank test (`harness.survival
 below 0.05 says the engines' convergence curves differ. Each sweep's wall time and worker count come from its
 ``timing.json``.
 
+Beside the statistics, run by run: a batched run of seed s draws the same random numbers as the SB3 engine's run
+of seed s (`harness.engines.run`), so the two are the same run until their float32 arithmetic parts them at a
+near tie of two Q-values; for each seed finished on both, the report gives the first episode at which the two
+``episodes.csv`` differ (every column but ``wall_seconds``), or says that they are the same throughout.
+
 Usage: harness analyze engines LABEL=SB3_DIR,BATCHED_DIR ... [--out results/engines.md] [--note TEXT]
 """
 
 from __future__ import annotations
 
+import os
 import platform
+import statistics
 from pathlib import Path
 from typing import Any
 
 import optuna
 
 from harness.errors import ConfigError
+from harness.run_folder import read_episodes
 from harness.survival import censoring_point, km_median, logrank
 from harness.sweep import SweepRun, folder
 from harness.sweep import study as st
@@ -53,8 +61,8 @@ def _runs(sweep_dir: Path) -> tuple[list[dict[str, Any]], dict[str, Any], int]:
                           Path(sweep_dir), Timing.from_env())
     summaries = {pair: trial_summary(t.user_attrs) for pair, t in study.completed(run.targets(sweep)).items()}
     budget = sweep.cells[0].config.budget.episodes
-    for summary in summaries.values():
-        summary["_budget"] = budget
+    for (cell, _), summary in summaries.items():
+        summary["_budget"], summary["_cell"] = budget, cell
     return list(summaries.values()), folder.read_timing(sweep_dir), len(run.targets(sweep))
 
 
@@ -75,8 +83,38 @@ def _km(summaries: list[dict[str, Any]], definition: str) -> str:
     return f"{converged}/{len(episodes)}, KM median {_fmt(km.median)} [{_fmt(km.low)}, {_fmt(km.high)}]"
 
 
-def pair_rows(label: str, sb3_dir: Path, batched_dir: Path) -> tuple[list[str], list[str]]:
-    """The comparison rows and the timing rows of one pair of sweeps."""
+def first_difference(a: Path, b: Path) -> int | None:
+    """The first episode (1-based) at which two runs' ``episodes.csv`` differ in any column but
+    ``wall_seconds`` (or in length), None when they are the same throughout."""
+    x, y = read_episodes(a), read_episodes(b)
+    columns = [c for c in x.columns if c != "wall_seconds"]
+    n = min(len(x), len(y))
+    same = (x[columns].iloc[:n].reset_index(drop=True) == y[columns].iloc[:n].reset_index(drop=True)).all(axis=1)
+    if not same.all():
+        return int(same.to_numpy().argmin()) + 1
+    return None if len(x) == len(y) else n + 1
+
+
+def same_run_row(label: str, sb3_dir: Path, batched_dir: Path, sb3: list[dict[str, Any]],
+                 batched: list[dict[str, Any]]) -> str:
+    """How many seeds finished on both engines ran the same episodes throughout, and where the others parted."""
+    by_seed = {(s["_cell"], s["seed"]): s for s in batched}
+    parted, same = [], 0
+    for s in sb3:
+        if (s["_cell"], s["seed"]) not in by_seed:
+            continue
+        run = Path(f"{folder.CELL_PREFIX}{s['_cell']}") / f"{folder.SEED_PREFIX}{s['seed']}"
+        first = first_difference(sb3_dir / run, batched_dir / run)
+        if first is None:
+            same += 1
+        else:
+            parted.append(first)
+    where = (f"{min(parted)} / {statistics.median(parted):g} / {max(parted)}" if parted else "-")
+    return f"| {label} | {same + len(parted)} | {same} | {len(parted)} | {where} |"
+
+
+def pair_rows(label: str, sb3_dir: Path, batched_dir: Path) -> tuple[list[str], list[str], str]:
+    """The comparison rows, the timing rows and the same-run row of one pair of sweeps."""
     sb3, sb3_timing, sb3_targets = _runs(sb3_dir)
     batched, batched_timing, batched_targets = _runs(batched_dir)
     common = {s["seed"] for s in sb3} & {s["seed"] for s in batched}
@@ -97,16 +135,17 @@ def pair_rows(label: str, sb3_dir: Path, batched_dir: Path) -> tuple[list[str], 
         steps = sum(s["timesteps"] for s in (sb3 if engine == "sb3" else batched))
         timing.append(f"| {label} | {engine} | `{where}` | {n}/{target} | {t.get('wall_seconds', '?')} | "
                       f"{t.get('workers', '?')} | {steps} |")
-    return rows, timing
+    return rows, timing, same_run_row(label, sb3_dir, batched_dir, sb3, batched)
 
 
 def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = "") -> Path:
     """Write the report comparing every pair of sweeps; return its path."""
-    rows, timing = [], []
+    rows, timing, same = [], [], []
     for label, sb3_dir, batched_dir in pairs:
-        r, t = pair_rows(label, sb3_dir, batched_dir)
+        r, t, m = pair_rows(label, sb3_dir, batched_dir)
         rows += r
         timing += t
+        same.append(m)
     text = "\n".join([
         "# The SB3 engine against the batched engine (issue 18)", "",
         *([note, ""] if note else []),
@@ -120,10 +159,17 @@ def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = ""
         "| config | runs | definition | SB3 engine: converged, KM median [95% CI] | batched engine | log-rank z | p "
         "| verdict |",
         "|---|---|---|---|---|---|---|---|", *rows, "",
+        "## Run by run", "",
+        "A batched run draws the same random numbers as the SB3 engine's run of its seed, so the two are one run "
+        "until float32 rounding (batched matrix products and the per-run Adam against `nn.Linear` and SB3's Adam) "
+        "flips a greedy choice between two nearly equal Q-values. Per seed finished on both engines: the same "
+        "`episodes.csv` throughout (every column but `wall_seconds`), or the first episode where they differ.", "",
+        "| config | seeds on both | same throughout | parted | first differing episode: min / median / max |",
+        "|---|---|---|---|---|", *same, "",
         "## Runs and time", "",
         "Sweep wall time from each sweep folder's `timing.json` (seconds, from start to the last run stored), "
-        f"on {platform.node() or 'this machine'} (a 2-core machine shared with other jobs while these ran: compare "
-        "`bench/batched.py` for speed).", "",
+        f"on {platform.node() or 'this machine'} ({os.cpu_count()} cores; the note above says what else ran "
+        "beside them). `bench/batched.py` measures speed; these are the sweeps' own times.", "",
         "| config | engine | sweep folder | runs complete | wall s | workers | environment steps |",
         "|---|---|---|---|---|---|---|", *timing, "",
     ])

@@ -9,7 +9,8 @@ Per run, one iteration of `BatchGroup.step` is one iteration of SB3 2.9's ``OffP
    with action masking a uniform free move, ``rng.choice``); then with probability epsilon (``rng.rand()``) a
    random move, else the greedy one (among free moves with masking);
 2. environment step; the episode's reward; the epsilon schedule's step; at the end of an episode the recorder
-   (greedy rollout with the weights as they are before this step's update) and the schedule's episode advance;
+   (greedy rollout with the weights as they are before this step's update: the Q-values of every run whose
+   episode ended in this step come from one batched forward pass) and the schedule's episode advance;
    a run the recorder stops leaves the batch here, as SB3's callback stops ``learn`` before the transition is
    stored;
 3. the transition into the run's replay memory (done = terminated, not time-limit truncated:
@@ -58,6 +59,8 @@ class BatchedLearner:
     run: RunState
 
     def q_values(self) -> np.ndarray:
+        if self.run.q_cache is not None:  # the batch evaluated this step's ending episodes together
+            return self.run.q_cache
         return self.run.evaluator.q_values(lambda obs: self.group.q_of(self.run, obs))
 
     def greedy_actions(self) -> np.ndarray | None:
@@ -141,13 +144,22 @@ class BatchGroup:
         if not self.runs:
             return []
         actions = self._choose_actions()
-        leaving, due = [], []
+        ended = []
         for run, action in zip(self.runs, actions, strict=True):
             try:
-                if run.env_step(int(action)):
-                    due.append(run)
+                if run.move(int(action)):
+                    ended.append(run)
             except Exception as exc:  # one run's fault is its own: the caller records it
                 run.error = exc
+        self._evaluate_greedy(ended)
+        leaving, due = [], []
+        for run in self.runs:
+            if run.error is None:
+                try:
+                    if run.settle():
+                        due.append(run)
+                except Exception as exc:
+                    run.error = exc
             if run.stopped or run.error is not None:
                 leaving.append(run)
         for run in leaving:
@@ -158,6 +170,23 @@ class BatchGroup:
         self.nets.update_target(rows, self._hyper["tau"][rows])
         self._train()
         return leaving
+
+    @torch.no_grad()
+    def _evaluate_greedy(self, runs: list[RunState]) -> None:
+        """Q-values of every state for the greedy evaluation of each of ``runs`` (their episode ended in this
+        step, before this step's update), in one batched forward pass; each into its run's ``q_cache``. Runs on
+        maps too large for the evaluator's cache (`harness.greedy.CACHE_VALUES`) are left to evaluate chunk by
+        chunk, alone."""
+        runs = [r for r in runs if r.evaluator.cached_observations is not None]
+        if len(runs) < 2:
+            return
+        observations = [r.evaluator.cached_observations.reshape(len(r.evaluator.states), -1) for r in runs]
+        x = torch.zeros((len(runs), max(len(o) for o in observations), self.features))
+        for k, obs in enumerate(observations):
+            x[k, :len(obs)] = torch.from_numpy(obs)
+        q = self.nets.online.forward_rows(np.array([r.row for r in runs]), x).numpy().astype(np.float64)
+        for k, (run, obs) in enumerate(zip(runs, observations, strict=True)):
+            run.q_cache = q[k, :len(obs)]
 
     @torch.no_grad()
     def _choose_actions(self) -> np.ndarray:

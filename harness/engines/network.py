@@ -60,6 +60,17 @@ class StackedMLP:
                 x = self.act(x)
         return x
 
+    def forward_rows(self, rows: np.ndarray, x: torch.Tensor) -> torch.Tensor:
+        """Q-values (len(rows), N, actions) of the runs at ``rows`` for observations ``x`` (len(rows), N,
+        features): `forward` on those runs' weights alone."""
+        index = torch.as_tensor(rows, dtype=torch.long)
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(b[index].unsqueeze(1), x, w[index].mT)
+            if i < last:
+                x = self.act(x)
+        return x
+
     def forward_one(self, row: int, x: torch.Tensor) -> torch.Tensor:
         """Q-values (N, actions) of run ``row`` alone for observations ``x`` (N, features)."""
         last = len(self.weights) - 1

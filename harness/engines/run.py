@@ -1,5 +1,5 @@
 """One run of the batched engine: its folder, environment, generators, replay memory and SB3 model, and its
-step in the environment (`RunState.env_step`); the network work is the batch's (`harness.engines.batch`).
+step in the environment (`RunState.move`, `RunState.settle`); the network work is the batch's (`harness.engines.batch`).
 
 A run's folder is written as `harness.train.train` writes it (the same writers, config, summary, TensorBoard
 events, ``model.zip``); its SB3 model is built by `harness.algos.dqn.build_model` for the run's seed, so its
@@ -76,6 +76,10 @@ class RunState:
     error: BaseException | None = None
     tag: Any = None
     result: Any = field(default=None, repr=False)
+    #: the greedy evaluation's Q-values of every state (`GreedyEvaluator.q_values`), computed by the batch for
+    #: every run whose episode ended in this step; None once the recorder has read them
+    q_cache: np.ndarray | None = field(default=None, repr=False)
+    _pending: tuple | None = field(default=None, repr=False)
 
     # --- the config's values, by SB3's names ---------------------------------------------------------------
 
@@ -113,12 +117,20 @@ class RunState:
 
     # --- one environment step ------------------------------------------------------------------------------
 
-    def env_step(self, action: int) -> bool:
-        """Step the environment with ``action`` and do SB3's per-step bookkeeping (module docstring of
-        `harness.engines.batch`, items 2 to 4); return whether the target update is due."""
-        obs = self.last_obs
-        new_obs, reward, terminated, truncated, info = self.env.step(action)
+    def move(self, action: int) -> bool:
+        """Step the environment with ``action`` (the first half of SB3's step, module docstring of
+        `harness.engines.batch`, item 2); returns whether the episode ended, so that the batch can evaluate the
+        greedy policies of every run whose episode ended at once (`q_cache`) before `settle`."""
+        self._pending = (self.last_obs, action, *self.env.step(action))
         self.timesteps += 1
+        terminated, truncated = self._pending[4], self._pending[5]
+        return bool(terminated or truncated)
+
+    def settle(self) -> bool:
+        """The rest of SB3's per-step bookkeeping after `move` (items 2 to 4): the reward, the schedule, the
+        recorder at an episode's end, the transition and the reset; returns whether the target update is due."""
+        obs, action, new_obs, reward, terminated, truncated, info = self._pending
+        self._pending = None
         # SB3's callback reads the VecEnv's float32 reward where the env reports no paper_reward
         self.episode_reward += float(info.get("paper_reward", np.float32(reward)))
         self.schedule.step()
@@ -128,6 +140,7 @@ class RunState:
             stop = self.recorder.end_episode(
                 timesteps=self.timesteps, steps=info["steps"], reward=self.episode_reward,
                 success=info["is_success"], collision=info["collision"], turns=info["turns"])
+            self.q_cache = None
             self.episode_reward = 0.0
             self.schedule.advance()
             if stop:
