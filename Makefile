@@ -17,9 +17,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test,bench,video,dashboard,zoo]'
 	touch $@
 
+# Test processes (pytest-xdist): most of the suite's time is sweeps in subprocesses waiting on a kill, a grace
+# period or a stopped server, so two test processes on 2 cores overlap those waits.
+TEST_WORKERS ?= 2
 test: install
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
 
 lint: install
 	$(PY) -m ruff check .

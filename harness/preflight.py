@@ -2,7 +2,9 @@
 
 The machine (torch threads, memory for a replay buffer) and the learner (an SB3 class's constructor on the
 configured environment) are checked here, by the learner's entry in `harness.algos.ALGORITHMS`, so that
-`harness.environment` only builds environments and knows nothing of the algorithms.
+`harness.environment` only builds environments and knows nothing of the algorithms. Stable-Baselines3 (and torch)
+are imported only to check a config that names an SB3 learner or an evaluation: a sweep of the paper's DQN
+checks its cells without them.
 """
 
 from __future__ import annotations
@@ -12,11 +14,9 @@ from typing import Any
 
 from harness import limits, sections
 from harness.algos import ALGORITHMS
-from harness.algos.sb3 import check_build
 from harness.config import ExperimentConfig
 from harness.environment import make_env
 from harness.errors import ConfigError
-from harness.evaluation import check_evaluation
 
 
 def check_threads(config: ExperimentConfig, source: str) -> None:
@@ -70,9 +70,14 @@ def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
     env = make_env(config, source)
     try:
         check_movers(env.unwrapped, source)
-        check_evaluation(config, env.observation_space.shape, source)
+        if config.evaluation is not None:
+            from harness.evaluation import check_evaluation  # imports SB3: only where there is one to check
+
+            check_evaluation(config, env.observation_space.shape, source)
         check_memory(config, env.observation_space.shape, source)
         if ALGORITHMS[config.algo].sb3:
+            from harness.algos.sb3 import check_build  # imports Stable-Baselines3 (and torch)
+
             check_build(config, env, source)
     finally:
         env.close()

@@ -49,3 +49,14 @@ def test_first_difference_names_the_first_episode_that_differs(tmp_path: Path) -
     assert first_difference(tmp_path / "a", tmp_path / "d") is None  # wall time aside, the same
     assert first_difference(tmp_path / "a", tmp_path / "b") == 3
     assert first_difference(tmp_path / "a", tmp_path / "c") == 3  # one run has an episode the other lacks
+
+
+def test_a_folder_that_is_not_a_sweep_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    out = tmp_path / "engines.md"
+    done = subprocess.run([sys.executable, "-m", "harness", "analyze", "engines", f"m1={tmp_path},{tmp_path / 'b'}",
+                           "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"error: harness analyze engines: m1={tmp_path},{tmp_path / 'b'}: {tmp_path} is not a sweep folder (no "
+        "sweep.json)."]
+    assert not out.exists()

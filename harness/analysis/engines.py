@@ -46,6 +46,9 @@ def parse_pair(text: str) -> tuple[str, Path, Path]:
     parts = dirs.split(",")
     if not sep or len(parts) != 2 or not label:
         raise ConfigError("harness analyze engines", text, "must be LABEL=SB3_DIR,BATCHED_DIR.")
+    for part in parts:
+        if not folder.is_sweep_folder(part):
+            raise ConfigError("harness analyze engines", text, f"{part} is not a sweep folder (no sweep.json).")
     return label, Path(parts[0]), Path(parts[1])
 
 
@@ -103,8 +106,8 @@ def same_run_row(label: str, sb3_dir: Path, batched_dir: Path, sb3: list[dict[st
     for s in sb3:
         if (s["_cell"], s["seed"]) not in by_seed:
             continue
-        run = Path(f"{folder.CELL_PREFIX}{s['_cell']}") / f"{folder.SEED_PREFIX}{s['seed']}"
-        first = first_difference(sb3_dir / run, batched_dir / run)
+        cell, seed = s["_cell"], s["seed"]
+        first = first_difference(folder.seed_dir(sb3_dir, cell, seed), folder.seed_dir(batched_dir, cell, seed))
         if first is None:
             same += 1
         else:
