@@ -117,6 +117,34 @@ def test_one_batched_update_equals_paper_dqn_train_step(tmp_path: Path) -> None:
     assert max(moved) > 1e-4  # the update did change the weights (the target still holds the initial ones)
 
 
+@pytest.mark.parametrize("rows", [[0, 1, 2, 3], [1, 3]], ids=["whole-batch", "some-runs"])
+def test_a_soft_target_update_is_sb3s_polyak_update_bit_for_bit(rows: list[int]) -> None:
+    """SB3's ``polyak_update`` rounds once for ``target + tau * online`` (``torch.add`` with ``alpha``); a
+    product then a sum would round twice and part the runs within a few episodes of M2-best's every-step update."""
+    from stable_baselines3.common.utils import polyak_update
+
+    from harness.engines.network import BatchedQNets
+
+    torch.manual_seed(0)
+    nets = BatchedQNets([121, 128, 128, 4], "relu")
+    online, target = [], []
+    for _ in range(4):
+        online.append(torch.nn.Sequential(torch.nn.Linear(121, 128), torch.nn.ReLU(), torch.nn.Linear(128, 128),
+                                          torch.nn.ReLU(), torch.nn.Linear(128, 4)))
+        target.append(torch.nn.Sequential(*[torch.nn.Linear(m.in_features, m.out_features) if
+                                            isinstance(m, torch.nn.Linear) else m for m in online[-1]]))
+        nets.add(online[-1], target[-1])
+    taus = np.array([0.02, 0.5, 1.0, 0.02])
+    chosen = np.array(rows)
+    nets.update_target(chosen, taus[chosen])
+    for k in range(4):
+        if k in rows:
+            polyak_update(online[k].parameters(), target[k].parameters(), float(taus[k]))
+        ours = [p[k] for p in nets.target.params]
+        for a, b in zip(ours, target[k].parameters(), strict=True):
+            assert torch.equal(a, b), k
+
+
 def test_the_batched_greedy_evaluation_equals_each_runs_own(tmp_path: Path) -> None:
     """The Q-values of every state for the runs whose episodes end in one step, from one batched pass, are each
     run's own evaluation (`GreedyEvaluator.q_values` on its network alone), and so are their greedy moves."""

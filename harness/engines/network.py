@@ -113,22 +113,25 @@ class BatchedQNets:
 
     @torch.no_grad()
     def update_target(self, rows: np.ndarray, tau: np.ndarray) -> None:
-        """Polyak-update the targets of runs ``rows`` with their ``tau`` (same length)."""
+        """Polyak-update the targets of runs ``rows`` (ascending) with their ``tau`` (same length), in SB3's own
+        arithmetic (``polyak_update``: ``target.mul_(1 - tau)`` then ``torch.add(target, online, alpha=tau)``,
+        one rounding for the product and the sum), so that a soft update is bit for bit SB3's; runs are updated
+        in groups of equal tau, the whole batch in place when every run takes part. tau 1 is a copy."""
         if len(rows) == 0:
             return
-        every = len(rows) == len(self)  # rows are ascending: all of them is the whole batch, updated in place
-        index = torch.as_tensor(rows, dtype=torch.long)
-        copy = bool(np.all(tau == 1.0))
-        rate = torch.as_tensor(tau, dtype=torch.float32)
-        keep = torch.as_tensor(1 - tau, dtype=torch.float32)  # 1 - tau in double, as SB3's polyak_update
-        for t, o in zip(self.target.params, self.online.params, strict=True):
-            shape = (-1, *([1] * (t.dim() - 1)))
-            if copy:
-                if every:
-                    t.copy_(o)
-                else:
-                    t[index] = o[index]
-            elif every:
-                t.mul_(keep.view(shape)).add_(o * rate.view(shape))
-            else:
-                t[index] = t[index] * keep.view(shape) + o[index] * rate.view(shape)
+        for value in np.unique(tau):
+            members = rows[tau == value]
+            whole = len(members) == len(self)
+            index = torch.as_tensor(members, dtype=torch.long)
+            for t, o in zip(self.target.params, self.online.params, strict=True):
+                if value == 1.0:  # SB3's 0 * target + 1 * online, for finite weights
+                    if whole:
+                        t.copy_(o)
+                    else:
+                        t[index] = o[index]
+                    continue
+                part = t if whole else t[index]
+                part.mul_(float(1 - value))
+                torch.add(part, o if whole else o[index], alpha=float(value), out=part)
+                if not whole:
+                    t[index] = part
