@@ -78,7 +78,8 @@ ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 see
 	$(HARNESS) analyze ablation
 
 # Issue 18: the SB3 engine against the batched engine, experiments/m1.yaml and m2-best.yaml on 30 seeds each
-# -> results/engines.md (Kaplan-Meier, log-rank by first_success and greedy_window). CPU heavy: 120 runs.
+# -> results/engines.md (Kaplan-Meier, log-rank by first_success and greedy_window, run-by-run comparison).
+# 120 runs: 58 min on 2 cores (2026-12-15), three quarters of it the SB3 engine.
 ENGINE_SWEEPS := m1 m2
 engines: install  ## issue 18: both engines on 30 seeds of m1 and m2-best -> results/engines.md
 	@set -e; $(foreach m,$(ENGINE_SWEEPS),$(foreach e,sb3 batched,\

@@ -7,6 +7,7 @@
 name: audit-grid-m2
 base: ../experiments/m2.yaml
 mode: cells
+engine: batched  # many runs per worker process (issue 18; results/engines.md: the same runs as --engine sb3)
 seeds: 10
 cells:
   - {env.kwargs.on_collision: stay, env.max_episode_steps: 100, dqn.learning_starts: 1000}

@@ -5,6 +5,7 @@
 name: audit-m1
 base: ../experiments/m1.yaml
 mode: cells
+engine: batched  # many runs per worker process (issue 18; results/engines.md: the same runs as --engine sb3)
 seeds: 10
 cells:
   - {}                                                       # the literal setting

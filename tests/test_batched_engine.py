@@ -6,11 +6,11 @@
   target masking across the batch), to 1e-6;
 - a batch of one run with seed s draws the same random numbers as the SB3 engine's run of seed s (see
   `harness.engines.run`), so the two runs are the same run for as long as their floating-point arithmetic
-  agrees: the batched matrix products (``baddbmm``) and the per-run Adam round differently from SB3's
-  ``nn.Linear`` (``addmm``) and fused Adam in the last bits of float32, and such a difference grows with every
-  update until a greedy choice between two nearly equal Q-values flips; from there the two runs take different
-  actions and their trajectories part. `test_batch_of_one_is_the_sb3_run` checks the episodes up to a budget
-  where they still agree.
+  agrees. Adam and the soft target update are SB3's to the bit; the batched matrix products (``baddbmm``) may
+  round differently from ``nn.Linear``'s (``addmm``) in the last bits of float32, and such a difference would
+  grow with the updates until a greedy choice between two nearly equal Q-values flips. Measured by `make
+  engines` (results/engines.md): all 30 M1 and 30 M2-best runs the same throughout. The test here checks 25
+  episodes of M1 (two runs in one batch) and 8 of M2-best (its episodes are long).
 """
 
 from __future__ import annotations
@@ -162,7 +162,7 @@ def test_the_batched_greedy_evaluation_equals_each_runs_own(tmp_path: Path) -> N
     assert not np.allclose(runs[1].q_cache, runs[2].q_cache)  # each run's own weights, not one run's twice
 
 
-@pytest.mark.parametrize(("config", "seeds", "episodes"), [("m1.yaml", (3, 4), 25), ("m2-best.yaml", (3,), 2)])
+@pytest.mark.parametrize(("config", "seeds", "episodes"), [("m1.yaml", (3, 4), 25), ("m2-best.yaml", (3,), 8)])
 def test_batch_of_one_is_the_sb3_run(tmp_path: Path, config: str, seeds: tuple[int, ...], episodes: int) -> None:
     """Runs of one batch draw independently: each equals the SB3 engine's run of its seed."""
     base = load_config(EXPERIMENTS / config, {"budget.episodes": episodes})
