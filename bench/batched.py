@@ -20,7 +20,7 @@ the child process's peak resident set (``ru_maxrss``), MiB. Speed-up: batched ra
 
 Usage::
 
-    python bench/batched.py [--timesteps 1000] [--batch-sizes 1 5 25 100] [--sb3-runs 2] [--json PATH]
+    python bench/batched.py [--timesteps 1000] [--batch-sizes 1 5 25 100] [--sb3-runs 6] [--json PATH]
 """
 
 from __future__ import annotations
@@ -97,7 +97,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--config", default="experiments/m1.yaml")
     parser.add_argument("--timesteps", type=int, default=1000, help="environment steps per run")
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 5, 25, 100])
-    parser.add_argument("--sb3-runs", type=int, default=2, help="runs the SB3 engine trains one after the other")
+    # six: one 1,000-step run's rate varied from 212 to 293 run-steps/s over three invocations (2026-12-15)
+    parser.add_argument("--sb3-runs", type=int, default=6, help="runs the SB3 engine trains one after the other")
     add_tail(parser, timeout=(1800.0, "one variant"))
     return parser.parse_args(argv)
 
