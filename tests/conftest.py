@@ -5,6 +5,7 @@ pytest puts this folder on ``sys.path`` (its default ``prepend`` import mode), s
 
 from __future__ import annotations
 
+import signal
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
@@ -33,6 +34,16 @@ def _tmpfs(mount: Path, options: str) -> Iterator[Path]:
         pytest.skip(f"cannot mount a tmpfs here ({made.stderr.strip()})")
     yield mount
     subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+@pytest.fixture
+def ctrl_c() -> Iterator[None]:
+    """Python's default SIGINT handler in this test process, as in a terminal: a test that sends itself SIGINT to
+    stop a run (`harness.interrupt` takes over only the default handler) also works in a pytest-xdist worker,
+    which ignores SIGINT."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
 
 
 @pytest.fixture

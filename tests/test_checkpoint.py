@@ -109,7 +109,7 @@ def test_ppo_killed_and_continued_writes_the_episodes_of_a_run_that_never_stoppe
         assert torch.equal(a, b)
 
 
-def test_qlearning_continues_from_its_checkpoint(tmp_path):
+def test_qlearning_continues_from_its_checkpoint(tmp_path, ctrl_c):
     # In process: a run stopped by SIGINT keeps its checkpoint; the same command continues it.
     from harness.train import TrainingInterrupted
 
@@ -191,7 +191,7 @@ def test_from_refuses_a_run_of_another_learner_or_network_with_one_line(tmp_path
 # --- TensorBoard after a continue ------------------------------------------------------------------------
 
 
-def test_tensorboard_after_two_continues_holds_each_episode_once_as_a_run_that_never_stopped(tmp_path):
+def test_tensorboard_after_two_continues_holds_each_episode_once_as_a_run_that_never_stopped(tmp_path, ctrl_c):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from harness.train import TrainingInterrupted
