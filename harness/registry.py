@@ -3,7 +3,8 @@
 
 Each table maps a config's name to an attribute of a fixed torch module, named here and nowhere else; the module
 is imported the first time a value is read, so that reading and checking a config (``harness sweep``'s parent
-process, ``harness report``, every exit-2 error) does not import torch (about 2 s of CPU).
+process, ``harness report``, every exit-2 error) does not import torch (``python -c 'import torch'``: 2.7-3.5 s
+of CPU on the 2-core machine, 2026-12-15).
 """
 
 from __future__ import annotations

@@ -101,12 +101,9 @@ def first_difference(a: Path, b: Path) -> int | None:
 def same_run_row(label: str, sb3_dir: Path, batched_dir: Path, sb3: list[dict[str, Any]],
                  batched: list[dict[str, Any]]) -> str:
     """How many seeds finished on both engines ran the same episodes throughout, and where the others parted."""
-    by_seed = {(s["_cell"], s["seed"]): s for s in batched}
+    on_both = {(s["_cell"], s["seed"]) for s in batched} & {(s["_cell"], s["seed"]) for s in sb3}
     parted, same = [], 0
-    for s in sb3:
-        if (s["_cell"], s["seed"]) not in by_seed:
-            continue
-        cell, seed = s["_cell"], s["seed"]
+    for cell, seed in sorted(on_both):
         first = first_difference(folder.seed_dir(sb3_dir, cell, seed), folder.seed_dir(batched_dir, cell, seed))
         if first is None:
             same += 1
@@ -164,9 +161,10 @@ def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = ""
         "|---|---|---|---|---|---|---|---|", *rows, "",
         "## Run by run", "",
         "A batched run draws the same random numbers as the SB3 engine's run of its seed, so the two are one run "
-        "until float32 rounding (batched matrix products and the per-run Adam against `nn.Linear` and SB3's Adam) "
-        "flips a greedy choice between two nearly equal Q-values. Per seed finished on both engines: the same "
-        "`episodes.csv` throughout (every column but `wall_seconds`), or the first episode where they differ.", "",
+        "until float32 rounding (the batched matrix products against `nn.Linear`'s; Adam and the target update are "
+        "SB3's to the bit) flips a greedy choice between two nearly equal Q-values. Per seed finished on both "
+        "engines: the same `episodes.csv` throughout (every column but `wall_seconds`), or the first episode "
+        "where they differ.", "",
         "| config | seeds on both | same throughout | parted | first differing episode: min / median / max |",
         "|---|---|---|---|---|", *same, "",
         "## Runs and time", "",

@@ -121,9 +121,9 @@ class RunState:
         """Step the environment with ``action`` (the first half of SB3's step, module docstring of
         `harness.engines.batch`, item 2); returns whether the episode ended, so that the batch can evaluate the
         greedy policies of every run whose episode ended at once (`q_cache`) before `settle`."""
-        self._pending = (self.last_obs, action, *self.env.step(action))
+        new_obs, reward, terminated, truncated, info = self.env.step(action)
+        self._pending = (self.last_obs, action, new_obs, reward, terminated, truncated, info)
         self.timesteps += 1
-        terminated, truncated = self._pending[4], self._pending[5]
         return bool(terminated or truncated)
 
     def settle(self) -> bool:
