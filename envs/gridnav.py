@@ -23,6 +23,8 @@ AGENT = 1.0
 MOVER = -0.5
 
 ACTION_NAMES = ("up", "down", "left", "right")
+#: ``info["heading"]`` before the first move of an episode (a move's action is 0-3).
+NO_HEADING = -1
 COLLISION_MODES = ("terminate", "stay")
 
 #: Observation encodings (``encoding=``), see the class docstring.
@@ -90,7 +92,8 @@ class GridNavEnv(gym.Env):
     (``info["collision"] = True``). With ``on_collision="stay"`` the robot stays where it was and the
     episode goes on. ``truncated`` only comes from the time limit (``max_episode_steps``).
 
-    ``info`` always holds ``position`` (row, col), ``heading`` (the last move's action, None before the first),
+    ``info`` always holds ``position`` (row, col), ``heading`` (the last move's action, `NO_HEADING` = -1 before
+    the first; an int from ``reset`` on, so Gymnasium's vector environments can stack it),
     ``steps`` and ``turns`` so far, ``is_success`` and ``collision``; a turn is a move whose direction differs
     from the previous move's. With movers, ``movers`` (their cells, (row, col) each) and, when every episode's
     movers are the same (patrols from the map file), ``phase``: the step count modulo their common period.
@@ -234,7 +237,7 @@ class GridNavEnv(gym.Env):
         else:
             obs[0][cell] = PLANE_VALUES[self.encoding][3]
         if self.observe_heading:
-            obs[-1][cell] = 0.0 if heading is None else (heading + 1) / 4.0
+            obs[-1][cell] = 0.0 if heading is None or heading == NO_HEADING else (heading + 1) / 4.0
         if self.radius is not None:
             return egocentric(obs, self._pad, cell, self.grid.goal, self.radius)
         return obs if len(obs) > 1 else obs[0]
@@ -243,7 +246,8 @@ class GridNavEnv(gym.Env):
         return self.observation_at(self.position, self.heading, self.movers.cells if self.n_movers else ())
 
     def _info(self, success: bool = False, collision: bool = False) -> dict[str, Any]:
-        info = {"position": self.position, "heading": self.heading, "steps": self.steps, "turns": self.turns,
+        heading = NO_HEADING if self.heading is None else self.heading
+        info = {"position": self.position, "heading": heading, "steps": self.steps, "turns": self.turns,
                 "is_success": success, "collision": collision}
         if self.n_movers:
             info["movers"] = list(self.movers.cells)
@@ -255,7 +259,12 @@ class GridNavEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         if self.map_draw is not None:
-            self._use_map(random_map(*self.map_draw, seed=int(self.np_random.integers(2**63 - 1))))
+            try:
+                grid = random_map(*self.map_draw, seed=int(self.np_random.integers(2**63 - 1)))
+            except ValueError as exc:  # no solvable draw in random_map's tries: a density too high for this size
+                height, width, density = self.map_draw
+                raise MapError(f"random:{height}x{width}:{density}: {exc} at this reset; lower the density.") from None
+            self._use_map(grid)
         if self.n_movers:
             self.movers.reset(self.np_random)
         self.position = self.grid.start

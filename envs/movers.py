@@ -30,6 +30,12 @@ MOVER_RULES = ("patrol", "random")
 MAX_MOVERS = 64
 #: Longest segment chosen at reset, in cells (a longer patrol sweeps most of a street and blocks it).
 MAX_PATROL_CELLS = 5
+#: Longest common period of the map file's patrols, in steps (`schedule_period`, the lcm of their periods): their
+#: schedule (`patrol_schedule`) holds every step of it, and planners enumerate each cell at each step. Patrols
+#: whose periods share few factors make it grow as a product (fifteen patrols of p + 1 cells, p the primes up to
+#: 47, repeat after about 1.2e18 steps), so it is computed, and refused above this bound, before the schedule is
+#: built. The shipped dynamic maps repeat every 8 (M1) and 12 (M2) steps.
+MAX_SCHEDULE_PERIOD = 10_000
 #: A map file's patrol line: ``; patrol: R0,C0 R1,C1`` (0-based row and column of the two ends).
 PATROL_LINE = re.compile(r"^\s*;\s*patrol:\s*(\d+)\s*,\s*(\d+)\s+(\d+)\s*,\s*(\d+)\s*$")
 _PATROL_WORD = re.compile(r"^\s*;\s*patrol:", re.IGNORECASE)
@@ -172,8 +178,27 @@ def schedule_period(patrols: Sequence[Patrol]) -> int:
 def patrol_schedule(patrols: Sequence[Patrol]) -> np.ndarray:
     """The patrols' cells over one common period: int array (period, movers, 2), [t, i] = (row, col)."""
     period = schedule_period(patrols)
-    return np.array([[p.at(t) for p in patrols] for t in range(period)], dtype=np.int64).reshape(
-        period, len(patrols), 2)
+    schedule = np.empty((period, len(patrols), 2), dtype=np.int64)
+    steps = np.arange(period)
+    for i, patrol in enumerate(patrols):  # one patrol's cycle of cells, repeated over the common period
+        cycle = np.array([patrol.at(t) for t in range(patrol.period)], dtype=np.int64)
+        schedule[:, i] = cycle[steps % patrol.period]
+    return schedule
+
+
+def check_schedule_period(grid: GridMap, patrols: Sequence[Patrol]) -> None:
+    """`MapError` when the patrols' common period (`schedule_period`, computed without building anything) is
+    longer than `MAX_SCHEDULE_PERIOD` steps."""
+    period = schedule_period(patrols)
+    if period <= MAX_SCHEDULE_PERIOD:
+        return
+    shown = f"{period}" if period < 10**12 else f"about {period:.1e}"
+    periods = sorted({p.period for p in patrols})
+    listed = ", ".join(map(str, periods[:8])) + (", ..." if len(periods) > 8 else "")
+    raise MapError(f"{grid.source}: the {len(patrols)} patrols repeat together only after {shown} steps (the least "
+                   f"common multiple of their periods {listed}); at most {MAX_SCHEDULE_PERIOD} are allowed, since "
+                   "the schedule holds every step: give the patrols lengths whose periods share factors (a "
+                   "patrol of n cells has period 2(n-1)).")
 
 
 class Movers:
@@ -191,6 +216,7 @@ class Movers:
         self.count = count
         self.rule = rule
         self.fixed = list(fixed)[:count] if rule == "patrol" else []
+        check_schedule_period(grid, self.fixed)
         self.patrols: list[Patrol] = list(self.fixed)
         self.cells: list[Cell] = [p.at(0) for p in self.patrols]
         #: The movers' cells over one period (`patrol_schedule`) when they are the same in every episode (every

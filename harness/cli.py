@@ -43,7 +43,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     log_every = None if sys.stdout.isatty() else args.log_every
     try:
         result = train(_train_config(args), seed=args.seed, out=args.out, overrides=_overrides(args.set),
-                       overwrite=args.overwrite, log_every=log_every, start_from=args.start_from)
+                       overwrite=args.overwrite, log_every=log_every, start_from=args.start_from,
+                       trust_run_folder=args.trust_run_folder)
     except TrainingInterrupted as stopped:
         s = stopped.result.summary
         kept = (stopped.result.run_dir / "checkpoint.pt").is_file()
@@ -104,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
                            "seed, or start again a run that holds a checkpoint")
             p.add_argument("--from", dest="start_from", default=None, metavar="RUN_DIR",
                            help="start from the trained weights of this run folder (rl-zoo's --trained-agent)")
+            p.add_argument("--trust-run-folder", action="store_true",
+                           help="continue from a checkpoint an older harness wrote as a pickle; unpickling runs "
+                           "whatever code the file holds: only for folders from a source you trust")
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
     p.add_argument("spec", help="sweep spec (YAML)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")
@@ -118,7 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sb3: one run per worker at a time; batched: many runs of the paper's DQN per worker at "
                         "once (default: the spec's engine, else sb3)")
     p.add_argument("--batch-size-runs", type=int, default=None, metavar="B",
-                   help="batched engine: runs per worker (default: as many as fit in about 2 GB)")
+                   help="batched engine only (with sb3 it is an error): runs per worker (default: as many as fit "
+                        "in about 2 GB)")
     p = sub.add_parser("tune", help="Optuna TPE search over a sweep spec's params ranges")
     p.add_argument("spec", help="sweep spec (YAML) whose params are ranges {low, high, log} or lists")
     p.add_argument("--trials", type=int, required=True, help="finished trials to reach")
@@ -133,10 +138,15 @@ def build_parser() -> argparse.ArgumentParser:
     video = p.add_mutually_exclusive_group()
     video.add_argument("--gif", default=None, metavar="FILE", help="write the animation as a GIF")
     video.add_argument("--mp4", default=None, metavar="FILE", help="write the animation as an MP4 (imageio-ffmpeg)")
+    p.add_argument("--trust-run-folder", action="store_true",
+                   help="load a model.zip that only SB3's own load reads, which unpickles its data and so runs "
+                   "whatever code the file holds: only for folders from a source you trust")
     p = sub.add_parser("report", help="write report.md and figures for a sweep or run folder")
     p.add_argument("dir", help="a sweep folder (runs/<name>/) or a run folder (with summary.json)")
     p.add_argument("--out", default=None, help="folder for a sweep's report, tables and figures (default: the sweep "
                    "folder; another one for a sweep folder on a read-only disk)")
+    p.add_argument("--storage", default=None, help="the sweep's study storage URL, when sweep.json names a server "
+                   "(which is opened only when you confirm it: this, or GRIDNAV_STORAGE naming the same server)")
     add_analyze_parser(sub)
     p = sub.add_parser("import-zoo", help="one entry of an rl-baselines3-zoo hyperparams file (or a zoo run's "
                        "config.yml) as an experiment config")
@@ -261,7 +271,8 @@ def _tune_command(args: argparse.Namespace, tune_dir: Path | None) -> str:
 def _cmd_play(args: argparse.Namespace) -> int:
     from harness.play import play
 
-    episodes, best = play(args.run_dir, episodes=args.episodes, gif=args.gif, mp4=args.mp4)
+    episodes, best = play(args.run_dir, episodes=args.episodes, gif=args.gif, mp4=args.mp4,
+                          trust=args.trust_run_folder)
     for number, episode in enumerate(episodes, start=1):
         path = " ".join(f"({r},{c})" for r, c in episode.path)
         print(f"episode {number}: {episode.outcome}, length {episode.steps}, turns {episode.turns}; "
@@ -275,7 +286,7 @@ def _cmd_play(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from harness.report import write_report
 
-    path = write_report(args.dir, args.out)
+    path = write_report(args.dir, args.out, args.storage)
     print(f"report: {path}")
     return 0
 
@@ -315,6 +326,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return handler(args)
     except ConfigError as exc:
         print(exc.line(), file=sys.stderr)
+        return 2
+    except ValueError as exc:  # a map drawn at a reset that found no solvable one, though the check found enough
+        from envs.gridmap import MapError  # imported here: it imports Gymnasium, which ``--help`` does not need
+
+        if not isinstance(exc, MapError):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C outside a training loop (loading, writing): one line, no traceback
         print(f"harness {args.command}: interrupted", file=sys.stderr)

@@ -314,12 +314,31 @@ class UnsupportedTagError(yaml.constructor.ConstructorError):
     """A YAML tag (``!!python/object``, ``!foo``) that the config loader does not construct."""
 
 
+class NestingError(yaml.composer.ComposerError):
+    """YAML that nests lists and mappings deeper than `limits.MAX_NESTING_DEPTH`."""
+
+
 class ConfigLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` for configs: refuses duplicate keys and unsupported tags, and reads ``1e-3`` as a number.
+    """``yaml.SafeLoader`` for configs: refuses duplicate keys, unsupported tags and nesting deeper than
+    `limits.MAX_NESTING_DEPTH`, and reads ``1e-3`` as a number.
 
     PyYAML implements YAML 1.1, whose floats need a dot (``1.0e-3``); YAML 1.2 and every user write ``1e-3``. With
-    strict config types a string would be refused, so the loader resolves that form as a float.
+    strict config types a string would be refused, so the loader resolves that form as a float. PyYAML's composer
+    recurses once per level of nesting, so a few hundred ``[`` end in a RecursionError: the loader counts the
+    levels and stops at the bound, before Python's stack does.
     """
+
+    _depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        self._depth += 1
+        try:
+            if self._depth > limits.MAX_NESTING_DEPTH:
+                raise NestingError(None, None, f"nests deeper than {limits.MAX_NESTING_DEPTH} levels",
+                                   self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         seen: set[Any] = set()
@@ -349,9 +368,15 @@ def load_yaml_text(text: str, loader_class: type[ConfigLoader] | None = None) ->
     tag)."""
     loader = (loader_class or ConfigLoader)(text)  # PyYAML's own loading steps, with the SafeLoader subclass
     try:
-        return loader.get_single_data()
+        data = loader.get_single_data()
+    except RecursionError:  # a path PyYAML recurses on that the composer's count does not see
+        raise NestingError(None, None, f"nests deeper than {limits.MAX_NESTING_DEPTH} levels", None) from None
     finally:
         loader.dispose()
+    if limits.deeper_than(data, limits.MAX_NESTING_DEPTH):  # aliases nest without composing: count the data
+        raise NestingError(None, None, f"nests deeper than {limits.MAX_NESTING_DEPTH} levels (YAML aliases "
+                           "included)", None)
+    return data
 
 
 def _yaml_problem(exc: yaml.YAMLError) -> str:
@@ -359,6 +384,8 @@ def _yaml_problem(exc: yaml.YAMLError) -> str:
     where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
     if isinstance(exc, UnsupportedTagError):
         return f"{exc.problem}{where}; a config holds plain data only."
+    if isinstance(exc, NestingError):
+        return f"{exc.problem}{where}; a config's lists and mappings nest at most {limits.MAX_NESTING_DEPTH} deep."
     if isinstance(exc, yaml.constructor.ConstructorError) and str(exc.problem).startswith("duplicate key"):
         return f"{exc.problem}{where}; every key may appear once."
     return f"malformed YAML{where}."

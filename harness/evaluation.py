@@ -46,9 +46,17 @@ def check_evaluation(config: ExperimentConfig, shape: tuple[int, ...], source: s
     if not ALGORITHMS[config.algo].sb3 and config.algo != "dqn":
         raise ConfigError(source, "evaluation", f"{config.algo} learns a table over the cells of its own map; "
                           "only a learner with a network can be evaluated on other maps.")
+    from harness.preflight import check_map_bounds  # preflight imports this module only where it is used
+
     for spec in config.evaluation.maps:
-        env = make_env(with_map(config, spec), source)
         try:
+            env = make_env(with_map(config, spec), source)
+        except ConfigError as exc:  # the map is the one thing changed: a map error is the evaluation map's
+            if exc.key != "env.kwargs.map":
+                raise
+            raise ConfigError(source, "evaluation.maps", exc.problem) from None
+        try:
+            check_map_bounds(env.unwrapped, source, "evaluation.maps")
             if env.observation_space.shape != shape:
                 raise ConfigError(source, "evaluation.maps", f"{spec!r} gives observations of shape "
                                   f"{env.observation_space.shape}, the training map {shape}; use env.kwargs.view: "

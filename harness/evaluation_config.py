@@ -24,24 +24,32 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 RANDOM_RANGE = re.compile(r"^(random:\d+x\d+:[0-9]*\.?[0-9]+):(\d+)-(\d+)$")
 #: Most maps one evaluation may name (each is a set of episodes after training).
 MAX_EVALUATION_MAPS = 1000
+#: Most digits of a seed in a ``FIRST-LAST`` range (Python refuses to read integers of more than 4,300).
+MAX_SEED_DIGITS = 20
 
 
 def expand_maps(specs: list[str]) -> list[str]:
-    """The map specs with every ``...:FIRST-LAST`` range written out, one spec per seed."""
+    """The map specs with every ``...:FIRST-LAST`` range written out, one spec per seed; `ValueError` for an
+    empty range or more than `MAX_EVALUATION_MAPS` maps in all, counted before a range is written out."""
+    if len(specs) > MAX_EVALUATION_MAPS:
+        raise ValueError(f"names {len(specs)} maps; at most {MAX_EVALUATION_MAPS} are allowed.")
     out: list[str] = []
     for spec in specs:
         match = RANDOM_RANGE.match(spec)
         if match is None:
             out.append(spec)
             continue
+        if max(len(match[2]), len(match[3])) > MAX_SEED_DIGITS:
+            raise ValueError(f"a seed of a range has at most {MAX_SEED_DIGITS} digits (2**64 has 20).")
         first, last = int(match[2]), int(match[3])
         if last < first:
-            raise ValueError(f"{spec!r}: the seed range {first}-{last} is empty")
+            raise ValueError(f"{spec!r}: the seed range {first}-{last} is empty.")
+        if len(out) + (last - first + 1) > MAX_EVALUATION_MAPS:  # arithmetic: the range is not built
+            raise ValueError(f"{spec!r} names {last - first + 1} maps{' after the others' if out else ''}; at most "
+                             f"{MAX_EVALUATION_MAPS} are allowed in all.")
         out.extend(f"{match[1]}:{seed}" for seed in range(first, last + 1))
-        if len(out) > MAX_EVALUATION_MAPS:
-            break
     if len(out) > MAX_EVALUATION_MAPS:
-        raise ValueError(f"names more than {MAX_EVALUATION_MAPS} maps")
+        raise ValueError(f"names {len(out)} maps; at most {MAX_EVALUATION_MAPS} are allowed.")
     return out
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.gridmap import MOVES, Cell
-from envs.gridnav import GridNavEnv
+from envs.gridnav import NO_HEADING, GridNavEnv
 from envs.planning import count_turns
 
 #: Q-values of a batch of observations: (N, *observation shape) float32 -> (N, 4).
@@ -98,8 +98,10 @@ class GreedyEvaluator:
                                    for a, cell in enumerate((row + dr, col + dc) for dr, dc in MOVES)]
 
     def state_of(self, cell: Cell, heading: int | None = None, phase: int = 0) -> int:
-        """Index of the state of an agent at ``cell`` whose last move was ``heading``, at the movers' ``phase``."""
-        return self.index[(cell, heading if self.with_heading else None, phase)]
+        """Index of the state of an agent at ``cell`` whose last move was ``heading`` (None or ``NO_HEADING``
+        before the first), at the movers' ``phase``."""
+        known = heading is not None and heading != NO_HEADING
+        return self.index[(cell, heading if self.with_heading and known else None, phase)]
 
     def _build(self, start: int, stop: int) -> np.ndarray:
         states = self.states[start:stop]

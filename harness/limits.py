@@ -2,12 +2,16 @@
 
 Each limit turns what would be a MemoryError, an OOM kill, a crash or a read that never ends into one
 ``error: FILE: KEY: problem`` line and exit code 2. The README ("Reliability") lists them with the test of each.
-The map-size limit lives with the maps (`envs.gridmap.MAX_MAP_CELLS`), since ``envs`` knows nothing of ``harness``.
+The limits of what an environment builds itself live with the environments, since ``envs`` knows nothing of
+``harness``: the map size (`envs.gridmap.MAX_MAP_CELLS`), the movers (`envs.movers.MAX_MOVERS`), the period of a
+patrol schedule (`envs.movers.MAX_SCHEDULE_PERIOD`). What a run would do with them is bounded here: the states of
+a schedule (`MAX_SPACE_TIME_STATES`), the density of maps drawn at each reset (`DRAW_SAMPLE`).
 """
 
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import os
 import stat
@@ -20,6 +24,33 @@ MAX_CONFIG_BYTES = 1 << 20
 #: Most values (mappings, lists and scalars) a config may hold once YAML aliases are expanded; an alias bomb
 #: (a few lines that expand to billions of values) is refused at this count instead of filling memory.
 MAX_CONFIG_VALUES = 100_000
+#: Deepest nesting of lists and mappings in a config, a sweep spec or a JSON file the harness reads back (those of
+#: experiments/ and sweeps/ nest 4 deep at most): YAML's composer and readers after it recurse once per level, so a
+#: file of a few hundred brackets would end in a RecursionError instead of an error line.
+MAX_NESTING_DEPTH = 50
+#: Most states of the greedy evaluation on a map whose movers' schedule is known: free cells x the schedule's
+#: period x the headings observed (5 with ``observe_heading``, else 1); as many as a static map of
+#: `envs.gridmap.MAX_MAP_CELLS` cells observed with its heading has. The greedy evaluation after every episode
+#: enumerates each state; the space-time planner searches (cell, step) pairs with 5 headings each. Measured on
+#: 50x50 maps: 500,000 pairs with headings (2.5 million states) built in 15 s, 0.7 GB; a 40x40 map with a
+#: 350-step period (560,000 pairs) took the planner 19 s to prove no collision-free path. The paper's dynamic
+#: maps have fewer than 1,000.
+MAX_SPACE_TIME_STATES = 500_000
+#: Maps drawn at check time to judge a density of maps drawn at each reset (``env.kwargs.map: random:HxW:D``),
+#: and the solvable ones needed among them. A reset draws until a map is solvable, 1,000 tries at most
+#: (`envs.random_map`); with a share p of solvable draws all 1,000 fail with probability (1 - p)**1000: 4e-5 at
+#: p = 1 % (a failure in a long training run), 2e-9 at 2 %. Needing 20 of 1,000 passes a density of p = 1 % with
+#: probability 0.3 %, of 1.3 % with 4 %, of 3 % with 98 %. Measured shares (4,000 draws per entry up to 41x41,
+#: 200 on 316x316): density 0.35: 34 % on 9x9, 30 % on 11x11, 25 % on 41x41, 28 % on
+#: 316x316; 0.45: 8.9 % on 9x9, 5.9 % on 11x11, 0.1 % on 41x41; 0.5: 3.3 % on 9x9, 1.5 % on 11x11; 0.6: 0.3 % on
+#: 9x9 (so ``random:9x9:0.6`` is refused). The share falls with the size above the percolation threshold (about
+#: 0.41 obstacles); at 0.35 and below it stays above 24 % on square maps of every size measured. A long thin map
+#: (2xN) has almost no solvable draws at any density.
+DRAW_SAMPLE = 1000
+DRAW_SOLVABLE_NEEDED = 20
+#: A density at which square maps of every size up to `envs.gridmap.MAX_MAP_CELLS` are drawn reliably (see
+#: `DRAW_SAMPLE`).
+RELIABLE_DENSITY = 0.35
 #: Most cells a sweep may expand to (the paper's trend tables have five).
 MAX_SWEEP_CELLS = 1_000
 #: Most seeds a sweep cell or a tuning trial may run (``seeds``, ``--seeds``): the audit runs 10, the cross-check 30.
@@ -116,6 +147,41 @@ def count_values(data: Any, limit: int) -> int:
         elif isinstance(node, list | tuple):
             stack.extend(node)
     return count
+
+
+def deeper_than(data: Any, limit: int) -> bool:
+    """Whether ``data`` nests lists, tuples or mappings more than ``limit`` levels deep (a scalar is level 0, a
+    flat list level 1), walked without recursion. A value shared by YAML aliases is walked again only when met
+    deeper than before, so an alias bomb costs its distinct values times ``limit`` at most, and a value that
+    holds itself is deeper than any limit."""
+    deepest: dict[int, int] = {}
+    stack = [(data, 0)]
+    while stack:
+        node, depth = stack.pop()
+        if not isinstance(node, dict | list | tuple) or deepest.get(id(node), -1) >= depth:
+            continue
+        deepest[id(node)] = depth
+        if depth + 1 > limit:
+            return True
+        children = [*node.keys(), *node.values()] if isinstance(node, dict) else node
+        stack.extend((child, depth + 1) for child in children)
+    return False
+
+
+class NestingError(ValueError):
+    """Data nested deeper than `MAX_NESTING_DEPTH` levels."""
+
+
+def load_json_text(text: str) -> Any:
+    """``text`` as JSON data nested at most `MAX_NESTING_DEPTH` deep; `NestingError` when deeper (the JSON
+    decoder's own recursion included), ``json.JSONDecodeError`` when it is not JSON."""
+    try:
+        data = json.loads(text)
+    except RecursionError:
+        raise NestingError(f"nests deeper than {MAX_NESTING_DEPTH} levels") from None
+    if deeper_than(data, MAX_NESTING_DEPTH):
+        raise NestingError(f"nests deeper than {MAX_NESTING_DEPTH} levels")
+    return data
 
 
 def human_bytes(size: float) -> str:

@@ -1,6 +1,12 @@
 """Using a run folder: `load_run` rebuilds a run's trained model and its environment from the folder alone, and
 ``harness play`` rolls the policy out greedily and animates the robot on the map.
 
+Loading a model reads no pickle: the learner is built from the run's ``config.yaml`` as training built it, and
+``model.zip``'s parameter files (``policy.pth``...) are read as tensors (``torch.load(weights_only=True)``) into it.
+SB3's own ``load`` would also unpickle the ``data`` entry's objects (spaces, schedules, classes), and a pickle runs
+whatever code it holds: a run folder from elsewhere could run code by being played. Only with ``trust`` (``harness
+play --trust-run-folder``) is a model that the first way cannot read handed to SB3's ``load``.
+
 Animations: GIF with Pillow (already a dependency, through matplotlib: no extra package, no binary) and MP4 with
 imageio-ffmpeg (the optional ``video`` extra: a wheel that bundles its own ffmpeg), whose ``write_frames`` takes
 the same RGB arrays.
@@ -9,7 +15,10 @@ the same RGB arrays.
 from __future__ import annotations
 
 import inspect
+import io
+import json
 import os
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +26,7 @@ from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from envs.gridmap import Cell
 from envs.gridnav import MOVER_RGB, GridNavEnv
@@ -29,6 +39,7 @@ from harness.errors import ConfigError
 from harness.greedy import GreedyEvaluator
 from harness.recorder import argmax_actions
 from harness.run_folder import CONFIG, MODEL, QTABLE, read_config
+from harness.schedules import EpisodeSchedule
 from harness.sections import algorithm_class
 
 #: Frames per second of an animation; its last frame is held for `HOLD_LAST_MS`.
@@ -39,6 +50,15 @@ TRAIL = (158, 202, 225)
 #: Side of one cell in an animation, in pixels: a multiple of 16, so any map gives frames H.264 takes as they are.
 CELL_PIXELS = 16
 VIDEO_HINT = "MP4 needs imageio-ffmpeg: pip install 'gridnav-harness[video]' (or write a GIF with --gif)."
+#: What an SB3 ``model.zip`` may hold as parameter files (``save``'s state dicts and its torch variables).
+PARAMETER_FILES = ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth")
+#: Largest parameter file read, bytes uncompressed (the paper's network takes 0.2 MB; a zip bomb takes more).
+MAX_PARAMETER_BYTES = 1 << 31
+#: The model attributes taken from ``model.zip``'s ``data`` when they are plain JSON numbers there (what the run
+#: counted); everything else of the model is the config's.
+COUNTERS = ("num_timesteps", "_n_updates", "_n_calls", "_episode_num", "exploration_rate")
+TRUST_HINT = ("SB3's own load (--trust-run-folder) unpickles the file's data, which runs whatever code it holds: "
+              "only for run folders from a source you trust")
 
 
 class QTablePolicy:
@@ -90,38 +110,160 @@ class LoadedRun(NamedTuple):
     config: ExperimentConfig
 
 
-def load_run(run_dir: str | Path, render_mode: str | None = None) -> LoadedRun:
+def load_run(run_dir: str | Path, render_mode: str | None = None, trust: bool = False) -> LoadedRun:
     """The trained model of a run folder and the environment it was trained on, rebuilt from ``config.yaml``
     (env id and keyword arguments, the heading channel, the shaping wrapper).
 
     The model is a `harness.algos.dqn.PaperDQN` (SB3's ``DQN``, masking its greedy choice where the run used
     action masking) from ``model.zip``, the library's own class for an SB3 learner (``PPO``, ``MaskablePPO``...;
     MaskablePPO's ``predict`` takes ``action_masks=env.unwrapped.action_masks()``), or a `QTablePolicy` from
-    ``qtable.npy``. All answer ``model.predict(obs, deterministic=True)``.
+    ``qtable.npy``. All answer ``model.predict(obs, deterministic=True)``. The model is built from the config and
+    its parameters read as tensors (`load_sb3_model`): nothing of the folder is unpickled, unless ``trust`` and
+    the model cannot be read so (then SB3's own ``load`` reads it, or ``numpy.load`` with pickles allowed).
 
     Raises:
-        ConfigError: when the folder holds no config or no model.
+        ConfigError: when the folder holds no config or no model, or a model that cannot be read without
+            unpickling it (and not ``trust``).
     """
     run_dir = Path(run_dir)
     config = read_config(run_dir)
+    trained = config
     if render_mode is not None:  # a display option, not a new config: nothing to validate again
         env_config = config.env.model_copy(update={"kwargs": {**config.env.kwargs, "render_mode": render_mode}})
         config = config.model_copy(update={"env": env_config})
     env = make_env(config, str(run_dir / CONFIG))
-    if (run_dir / MODEL).exists() and ALGORITHMS[config.algo].sb3:
-        model: Any = algorithm_class(config.algo).load(run_dir / MODEL, device="cpu")
-    elif (run_dir / MODEL).exists():
-        from harness.algos.dqn import PaperDQN
-
-        model = PaperDQN.load(run_dir / MODEL, device="cpu")
-    elif (run_dir / QTABLE).exists():
-        table = np.load(run_dir / QTABLE)
-        keys = tie_keys(config.seed, len(table)) if config.qlearning.tie_break == "random" else None
-        model = QTablePolicy(table, GreedyEvaluator(env.unwrapped), config.aids.action_masking, keys)
-    else:
+    try:
+        if (run_dir / MODEL).exists() and config.algo != "qlearning":
+            model: Any = load_sb3_model(run_dir / MODEL, trained, trust)
+        elif (run_dir / QTABLE).exists():
+            model = _qtable_policy(run_dir / QTABLE, config, env, trust)
+        else:
+            raise ConfigError(str(run_dir), "", "holds no trained model (model.zip or qtable.npy).")
+    except BaseException:
         env.close()
-        raise ConfigError(str(run_dir), "", "holds no trained model (model.zip or qtable.npy).")
+        raise
     return LoadedRun(model, env, config)
+
+
+def _qtable_policy(path: Path, config: ExperimentConfig, env: gym.Env, trust: bool) -> QTablePolicy:
+    """`QTablePolicy` of a ``qtable.npy``, read without pickles unless ``trust``."""
+    try:
+        table = np.load(path, allow_pickle=trust)
+        keys = tie_keys(config.seed, len(table)) if config.qlearning.tie_break == "random" else None
+        return QTablePolicy(table, GreedyEvaluator(env.unwrapped), config.aids.action_masking, keys)
+    except (OSError, EOFError, ValueError, TypeError) as exc:
+        raise ConfigError(str(path), "", f"is not a Q-table of this run's map ({exc}).") from None
+
+
+def build_learner(config: ExperimentConfig) -> Any:
+    """The model a run of ``config`` trains, with its initial weights, built as its runner builds it (on
+    ``env.n_envs`` environments for an SB3 learner): what a ``model.zip``'s parameters are read into."""
+    if not ALGORITHMS[config.algo].sb3:
+        from harness.algos.dqn import build_model
+
+        return build_model(config, make_env(config), EpisodeSchedule(config.exploration))
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from harness.algos.sb3 import build_model as build_sb3
+
+    return build_sb3(config, DummyVecEnv([lambda: make_env(config)] * config.env.n_envs))
+
+
+def load_sb3_model(path: Path, config: ExperimentConfig, trust: bool = False) -> Any:
+    """The model of a ``model.zip`` that a run of ``config`` wrote: `build_learner`, its parameters read as
+    tensors (`read_parameters`), and its `COUNTERS` from the ``data`` entry's plain JSON. With ``trust``, a file
+    that cannot be read so goes to SB3's own ``load`` (which unpickles the ``data`` entry); without it, such a
+    file is a `ConfigError` naming it."""
+    model = build_learner(config)
+    state_dicts, variables = model._get_torch_save_params()
+    try:
+        params = read_parameters(path, [f"{name}.pth" for name in state_dicts])
+        model.set_parameters({name: params[f"{name}.pth"] for name in state_dicts}, exact_match=True, device="cpu")
+        if variables:  # SB3's load: each torch variable's data, from pytorch_variables.pth
+            from stable_baselines3.common.utils import recursive_setattr
+
+            saved = read_parameters(path, ["pytorch_variables.pth"])["pytorch_variables.pth"]
+            for name in variables:
+                if saved.get(name) is not None:
+                    recursive_setattr(model, f"{name}.data", saved[name].data)
+    except ConfigError:
+        if not trust:
+            raise
+        return _sb3_load(path, config)
+    except (RuntimeError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        if trust:
+            return _sb3_load(path, config)
+        raise ConfigError(str(path), "", f"holds a network that does not fit the learner of its run's config "
+                          f"({exc.__class__.__name__}); {TRUST_HINT}.") from None
+    for name, value in _plain_data(path).items():
+        if name in COUNTERS and type(value) in (int, float) and hasattr(model, name):
+            setattr(model, name, value)
+    return model
+
+
+def _sb3_load(path: Path, config: ExperimentConfig) -> Any:
+    """SB3's own ``load`` of a ``model.zip`` (it unpickles the ``data`` entry): only for a trusted folder."""
+    if ALGORITHMS[config.algo].sb3:
+        return algorithm_class(config.algo).load(path, device="cpu")
+    from harness.algos.dqn import PaperDQN
+
+    return PaperDQN.load(path, device="cpu")
+
+
+def read_parameters(path: Path, names: Sequence[str]) -> dict[str, Any]:
+    """The parameter files ``names`` (`PARAMETER_FILES`) of an SB3 ``model.zip``, each read as tensors and
+    numbers (``torch.load(weights_only=True)``, as SB3 reads them); the ``data`` entry is not read. `ConfigError`
+    naming the file when it is not a zip archive, or lacks one, or one holds more than tensors."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            listed = {info.filename: info for info in archive.infolist()}
+            found = {}
+            for name in names:
+                info = listed.get(name)
+                if info is None:
+                    raise ConfigError(str(path), "", f"holds no {name}: not a model SB3 saved; {TRUST_HINT}.")
+                if info.file_size > MAX_PARAMETER_BYTES:
+                    raise ConfigError(str(path), "", f"its {name} takes {info.file_size} bytes, more than the "
+                                      f"{MAX_PARAMETER_BYTES} read.")
+                try:
+                    found[name] = torch.load(io.BytesIO(archive.read(info)), map_location="cpu", weights_only=True)
+                except Exception as exc:  # a parameter file that is not tensors only: not loaded
+                    raise ConfigError(str(path), "", f"its {name} holds more than tensors "
+                                      f"({exc.__class__.__name__}); {TRUST_HINT}.") from None
+            return found
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise ConfigError(str(path), "", f"is not a model SB3 saved (not a zip archive: {exc}).") from None
+
+
+def check_parameters(path: Path) -> None:
+    """Refuse an SB3 ``model.zip`` whose parameter files SB3's ``set_parameters`` (``harness train --from``)
+    would not read as tensors alone, or that holds parameter files SB3 does not write: `ConfigError`."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = [n for n in archive.namelist() if n.endswith(".pth")]
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise ConfigError(str(path), "", f"is not a model SB3 saved (not a zip archive: {exc}).") from None
+    strange = [n for n in names if n not in PARAMETER_FILES]
+    if strange:
+        raise ConfigError(str(path), "", f"holds the parameter file {strange[0]!r}, which SB3 does not write: not "
+                          "a model SB3 saved.")
+    if "policy.pth" not in names:
+        raise ConfigError(str(path), "", "holds no policy.pth: not a model SB3 saved.")
+    read_parameters(path, names)
+
+
+def _plain_data(path: Path) -> dict[str, Any]:
+    """``model.zip``'s ``data`` entry as JSON (SB3 writes it so, with pickles for objects inside), or {} when it
+    holds none or no JSON object; nothing of it is unpickled."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            info = archive.getinfo("data")
+            if info.file_size > MAX_PARAMETER_BYTES:
+                return {}
+            data = json.loads(archive.read(info))
+    except (KeyError, zipfile.BadZipFile, OSError, ValueError, RecursionError):
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 @dataclass(frozen=True)
@@ -212,8 +354,9 @@ def write_mp4(frames: Sequence[np.ndarray], path: Path, fps: int = FPS) -> None:
 
 
 def play(run_dir: str | Path, episodes: int = 1, gif: str | Path | None = None,
-         mp4: str | Path | None = None) -> tuple[list[Episode], dict[str, int]]:
-    """Greedy rollouts of a run's trained policy; the animation of them all to ``gif`` or ``mp4``.
+         mp4: str | Path | None = None, trust: bool = False) -> tuple[list[Episode], dict[str, int]]:
+    """Greedy rollouts of a run's trained policy; the animation of them all to ``gif`` or ``mp4``. ``trust``:
+    `load_run`'s.
 
     Returns the episodes and the planner's optimum (``path_length``, ``turns``) on the run's map.
     """
@@ -227,7 +370,7 @@ def play(run_dir: str | Path, episodes: int = 1, gif: str | Path | None = None,
             import imageio_ffmpeg  # noqa: F401 - fail before the rollout, not after
         except ImportError:
             raise ConfigError("--mp4", "", VIDEO_HINT) from None
-    model, env, _ = load_run(run_dir)
+    model, env, _ = load_run(run_dir, trust=trust)
     try:
         done = [greedy_episode(model, env, record=gif is not None or mp4 is not None) for _ in range(episodes)]
         best = env_optimum(env.unwrapped)

@@ -286,11 +286,30 @@ def run_summary(rows: Sequence[Row], config: ExperimentConfig, *, final_greedy: 
 
 
 def versions() -> dict[str, str]:
-    """Versions of the pieces that decide a run's numbers."""
+    """Versions of the pieces that decide a run's numbers, and the CPU: ``cpu`` its model name (`cpu_model`) and
+    ``torch_cpu_capability`` the vector instructions torch's kernels use on it (``DEFAULT``, ``AVX2``,
+    ``AVX512``...; ``torch.backends.cpu.get_cpu_capability``). Which float32 kernels run, and so how a matrix
+    product rounds in its last bits, depends on both (the two engines' runs are the same bit for bit on some
+    CPUs, in distribution on all)."""
     import gymnasium
     import stable_baselines3
     import torch
 
     return {"python": platform.python_version(), "torch": torch.__version__,
             "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
-            "numpy": np.__version__, "platform": sys.platform}
+            "numpy": np.__version__, "platform": sys.platform, "cpu": cpu_model(),
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability()}
+
+
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name: the first ``model name`` of ``cpuinfo`` (Linux, as ``lscpu`` prints it, e.g. "AMD
+    EPYC" or "Intel(R) Xeon(R) CPU @ 2.20GHz"), else ``platform.processor()``, else the architecture."""
+    try:
+        with cpuinfo.open(encoding="utf-8", errors="replace") as lines:
+            for line in lines:
+                key, sep, value = line.partition(":")
+                if sep and key.strip() == "model name" and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"

@@ -200,16 +200,17 @@ def km_figure(sweep: Any, summaries: dict[tuple[int, int], dict[str, Any]], path
     _save(fig, path)
 
 
-def sweep_report(sweep_dir: Path, out: Path | None = None) -> Path:
+def sweep_report(sweep_dir: Path, out: Path | None = None, storage: str | None = None) -> Path:
     """Trend table, figures and ``report.md`` for a sweep folder, written into ``out`` (default: the folder).
 
     The sweep is read as it ran (`harness.sweep.folder.read_sweep`) and its study only read (a journal without
-    its lock), so that a sweep folder on a read-only disk reports into another ``out``.
+    its lock), so that a sweep folder on a read-only disk reports into another ``out``. A study on a server is
+    read from ``storage`` (``--storage``) or a server the user confirmed (`harness.sweep.folder.storage_to_open`).
     """
     from harness.sweep import SweepRun, collect, write_tables
     from harness.sweep.table import budget_text, definitions_markdown, definitions_table
 
-    run = SweepRun.from_folder(sweep_dir)
+    run = SweepRun.from_folder(sweep_dir, storage)
     sweep = read_sweep(sweep_dir)
     summaries, curves = collect(run, sweep, read_only=True)
     out = sweep_dir if out is None else out
@@ -268,12 +269,12 @@ the band is the pointwise 95% interval. The KM median of the tables is where a c
     return path
 
 
-def write_report(directory: str | Path, out: str | Path | None = None) -> Path:
+def write_report(directory: str | Path, out: str | Path | None = None, storage: str | None = None) -> Path:
     """Write ``report.md`` and the figures of a sweep folder or a run folder, into ``out`` (a sweep's; default:
-    the folder itself); return the report's path."""
+    the folder itself); return the report's path. ``storage``: a sweep's study storage (`sweep_report`)."""
     directory = Path(directory)
     if is_sweep_folder(directory):
-        return sweep_report(directory, Path(out) if out is not None else None)
+        return sweep_report(directory, Path(out) if out is not None else None, storage)
     if out is not None:
         raise ConfigError("--out", str(out), "is for a sweep folder's report; a run folder's report is written into "
                           "the run folder.")

@@ -17,7 +17,14 @@ import torch
 from envs.planning import env_optimum
 from harness.algos import ALGORITHMS
 from harness.algos.runners import RUNNERS
-from harness.checkpoint import Checkpoint, capture_rng, read_checkpoint, write_checkpoint
+from harness.checkpoint import (
+    FIX,
+    Checkpoint,
+    CheckpointMismatchError,
+    capture_rng,
+    read_checkpoint,
+    write_checkpoint,
+)
 from harness.config import ExperimentConfig, apply_overrides, flat_config, load_config, validate_overridden
 from harness.environment import make_env
 from harness.errors import ConfigError
@@ -32,11 +39,13 @@ from harness.run_folder import (
     CONFIG,
     DERIVED_FILES,
     EPISODES,
+    LOCK,
     MODEL,
     QTABLE,
     RUN_FILES,
     SUMMARY,
     TB,
+    RunFolderLock,
     is_complete,
     read_config,
 )
@@ -111,7 +120,7 @@ def foreign_content(run_dir: Path, config: ExperimentConfig) -> str | None:
         return None
     if not run_dir.is_dir():
         return "is not a folder."
-    names = {p.name for p in run_dir.iterdir()}
+    names = {p.name for p in run_dir.iterdir()} - {LOCK}  # a lock (or a killed run's file) is no content
     if not names:
         return None
     unknown = sorted(names - set(RUN_FILES) - set(DERIVED_FILES))
@@ -130,18 +139,26 @@ def foreign_content(run_dir: Path, config: ExperimentConfig) -> str | None:
     return "holds the run of a different config (its config.yaml differs)."
 
 
-def _checkpoint_to_continue(run_dir: Path, config: ExperimentConfig, overwrite: bool,
-                            source: str) -> Checkpoint | None:
-    """The checkpoint a run of ``config`` in ``run_dir`` continues from (`harness.checkpoint`), or None: none
-    there, or ``overwrite`` (a run from the start). Refuses, before anything is written, a folder that holds
-    anything but a run of this config and seed (unless ``overwrite``) and a damaged checkpoint."""
+def _refuse_foreign(run_dir: Path, config: ExperimentConfig, overwrite: bool, source: str) -> str | None:
+    """Refuse a folder that holds anything but a run of this config and seed (unless ``overwrite``); what it
+    holds else (`foreign_content`), which ``overwrite`` lets the run replace."""
     problem = foreign_content(run_dir, config)
     if problem is not None and not (overwrite and run_dir.is_dir()):
         hint = " Pass --overwrite to replace its run files." if run_dir.is_dir() else ""
         raise RunFolderRefusedError(source, run_dir, problem, hint)
+    return problem
+
+
+def _checkpoint_to_continue(run_dir: Path, config: ExperimentConfig, overwrite: bool, source: str,
+                            trust: bool = False) -> Checkpoint | None:
+    """The checkpoint a run of ``config`` in ``run_dir`` continues from (`harness.checkpoint`), or None: none
+    there, or ``overwrite`` (a run from the start). Refuses, before anything is written, a folder that holds
+    anything but a run of this config and seed (unless ``overwrite``) and a damaged checkpoint; one of an older
+    harness (a pickle) is read only with ``trust``."""
+    problem = _refuse_foreign(run_dir, config, overwrite, source)
     if overwrite or problem is not None or not (run_dir / CHECKPOINT).is_file():
         return None
-    return read_checkpoint(run_dir / CHECKPOINT, config.to_yaml())
+    return read_checkpoint(run_dir / CHECKPOINT, config.to_yaml(), trust=trust)
 
 
 def _prepare_run_dir(run_dir: Path, keep: Sequence[str] = ()) -> None:
@@ -167,6 +184,10 @@ def start_from_run(config: ExperimentConfig, source_dir: Path, run_dir: Path) ->
     model = source_dir / (QTABLE if source.algo == "qlearning" else MODEL)
     if not model.is_file():
         raise ConfigError("--from", str(source_dir), f"holds no trained model ({model.name}).")
+    if source.algo != "qlearning":  # SB3's set_parameters reads it: parameter files of tensors alone, no data
+        from harness.play import check_parameters
+
+        check_parameters(model)
     if source.algo != config.algo:
         raise ConfigError("--from", str(source_dir), f"trained {source.algo}, not {config.algo}: its weights do "
                           "not fit this learner.")
@@ -209,7 +230,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
           on_episode: Callable[[dict[str, Any]], None] | None = None, log_every: int | None = None,
           log_stream: TextIO | None = None, hparam_keys: Sequence[str] | None = None,
           tb_dir: str | Path | None = None, overwrite: bool = False,
-          start_from: str | Path | None = None) -> RunResult:
+          start_from: str | Path | None = None, trust_run_folder: bool = False) -> RunResult:
     """Train one run and write its folder (see the README, "What a run writes").
 
     Args:
@@ -227,18 +248,37 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
             a checkpoint.
         start_from: a run folder whose trained model (``model.zip``, ``qtable.npy``) the run starts from, as
             rl-zoo's ``--trained-agent`` (`start_from_run`); the new run counts its episodes and steps afresh.
+        trust_run_folder: continue from a checkpoint that an older harness wrote as a pickle (unpickling it runs
+            whatever code it holds: only for folders from a trusted source); a checkpoint of this harness never
+            needs it.
 
     A folder holding a checkpoint of this config (``checkpoint_every``, `harness.checkpoint`) is continued from
     it: its episodes up to the checkpoint are kept, the rest run again, as a run that never stopped runs them.
+    The run holds its folder's lock (`harness.run_folder.RunFolderLock`) from before it reads the folder to its
+    end: a second ``train`` on the same folder meanwhile is refused.
 
     Raises:
-        ConfigError: for a bad config or a foreign run folder, before anything is written.
+        ConfigError: for a bad config, a foreign run folder or one in use, before anything is written.
         TrainingInterrupted: after SIGINT stopped the run and its folder was written.
     """
     config, _ = resolve(config, seed, overrides)
     run_dir = Path(out) if out is not None else default_run_dir(config)
     start = start_from_run(config, Path(start_from), run_dir) if start_from is not None else None
-    resumed = _checkpoint_to_continue(run_dir, config, overwrite, "--out" if out is not None else "run folder")
+    source = "--out" if out is not None else "run folder"
+    _refuse_foreign(run_dir, config, overwrite, source)  # before the lock creates the folder
+    with RunFolderLock(run_dir):
+        return _train_in(config, run_dir, source, start=start, start_from=start_from, progress=progress,
+                         on_episode=on_episode, log_every=log_every, log_stream=log_stream, hparam_keys=hparam_keys,
+                         tb_dir=tb_dir, overwrite=overwrite, trust_run_folder=trust_run_folder)
+
+
+def _train_in(config: ExperimentConfig, run_dir: Path, source: str, *, start: Path | None,
+              start_from: str | Path | None, progress: bool | None,
+              on_episode: Callable[[dict[str, Any]], None] | None, log_every: int | None,
+              log_stream: TextIO | None, hparam_keys: Sequence[str] | None, tb_dir: str | Path | None,
+              overwrite: bool, trust_run_folder: bool) -> RunResult:
+    """`train` in ``run_dir``, whose lock the caller holds."""
+    resumed = _checkpoint_to_continue(run_dir, config, overwrite, source, trust_run_folder)
     _prepare_run_dir(run_dir, keep=(CHECKPOINT, TB) if resumed is not None else ())
     tb_path = Path(tb_dir) if tb_dir is not None else run_dir / TB
     if resumed is None:
@@ -288,6 +328,8 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     with stop_on_sigint():
         try:
             params = RUNNERS[config.algo](config, env, evaluator, record, run_dir)
+        except CheckpointMismatchError as exc:  # data that checksums but does not fit: not this run's
+            raise ConfigError(str(run_dir / CHECKPOINT), "", f"does not fit this run ({exc}); {FIX}.") from None
         finally:
             env.close()
             if bar is not None:

@@ -26,6 +26,7 @@ be a keyword of the learner's class. Nothing the zoo writes is evaluated (`harne
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -118,7 +119,8 @@ def _expression(value: Any, key: str) -> Any:
     try:
         return parse_expression(value) if isinstance(value, str) else value
     except ExpressionError as exc:
-        raise ZooKeyError(key, f"cannot read {value!r}: it holds {exc}; only literals, dict(...) and the "
+        shown = repr(value) if len(repr(value)) <= 80 else f"{repr(value)[:80]}..."
+        raise ZooKeyError(key, f"cannot read {shown}: it holds {exc}; only literals, dict(...) and the "
                           "activations nn.ReLU, nn.Tanh, nn.ELU, nn.LeakyReLU are read (nothing is "
                           "evaluated).") from None
 
@@ -221,6 +223,26 @@ def zoo_key(key: str, algo: str) -> str:
     return key
 
 
+def check_env_id(env_id: str) -> None:
+    """`ConfigError` naming ``--env-id`` when no environment of that id is registered after ``import envs``
+    (nothing is imported for it: Gymnasium's ``module:id`` form would import the module)."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401 - registers the GridNav environments
+
+    if gym.registry.get(env_id) is None:
+        hint = " (the module:id form, which would import a module, is not taken)" if ":" in env_id else ""
+        known = ", ".join(sorted(k for k in gym.registry if k.startswith("GridNav")))
+        raise ConfigError("--env-id", "", f"{env_id!r} is not a registered environment id{hint}; the GridNav "
+                          f"ids are {known}.")
+
+
+def default_name(zoo_algo: str, env_id: str) -> str:
+    """The imported config's name without ``--name``: ``zoo-ALGO-ENV`` with every character a config name does
+    not take (``/`` of a namespaced id) written as ``-``."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "-", f"zoo-{zoo_algo}-{env_id}")
+
+
 def import_zoo(path: str | Path, env_id: str, zoo_algo: str, entry: str | None = None,
                name: str | None = None) -> tuple[ExperimentConfig, list[str]]:
     """The experiment config of one entry of a zoo hyperparams file (or of a zoo run's ``config.yml``), validated
@@ -231,8 +253,9 @@ def import_zoo(path: str | Path, env_id: str, zoo_algo: str, entry: str | None =
     if zoo_algo not in ZOO_ALGOS:
         raise ConfigError("--algo", zoo_algo, f"the harness has no learner of the zoo's {zoo_algo!r}; it imports "
                           f"{', '.join(ZOO_ALGOS)}.")
+    check_env_id(env_id)
     hyper, prefix = read_zoo_entry(path, env_id, entry)
-    run_name = name or f"zoo-{zoo_algo}-{env_id}"
+    run_name = name or default_name(zoo_algo, env_id)
     try:
         data = zoo_data(hyper, env_id, zoo_algo, run_name)
     except ZooKeyError as exc:

@@ -67,45 +67,56 @@ class ExpressionError(ValueError):
     """A zoo expression that is not one of the data forms this module reads; the message says what it met."""
 
 
+#: Longest zoo expression read, in characters (the zoo's own ``policy_kwargs`` are under 200): Python's parser
+#: recurses once per sign or bracket and runs out of memory on a long run of signs before any check could see it.
+MAX_EXPRESSION_CHARS = 4096
+#: Deepest nesting of an expression's lists, dicts and signs (``dict(net_arch=dict(pi=[64]))`` is 3 deep).
+MAX_EXPRESSION_DEPTH = 50
+
+
 def _dotted(node: ast.expr) -> str | None:
-    if isinstance(node, ast.Name):
-        return node.id
-    if isinstance(node, ast.Attribute):
-        head = _dotted(node.value)
-        return f"{head}.{node.attr}" if head else None
-    return None
+    parts: list[str] = []
+    while isinstance(node, ast.Attribute):  # a loop, not recursion: ``a.a.a...`` may be thousands long
+        parts.append(node.attr)
+        node = node.value
+    return ".".join([node.id, *reversed(parts)]) if isinstance(node, ast.Name) else None
 
 
-def _value(node: ast.expr) -> Any:
-    """The data of one expression node (see the module docstring); `ExpressionError` for anything else."""
+def _value(node: ast.expr, depth: int = 0) -> Any:
+    """The data of one expression node ``depth`` levels down (see the module docstring); `ExpressionError` for
+    anything else, and for nesting deeper than `MAX_EXPRESSION_DEPTH`."""
+    if depth > MAX_EXPRESSION_DEPTH:
+        raise ExpressionError(f"lists, dicts or signs nested deeper than {MAX_EXPRESSION_DEPTH} levels")
     if isinstance(node, ast.Constant) and (node.value is None or isinstance(node.value, bool | int | float | str)):
         return node.value
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
-        inner = _value(node.operand)
+        inner = _value(node.operand, depth + 1)
         if isinstance(inner, bool) or not isinstance(inner, int | float):
             raise ExpressionError("a sign before something that is not a number")
         return -inner if isinstance(node.op, ast.USub) else inner
     if isinstance(node, ast.List | ast.Tuple):
-        return [_value(item) for item in node.elts]  # YAML and the config have lists only
+        return [_value(item, depth + 1) for item in node.elts]  # YAML and the config have lists only
     if isinstance(node, ast.Dict):
         if any(k is None for k in node.keys):
             raise ExpressionError("a ** expansion")
-        return {_key(k): _value(v) for k, v in zip(node.keys, node.values, strict=True)}  # type: ignore[arg-type]
+        return {_key(k, depth + 1): _value(v, depth + 1)  # type: ignore[arg-type]
+                for k, v in zip(node.keys, node.values, strict=True)}
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict":
         if node.args or any(k.arg is None for k in node.keywords):
             raise ExpressionError("dict() with positional or ** arguments")
-        return {k.arg: _value(k.value) for k in node.keywords}
+        return {k.arg: _value(k.value, depth + 1) for k in node.keywords}
     dotted = _dotted(node)
     if dotted is not None:
         if dotted in ALLOWED_NAMES:
             return ALLOWED_NAMES[dotted]
-        raise ExpressionError(f"the name {dotted!r}, which is not one the harness knows (it knows "
+        shown = dotted if len(dotted) <= 60 else f"{dotted[:60]}..."
+        raise ExpressionError(f"the name {shown!r}, which is not one the harness knows (it knows "
                               f"{', '.join(sorted(n for n in ALLOWED_NAMES if n.startswith('nn.')))})")
     raise ExpressionError(f"{ast.dump(node)[:60]}..., which is not a literal, dict(...) or a known name")
 
 
-def _key(node: ast.expr) -> str:
-    key = _value(node)
+def _key(node: ast.expr, depth: int) -> str:
+    key = _value(node, depth)
     if not isinstance(key, str):
         raise ExpressionError(f"the dict key {key!r}, which is not a string")
     return key
@@ -114,11 +125,16 @@ def _key(node: ast.expr) -> str:
 def parse_expression(text: str) -> Any:
     """The data of a zoo expression string (``"dict(net_arch=[64, 64], activation_fn=nn.ReLU)"``): literals,
     ``dict(...)`` and `Name` for the names of `ALLOWED_NAMES`; `ExpressionError` for any other form (a call, an
-    operator, an unknown name), which is never evaluated."""
+    operator, an unknown name), which is never evaluated; longer than `MAX_EXPRESSION_CHARS` or nested deeper
+    than `MAX_EXPRESSION_DEPTH`, it is refused before Python's parser or this one could run out of stack."""
+    if len(text) > MAX_EXPRESSION_CHARS:
+        raise ExpressionError(f"{len(text)} characters, more than the {MAX_EXPRESSION_CHARS} of an expression read")
     try:
         tree = ast.parse(text.strip(), mode="eval")
-    except SyntaxError:
+    except (SyntaxError, ValueError):  # ValueError: a NUL character
         raise ExpressionError("text that is not a Python expression") from None
+    except (RecursionError, MemoryError):  # the parser's own recursion, on thousands of signs
+        raise ExpressionError(f"lists, dicts or signs nested deeper than {MAX_EXPRESSION_DEPTH} levels") from None
     return _value(tree.body)
 
 

@@ -5,6 +5,7 @@ pytest puts this folder on ``sys.path`` (its default ``prepend`` import mode), s
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 from collections.abc import Iterator
@@ -56,3 +57,43 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
 def read_only_disk(tmp_path: Path) -> Iterator[Path]:
     """A read-only 1 MiB tmpfs."""
     yield from _tmpfs(tmp_path / "ro", "size=1m,ro")
+
+
+# --- PostgreSQL servers ----------------------------------------------------------------------------------------
+
+def pg_unavailable(reason: str) -> None:
+    """Skip a test whose PostgreSQL server is not configured or does not answer; under CI (``CI`` set), where
+    ``.ci/run`` starts the server, fail instead."""
+    if os.environ.get("CI"):
+        pytest.fail(f"{reason}, and CI is set: the PostgreSQL tests must run in CI (.ci/run starts the server).")
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def pg_password_url() -> str:
+    """``GRIDNAV_TEST_PG_PASSWORD_URL``: a PostgreSQL server that authenticates by password over TCP (scram, as
+    ``.ci/start-postgres`` starts it), its URL with the password in it. Checked to let that password in and to
+    refuse a wrong one: a server that trusts every connection would let a test pass that sends the wrong one."""
+    url = os.environ.get("GRIDNAV_TEST_PG_PASSWORD_URL")
+    if not url:
+        pg_unavailable("GRIDNAV_TEST_PG_PASSWORD_URL is not set")
+    import sqlalchemy
+
+    parsed = sqlalchemy.engine.make_url(url)
+    if not parsed.password:
+        pytest.fail(f"GRIDNAV_TEST_PG_PASSWORD_URL={url} holds no password")
+    for password, lets_in in ((parsed.password, True), (f"wrong-{parsed.password}", False)):
+        engine = sqlalchemy.create_engine(parsed.set(password=password), connect_args={"connect_timeout": 5})
+        try:
+            with engine.connect():
+                pass
+            if not lets_in:
+                pytest.fail("the server of GRIDNAV_TEST_PG_PASSWORD_URL lets a wrong password in (trust "
+                            "authentication); start it with .ci/start-postgres")
+        except sqlalchemy.exc.OperationalError as exc:
+            if lets_in:
+                pg_unavailable(f"no PostgreSQL server lets GRIDNAV_TEST_PG_PASSWORD_URL in "
+                               f"({str(exc).strip().splitlines()[0]})")
+        finally:
+            engine.dispose()
+    return url

@@ -80,8 +80,10 @@ def test_dqn_killed_and_continued_writes_the_episodes_of_a_run_that_never_stoppe
     kept = read_checkpoint(out / CHECKPOINT, validate(DQN, "x").to_yaml())
     # Killed at its second checkpoint, or a later one on a machine so busy that the poll missed it.
     assert len(kept.rows) % 10 == 0 and 20 <= len(kept.rows) < 80
-    assert main(["train", str(config), "--out", str(out)]) == 0
-    assert f"continuing from its checkpoint after episode {len(kept.rows)}" in capsys.readouterr().err
+    code = main(["train", str(config), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert f"continuing from its checkpoint after episode {len(kept.rows)}" in err
     same_rows(read_episodes(out), never.episodes)
     assert not (out / CHECKPOINT).exists()  # a run that ended keeps no checkpoint
     summary = read_summary(out)
@@ -94,7 +96,7 @@ def test_dqn_killed_and_continued_writes_the_episodes_of_a_run_that_never_stoppe
     assert continued.num_timesteps == plain.num_timesteps
 
 
-def test_ppo_killed_and_continued_writes_the_episodes_of_a_run_that_never_stopped(tmp_path):
+def test_ppo_killed_and_continued_writes_the_episodes_of_a_run_that_never_stopped(tmp_path, capsys):
     from stable_baselines3 import PPO as SB3PPO
 
     config = write(tmp_path / "ppo.yaml", PPO)
@@ -102,7 +104,8 @@ def test_ppo_killed_and_continued_writes_the_episodes_of_a_run_that_never_stoppe
                   progress=False)
     out = tmp_path / "killed"
     kill_after_checkpoint(config, out, after=10)
-    assert main(["train", str(config), "--out", str(out)]) == 0
+    code = main(["train", str(config), "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
     same_rows(read_episodes(out), never.episodes)
     continued, plain = SB3PPO.load(out / "model.zip"), SB3PPO.load(never.run_dir / "model.zip")
     for a, b in zip(continued.policy.parameters(), plain.policy.parameters(), strict=True):
@@ -131,16 +134,22 @@ def test_qlearning_continues_from_its_checkpoint(tmp_path, ctrl_c):
     np.testing.assert_array_equal(np.load(out / "qtable.npy"), np.load(never.run_dir / "qtable.npy"))
 
 
-def test_a_damaged_checkpoint_is_one_error_line(tmp_path, capsys):
+@pytest.mark.parametrize(("content", "problem"), [
+    (b"not a checkpoint", "is not a checkpoint of this harness"),
+    (b"", "is not a checkpoint of this harness"),
+    (b"gridnav-harness checkpoint 2 sha256=12", "is damaged (its header line is not whole)"),
+    (b"gridnav-harness checkpoint 2 sha256=" + b"0" * 64 + b"\nPK", "is damaged (its checksum does not match its "
+                                                                    "content)"),
+])
+def test_a_damaged_checkpoint_is_one_error_line(tmp_path, capsys, content, problem):
     config = write(tmp_path / "dqn.yaml", DQN)
     out = tmp_path / "run"
     out.mkdir()
     (out / "config.yaml").write_text(validate(DQN, "x").to_yaml(), encoding="utf-8")
-    (out / CHECKPOINT).write_bytes(b"not a checkpoint")
+    (out / CHECKPOINT).write_bytes(content)
     assert main(["train", str(config), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"error: {out / CHECKPOINT}: is damaged (UnpicklingError); remove it (or pass --overwrite) to "
-                   "start the run again."]
+    assert err == [f"error: {out / CHECKPOINT}: {problem}; remove it (or pass --overwrite) to start the run again."]
 
 
 def test_ars_refuses_checkpoint_every_with_one_line(tmp_path, capsys):

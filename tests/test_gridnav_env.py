@@ -15,7 +15,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import envs
 from envs import GridNavEnv, MapError, builtin_map_path, load_map, random_map
 from envs.gridmap import MOVES
-from envs.gridnav import AGENT, FREE, GOAL, OBSTACLE
+from envs.gridnav import AGENT, FREE, GOAL, NO_HEADING, OBSTACLE
 from envs.planning import count_turns, fewest_turn_shortest_path, path_actions
 
 ENV_IDS = ("GridNav-M1-v0", "GridNav-M2-v0")
@@ -313,7 +313,7 @@ def test_time_limit_truncates_an_ordinary_walk():
 def test_reset_info_holds_position_steps_and_turns():
     env = GridNavEnv(map="m2")
     _, info = env.reset(seed=0)
-    assert info == {"position": (0, 0), "heading": None, "steps": 0, "turns": 0, "is_success": False,
+    assert info == {"position": (0, 0), "heading": NO_HEADING, "steps": 0, "turns": 0, "is_success": False,
                     "collision": False}
 
 

@@ -10,6 +10,7 @@ from torch import nn
 
 import envs  # noqa: F401 - registers the GridNav environments
 from envs import GridNavEnv
+from envs.gridnav import NO_HEADING
 from harness.algos.dqn import build_model, param_count
 from harness.config import validate
 from harness.environment import make_env
@@ -63,7 +64,7 @@ def test_heading_observation_has_a_second_channel_with_the_heading_at_the_agent(
     plain = GridNavEnv(map="m1")
     assert env.observation_space.shape == (2, 9, 9)
     obs, info = env.reset()
-    assert obs.shape == (2, 9, 9) and obs.dtype == np.float32 and info["heading"] is None
+    assert obs.shape == (2, 9, 9) and obs.dtype == np.float32 and info["heading"] == NO_HEADING
     np.testing.assert_array_equal(obs[0], plain.reset()[0])
     assert not obs[1].any()  # before the first move: 0 at the agent's cell too
     expected = {UP: 0.25, DOWN: 0.5, LEFT: 0.75, RIGHT: 1.0}  # (heading + 1) / 4
@@ -90,7 +91,7 @@ def test_a_collision_keeps_the_heading_of_the_last_move():
 def test_heading_is_in_info_without_observe_heading_too():
     env = gymnasium.make("GridNav-M1-v0")
     _, info = env.reset(seed=0)
-    assert info["heading"] is None
+    assert info["heading"] == NO_HEADING
     _, _, _, _, info = env.step(DOWN)
     assert info["heading"] == DOWN and env.observation_space.shape == (9, 9)
 

@@ -17,17 +17,19 @@ from harness.sweep.spec import check_seeds
 TUNE_SPEC = REPO / "sweeps" / "tune-m2.yaml"
 
 
-@pytest.mark.parametrize(("heartbeat", "grace"), [("60", "60"), ("30", "5"), ("4.6", "5")])
+@pytest.mark.parametrize(("heartbeat", "grace"), [("60", "60"), ("30", "5"), ("4.6", "5"), ("1", "2")])
 def test_a_heartbeat_not_shorter_than_its_grace_is_refused_before_the_sweep_starts(tmp_path, heartbeat, grace):
     """With heartbeats every H s and a grace of G <= H s, a healthy trial misses its grace between two beats and
-    another worker fails it: refused in one line, exit 2, no sweep folder. 4.6 s rounds to Optuna's whole 5 s."""
+    another worker fails it; with G < 3 H (a 2 s grace for beats each second) one late beat does: refused in one
+    line, exit 2, no sweep folder. 4.6 s rounds to Optuna's whole 5 s."""
     spec, out = write_spec(tmp_path, "beat"), tmp_path / "out"
     env = {**os.environ, "GRIDNAV_HEARTBEAT_SECONDS": heartbeat, "GRIDNAV_HEARTBEAT_GRACE_SECONDS": grace}
     done = subprocess.run([sys.executable, "-m", "harness", "sweep", str(spec), "--out", str(out)], env=env,
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: GRIDNAV_HEARTBEAT_SECONDS: must be less than"), lines
+    assert len(lines) == 1 and lines[0].startswith("error: GRIDNAV_HEARTBEAT_SECONDS: must be at most "
+                                             "GRIDNAV_HEARTBEAT_GRACE_SECONDS / 3 ("), lines
     assert not out.exists()
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -210,7 +211,8 @@ def test_another_host_fails_a_killed_hosts_trial_after_the_heartbeat_grace_and_r
 
 @pytest.fixture(scope="module")
 def own_server() -> dict[str, str]:
-    """A throw-away PostgreSQL server of this test module on another loopback port, which tests stop and start."""
+    """A throw-away PostgreSQL server of this test module on another loopback port, which tests stop and start;
+    over TCP it authenticates by password (scram), as `.ci/start-postgres`'s server does."""
     import shutil
     import socket
     import tempfile
@@ -225,9 +227,12 @@ def own_server() -> dict[str, str]:
     data = Path(tempfile.mkdtemp(prefix="gridnav-pg-outage-", dir="/tmp"))
     shutil.chown(data, "postgres")
     server = {"bin": str(bin_dir), "data": str(data), "port": str(port),
-              "url": f"postgresql+psycopg2://postgres@127.0.0.1:{port}/postgres"}
-    subprocess.run(["su", "postgres", "-c", f"{bin_dir}/initdb -D {data} -A trust -U postgres"], check=True,
-                   capture_output=True)
+              "url": f"postgresql+psycopg2://postgres:own-pw@127.0.0.1:{port}/postgres"}
+    (data / "pw").write_text("own-pw\n", encoding="utf-8")
+    shutil.chown(data / "pw", "postgres")
+    subprocess.run(["su", "postgres", "-c", f"{bin_dir}/initdb -D {data}/db -U postgres --auth-local=trust "
+                    f"--auth-host=scram-sha-256 --pwfile={data}/pw"], check=True, capture_output=True)
+    server["data"] = str(data / "db")
     pg_ctl(server, "start")
     yield server
     pg_ctl(server, "stop")
@@ -313,9 +318,11 @@ def test_an_outage_past_the_retry_bound_is_one_error_line_and_the_resume_stores_
     assert "Traceback" not in stderr, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1, stderr
-    assert lines[0].startswith(f"error: --storage: {url}: the study storage did not answer for 40 s while "), lines[0]
+    shown = url.replace(":own-pw@", ":***@")  # the password is masked in every message
+    assert "own-pw" not in stderr
+    assert lines[0].startswith(f"error: --storage: {shown}: the study storage did not answer for 40 s while "), lines[0]
     assert "exceeding max length" not in lines[0]
-    assert lines[0].endswith(f"resume with: harness sweep {spec} --out {out} --seeds 2 --storage {url} --set "
+    assert lines[0].endswith(f"resume with: harness sweep {spec} --out {out} --seeds 2 --storage {shlex.quote(shown)} --set "
                              "budget.episodes=30"), lines[0]
     # The run that finished during the outage was kept on disk; the resume stores it instead of running it again.
     pending = list((out / "pending-results").glob("trial-*.json"))
@@ -367,17 +374,23 @@ def test_processes_opening_a_fresh_database_at_once_all_succeed(tmp_path: Path, 
 
 def test_a_password_in_the_storage_url_is_masked_everywhere_and_the_folder_still_reports(
         tmp_path: Path, pg_url: str, study_name: str) -> None:
-    password = "s3cret-Pw-4711"
-    user, rest = pg_url.split("://", 1)[1].split("@", 1)
-    with_password = f"postgresql+psycopg2://{user}:{password}@{rest}"  # the server trusts, the password is unused
+    import sqlalchemy
+
+    url = sqlalchemy.engine.make_url(pg_url)
+    password = url.password or "s3cret-Pw-4711"  # a server that trusts ignores the password
+    user, rest = url.username, pg_url.split("@", 1)[1]
+    with_password = url.set(password=password).render_as_string(hide_password=False)
+    without_password = f"postgresql+psycopg2://{user}@{rest}"
     spec = write_spec(tmp_path, study_name)
     out = tmp_path / "out"
     ran = subprocess.run(sweep_command(spec, out, "--storage", with_password, "--seeds", "1", "--set",
                                        "budget.episodes=3"), cwd=tmp_path, capture_output=True, text=True,
                          timeout=240)
     assert ran.returncode == 0, ran.stderr
-    report = subprocess.run([sys.executable, "-m", "harness", "report", str(out)], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=240, env={**os.environ, "PGPASSWORD": password})
+    # The folder's server is opened only when the user names it: here without the password, from PGPASSWORD.
+    report = subprocess.run([sys.executable, "-m", "harness", "report", str(out), "--storage", without_password],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=240,
+                            env={**os.environ, "PGPASSWORD": password})
     assert report.returncode == 0, report.stderr
     bad = f"postgresql+psycopg2://{user}:{password}@127.0.0.1:1/postgres"  # nothing listens on port 1
     refused = subprocess.run(sweep_command(spec, tmp_path / "other", "--storage", bad), cwd=tmp_path,
@@ -500,9 +513,11 @@ def test_an_outage_past_the_bound_during_tune_is_one_line_and_the_resume_fails_t
     assert "Traceback" not in stderr, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1, stderr
-    assert lines[0].startswith(f"error: --storage: {url}: the study storage did not answer for 6 s while "), lines
+    shown = url.replace(":own-pw@", ":***@")  # the password is masked in every message
+    assert "own-pw" not in stderr
+    assert lines[0].startswith(f"error: --storage: {shown}: the study storage did not answer for 6 s while "), lines
     assert lines[0].endswith(f"resume with: harness tune {spec} --trials 2 --workers 1 --out {out} "
-                             f"--storage {url}"), lines[0]
+                             f"--storage {shlex.quote(shown)}"), lines[0]
     assert pg_trials(url, f"{name}-tune")[running[0].number].state == TrialState.RUNNING
 
     resumed = subprocess.run(tune_command(spec, out, url, trials=2), cwd=tmp_path, capture_output=True, text=True,

@@ -73,7 +73,8 @@ def test_each_trial_stores_its_runs_summary_and_folder(three_seeds: tuple[Path, 
         assert trial_values(trial.user_attrs) == {"dqn.learning_rate": [0.01, 0.001][cell]}
         summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
         summary.pop("versions")
-        assert trial_summary(trial.user_attrs) == {**summary, "cell": cell}  # the cell, to check it is its trial's
+        # the cell, to check it is its trial's, and the engine that trained it
+        assert trial_summary(trial.user_attrs) == {**summary, "cell": cell, "engine": "sb3"}
         assert summary["seed"] == seed
         assert summary["episodes"] == 3
         # Scalars only (issue 20): the curves stay in the run folder, read from there.

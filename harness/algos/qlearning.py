@@ -19,7 +19,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from harness.checkpoint import restore_rng
+from harness.checkpoint import restore_into, restore_rng
 from harness.config import ExperimentConfig
 from harness.greedy import GreedyEvaluator
 from harness.interrupt import stop_requested
@@ -80,9 +80,10 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
         table[:] = np.load(recorder.start_from)
     if resumed is not None:  # a checkpoint, taken between two episodes: the same objects, their saved state
         table[:] = resumed["table"]
-        schedule.__dict__.update(resumed["schedule"].__dict__)
+        schedule.__dict__.update(restore_into(resumed["schedule"], schedule).__dict__)
         stats.update(resumed["stats"])
-        rng, env, timesteps, first = resumed["generator"], resumed["env"], resumed["timesteps"], False
+        env = restore_into(resumed["env"], env)
+        rng, timesteps, first = resumed["generator"], resumed["timesteps"], False
         restore_rng(resumed["rng"])
     while True:
         _, info = env.reset(seed=config.seed if first else None)

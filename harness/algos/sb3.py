@@ -68,7 +68,7 @@ class RecordEpisodes(gym.Wrapper):
         self._reward = 0.0
 
     def __getstate__(self) -> dict[str, Any]:
-        # A checkpoint pickles the environments (`harness.checkpoint`), not the run's recorder and writers.
+        # A checkpoint keeps the environments (`harness.checkpoint`), not the run's recorder and writers.
         return {**self.__dict__, "feed": None}
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
@@ -106,9 +106,9 @@ class CheckpointCallback(BaseCallback):
 def resume(model: BaseAlgorithm, feed: EpisodeFeed, state: dict[str, Any]) -> None:
     """Put ``model`` and ``feed`` back where a checkpoint left them (the environments' episodes in progress
     included), the generators last."""
-    for wrapper in state["model"]["env"].envs:
-        wrapper.feed = feed
     restore_sb3(model, state["model"])
+    for wrapper in model.env.envs:  # the restored environments report to this run's feed
+        wrapper.feed = feed
     feed.timesteps = state["timesteps"]
     restore_rng(state["rng"])
 

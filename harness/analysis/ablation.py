@@ -22,8 +22,10 @@ from harness.sweep.spec import Sweep
 from harness.sweep.table import comparison_markdown, comparison_table, to_markdown, trend_table
 
 
-def _load(sweep_dir: Path) -> tuple[SweepRun, Sweep, dict[tuple[int, int], dict[str, Any]]]:
-    run = SweepRun.from_folder(sweep_dir)
+def _load(sweep_dir: Path, storage: str | None = None) -> tuple[SweepRun, Sweep, dict[tuple[int, int], dict[str, Any]]]:
+    """A sweep folder's run, sweep and summaries (a study on a server read from ``storage``, ``--storage``:
+    `harness.sweep.folder.storage_to_open`)."""
+    run = SweepRun.from_folder(sweep_dir, storage)
     sweep = folder.read_sweep(sweep_dir)
     summaries, _ = collect(run, sweep)
     return run, sweep, summaries
@@ -39,9 +41,9 @@ def _figures(sweep_dir: Path, figures: Path, name: str) -> list[str]:
     return out
 
 
-def ablation_section(sweep_dir: Path, figures: Path) -> str:
+def ablation_section(sweep_dir: Path, figures: Path, storage: str | None = None) -> str:
     """One map's ablation table, with readable row names, and its figures."""
-    run, sweep, summaries = _load(sweep_dir)
+    run, sweep, summaries = _load(sweep_dir, storage)
     text = to_markdown(trend_table(sweep, summaries), ["setting"])
     timing = folder.read_timing(sweep_dir)
     images = "\n\n".join(_figures(sweep_dir, figures, sweep.spec.name))
@@ -50,16 +52,16 @@ def ablation_section(sweep_dir: Path, figures: Path) -> str:
             f"{text}\n{images}\n")
 
 
-def goal_section(sweep_dir: Path) -> str:
+def goal_section(sweep_dir: Path, storage: str | None = None) -> str:
     """The issue's goal on the shipped -best configs at their own settings (the ``best`` sweep's comparison)."""
-    run, sweep, summaries = _load(sweep_dir)
+    run, sweep, summaries = _load(sweep_dir, storage)
     table = comparison_markdown(comparison_table(sweep, summaries))
     return f"`sweeps/best.yaml`: {len(sweep.cells)} configs x {run.seeds} seeds.\n\n{table}"
 
 
-def robust_section(sweep_dir: Path) -> str:
+def robust_section(sweep_dir: Path, storage: str | None = None) -> str:
     """Convergence of the m2-best config against map size."""
-    _, sweep, summaries = _load(sweep_dir)
+    _, sweep, summaries = _load(sweep_dir, storage)
     by_size: dict[str, list[dict[str, Any]]] = {}
     for cell in sweep.cells:
         size = cell.values["env.kwargs.map"].split(":")[1]
@@ -76,10 +78,10 @@ def robust_section(sweep_dir: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_ablation(runs: Path, out: Path) -> Path:
+def write_ablation(runs: Path, out: Path, storage: str | None = None) -> Path:
     """Write the ablation report to ``out`` (``harness analyze ablation``) from the sweep folders ``best``,
     ``ablation-m1``, ``ablation-m2`` and ``robust`` under ``runs``, their figures copied into ``figures/``
-    beside it."""
+    beside it. ``storage``: the studies' storage, where the sweeps' ``sweep.json`` name a server (`_load`)."""
     figures = out.parent / "figures"
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     parts = [
@@ -93,14 +95,14 @@ def write_ablation(runs: Path, out: Path) -> Path:
         "## The goal, on the -best settings\n",
         "Goal: 10/10 seeds converge, median convergence episode at most 64, the final greedy path a shortest path "
         "with the fewest turns among shortest paths (16 steps and 2 turns on M1, 20 and 6 on M2).\n",
-        goal_section(runs / "best"),
+        goal_section(runs / "best", storage),
         "## What each aid contributes\n",
         "Every row runs with early stop at convergence, so its final greedy path is the one at convergence, not "
         "after the full budget.\n",
     ]
     for name in ("ablation-m1", "ablation-m2"):
-        parts.append(ablation_section(runs / name, figures))
+        parts.append(ablation_section(runs / name, figures, storage))
     parts.append("## Robustness: experiments/m2-best.yaml on procedural maps (density 0.25, 10 maps per size)\n")
-    parts.append(robust_section(runs / "robust"))
+    parts.append(robust_section(runs / "robust", storage))
     out.write_text("\n".join(parts), encoding="utf-8")
     return out

@@ -34,6 +34,13 @@ def run(args: argparse.Namespace) -> int:
     return args.analyze(args)
 
 
+def _storage_option(p: Any) -> None:
+    """``--storage URL``: the studies' storage, for sweep folders whose ``sweep.json`` names a server (which is
+    opened only when the user confirms it: `harness.sweep.folder.storage_to_open`)."""
+    p.add_argument("--storage", default=None, help="the studies' storage URL, where sweep.json names a server "
+                   "(opened only when you confirm it: this, or GRIDNAV_STORAGE naming the same server)")
+
+
 # --- audit ---------------------------------------------------------------------------------------------------
 
 
@@ -97,13 +104,14 @@ def _ablation_parser(which: Any) -> None:
                                      "robustness sweeps.")
     p.add_argument("--runs", default="runs", type=Path)
     p.add_argument("--out", default=Path("results") / "ablation.md", type=Path)
+    _storage_option(p)
     p.set_defaults(analyze=_ablation)
 
 
 def _ablation(args: argparse.Namespace) -> int:
     from harness.analysis.ablation import write_ablation
 
-    print(f"wrote {write_ablation(args.runs, args.out)}")
+    print(f"wrote {write_ablation(args.runs, args.out, args.storage)}")
     return 0
 
 
@@ -201,13 +209,14 @@ def _engines_parser(which: Any) -> None:
                    help="a label and the two sweep folders of one config")
     p.add_argument("--out", type=Path, default=Path("results/engines.md"))
     p.add_argument("--note", default="", help="a paragraph on how the runs were made (command, machine)")
+    _storage_option(p)
     p.set_defaults(analyze=_engines)
 
 
 def _engines(args: argparse.Namespace) -> int:
     from harness.analysis.engines import parse_pair, write_engines
 
-    out = write_engines(args.out, [parse_pair(text) for text in args.pairs], args.note)
+    out = write_engines(args.out, [parse_pair(text) for text in args.pairs], args.note, args.storage)
     print(f"wrote {out}")
     return 0
 

@@ -9,9 +9,13 @@ below 0.05 says the engines' convergence curves differ. Each sweep's wall time a
 ``timing.json``.
 
 Beside the statistics, run by run: a batched run of seed s draws the same random numbers as the SB3 engine's run
-of seed s (`harness.engines.run`), so the two are the same run until their float32 arithmetic parts them at a
-near tie of two Q-values; for each seed finished on both, the report gives the first episode at which the two
-``episodes.csv`` differ (every column but ``wall_seconds``), or says that they are the same throughout.
+of seed s (`harness.engines.run`), so the two are the same run until their float32 arithmetic parts them: the
+batched matrix products round like ``nn.Linear``'s on some CPUs and not on others (`harness.engines.batch`,
+"Floating point"), so whole runs are the same bit for bit only where the CPU happens to round both alike, and
+equal in distribution everywhere. For each seed finished on both, the report gives the first episode at which
+the two ``episodes.csv`` differ (every column but ``wall_seconds``), or says that they are the same throughout;
+and for each side the CPU its runs trained on and torch's CPU capability there, from the run folders'
+``summary.json`` (`harness.recorder.versions`).
 
 Usage: harness analyze engines LABEL=SB3_DIR,BATCHED_DIR ... [--out results/engines.md] [--note TEXT]
 """
@@ -27,7 +31,7 @@ from typing import Any
 import optuna
 
 from harness.errors import ConfigError
-from harness.run_folder import read_episodes
+from harness.run_folder import SUMMARY, read_episodes, read_summary
 from harness.survival import censoring_point, km_median, logrank
 from harness.sweep import SweepRun, folder
 from harness.sweep import study as st
@@ -52,15 +56,16 @@ def parse_pair(text: str) -> tuple[str, Path, Path]:
     return label, Path(parts[0]), Path(parts[1])
 
 
-def _runs(sweep_dir: Path) -> tuple[list[dict[str, Any]], dict[str, Any], int]:
-    """The completed runs' summaries of a sweep folder, its timing.json and its target run count.
+def _runs(sweep_dir: Path, storage: str | None = None) -> tuple[list[dict[str, Any]], dict[str, Any], int]:
+    """The completed runs' summaries of a sweep folder, its timing.json and its target run count (a study on a
+    server read from ``storage``, ``--storage``: `harness.sweep.folder.storage_to_open`).
 
     The study is read as it is, without the check that its cells' configs are the ones the harness would make
     of the spec today (`SweepStudy.read`): a report of runs made before a config key was added still reads."""
-    run = SweepRun.from_folder(sweep_dir)
+    run = SweepRun.from_folder(sweep_dir, storage)
     sweep = folder.read_sweep(sweep_dir)
-    storage = open_storage(run.storage_url, Path(sweep_dir), read_only=True)
-    study = st.SweepStudy(optuna.load_study(study_name=sweep.spec.name, storage=storage), run.storage_url,
+    opened = open_storage(run.storage_url, Path(sweep_dir), read_only=True)
+    study = st.SweepStudy(optuna.load_study(study_name=sweep.spec.name, storage=opened), run.storage_url,
                           Path(sweep_dir), Timing.from_env())
     summaries = {pair: trial_summary(t.user_attrs) for pair, t in study.completed(run.targets(sweep)).items()}
     budget = sweep.cells[0].config.budget.episodes
@@ -98,6 +103,23 @@ def first_difference(a: Path, b: Path) -> int | None:
     return None if len(x) == len(y) else n + 1
 
 
+def cpu_text(sweep_dir: Path, summaries: list[dict[str, Any]]) -> str:
+    """The CPUs a sweep's finished runs trained on, as ``model (torch capability)`` from their run folders'
+    ``summary.json`` (``versions.cpu``, ``versions.torch_cpu_capability``), distinct ones joined by "; ", with
+    the number of runs where there is more than one; "not recorded" for runs written before the harness
+    recorded it (or whose folder is not here)."""
+    found: dict[str, int] = {}
+    for summary in summaries:
+        run_dir = folder.seed_dir(sweep_dir, summary["_cell"], summary["seed"])
+        versions = read_summary(run_dir).get("versions", {}) if (run_dir / SUMMARY).is_file() else {}
+        cpu = versions.get("cpu") if isinstance(versions, dict) else None
+        text = f"{cpu} ({versions.get('torch_cpu_capability', '?')})" if cpu else "not recorded"
+        found[text] = found.get(text, 0) + 1
+    if len(found) <= 1:
+        return next(iter(found), "-")
+    return "; ".join(f"{text}: {n} run{'s' * (n != 1)}" for text, n in found.items())
+
+
 def same_run_row(label: str, sb3_dir: Path, batched_dir: Path, sb3: list[dict[str, Any]],
                  batched: list[dict[str, Any]]) -> str:
     """How many seeds finished on both engines ran the same episodes throughout, and where the others parted."""
@@ -113,10 +135,11 @@ def same_run_row(label: str, sb3_dir: Path, batched_dir: Path, sb3: list[dict[st
     return f"| {label} | {same + len(parted)} | {same} | {len(parted)} | {where} |"
 
 
-def pair_rows(label: str, sb3_dir: Path, batched_dir: Path) -> tuple[list[str], list[str], str]:
-    """The comparison rows, the timing rows and the same-run row of one pair of sweeps."""
-    sb3, sb3_timing, sb3_targets = _runs(sb3_dir)
-    batched, batched_timing, batched_targets = _runs(batched_dir)
+def pair_rows(label: str, sb3_dir: Path, batched_dir: Path, storage: str | None = None
+              ) -> tuple[list[str], list[str], str]:
+    """The comparison rows, the timing rows and the same-run row of one pair of sweeps (``storage``: `_runs`)."""
+    sb3, sb3_timing, sb3_targets = _runs(sb3_dir, storage)
+    batched, batched_timing, batched_targets = _runs(batched_dir, storage)
     common = {s["seed"] for s in sb3} & {s["seed"] for s in batched}
     rows = []
     for which, a, b in (("all finished", sb3, batched),
@@ -133,16 +156,18 @@ def pair_rows(label: str, sb3_dir: Path, batched_dir: Path) -> tuple[list[str], 
     for engine, where, t, n, target in (("sb3", sb3_dir, sb3_timing, len(sb3), sb3_targets),
                                        ("batched", batched_dir, batched_timing, len(batched), batched_targets)):
         steps = sum(s["timesteps"] for s in (sb3 if engine == "sb3" else batched))
+        runs = sb3 if engine == "sb3" else batched
         timing.append(f"| {label} | {engine} | `{where}` | {n}/{target} | {t.get('wall_seconds', '?')} | "
-                      f"{t.get('workers', '?')} | {steps} |")
+                      f"{t.get('workers', '?')} | {steps} | {cpu_text(where, runs)} |")
     return rows, timing, same_run_row(label, sb3_dir, batched_dir, sb3, batched)
 
 
-def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = "") -> Path:
-    """Write the report comparing every pair of sweeps; return its path."""
+def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = "", storage: str | None = None
+                  ) -> Path:
+    """Write the report comparing every pair of sweeps (``storage``: `_runs`); return its path."""
     rows, timing, same = [], [], []
     for label, sb3_dir, batched_dir in pairs:
-        r, t, m = pair_rows(label, sb3_dir, batched_dir)
+        r, t, m = pair_rows(label, sb3_dir, batched_dir, storage)
         rows += r
         timing += t
         same.append(m)
@@ -162,17 +187,23 @@ def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = ""
         "## Run by run", "",
         "A batched run draws the same random numbers as the SB3 engine's run of its seed, so the two are one run "
         "until float32 rounding (the batched matrix products against `nn.Linear`'s; Adam and the target update are "
-        "SB3's to the bit) flips a greedy choice between two nearly equal Q-values. Per seed finished on both "
-        "engines: the same `episodes.csv` throughout (every column but `wall_seconds`), or the first episode "
-        "where they differ.", "",
+        "SB3's to the bit) flips a greedy choice between two nearly equal Q-values. Whether the batched products "
+        "round like `nn.Linear`'s depends on the CPU (the kernels torch picks for it): where they do, the runs are "
+        "the same throughout; where they do not (an AMD EPYC with AVX-512, from the first update on), the runs "
+        "part within a few episodes and agree in distribution only (the log-rank tests above). The CPU of each "
+        "side is in the last table. Per seed finished on both engines: the same `episodes.csv` throughout "
+        "(every column but `wall_seconds`), or the first episode where they differ.", "",
         "| config | seeds on both | same throughout | parted | first differing episode: min / median / max |",
         "|---|---|---|---|---|", *same, "",
         "## Runs and time", "",
         "Sweep wall time from each sweep folder's `timing.json` (seconds, from start to the last run stored), "
         f"on {platform.node() or 'this machine'} ({os.cpu_count()} cores; the note above says what else ran "
-        "beside them). `bench/batched.py` measures speed; these are the sweeps' own times.", "",
-        "| config | engine | sweep folder | runs complete | wall s | workers | environment steps |",
-        "|---|---|---|---|---|---|---|", *timing, "",
+        "beside them). `bench/batched.py` measures speed; these are the sweeps' own times. CPU: the model each "
+        "side's runs trained on and the vector instructions torch's kernels used there (`versions` in each run's "
+        "`summary.json`; \"not recorded\" for runs of a harness that did not record it).", "",
+        "| config | engine | sweep folder | runs complete | wall s | workers | environment steps | CPU (torch "
+        "capability) |",
+        "|---|---|---|---|---|---|---|---|", *timing, "",
     ])
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")

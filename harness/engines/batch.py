@@ -22,6 +22,16 @@ Per run, one iteration of `BatchGroup.step` is one iteration of SB3 2.9's ``OffP
 
 Every random number a run uses comes from its own generators, seeded with its seed exactly as SB3 seeds the
 global ones (`harness.engines.run.RunState`), so runs of one batch draw independently of each other.
+
+Floating point: the networks of all runs are evaluated and differentiated together by batched matrix products
+(``baddbmm``, `harness.engines.network`), SB3's by ``nn.Linear``'s per-run ``addmm``. Which kernel each gets
+depends on the CPU (on an AMD EPYC with AVX-512 the weight gradient of the last layer differs in the last bit
+from the first update on, on the Intel Xeon the engines were first measured on it did not), so one update is
+SB3's to rounding (about 1e-6, tests/test_batched_engine.py) and whole runs are SB3's in distribution; they are
+SB3's episode for episode only where the CPU happens to round both alike. ``sb3_kernels=True`` computes every
+run's forward pass, TD loss, gradient and clipping with SB3's own calls on that run's weights alone (``addmm``
+per run, the config's loss function, ``get_total_norm``), one run after another: slower, and then a batch of
+one run is the SB3 engine's run bit for bit on any CPU (the test of the engines' equality uses it).
 """
 
 from __future__ import annotations
@@ -35,9 +45,10 @@ import torch.nn.functional as F  # noqa: N812
 
 from harness.algos.masking import action_masks
 from harness.engines.adam import PerRunAdam
-from harness.engines.network import BatchedQNets
+from harness.engines.network import BatchedQNets, StackedMLP
 from harness.engines.run import RunState
 from harness.recorder import argmax_actions
+from harness.registry import LOSSES
 
 #: What must be equal for runs to share a batch: observation shape, encoding, hidden sizes, activation,
 #: minibatch size, number of actions.
@@ -77,9 +88,16 @@ class BatchedLearner:
 
 
 class BatchGroup:
-    """Runs of one `BatchKey` trained together (see the module docstring)."""
+    """Runs of one `BatchKey` trained together (see the module docstring).
 
-    def __init__(self, key: BatchKey) -> None:
+    Args:
+        key: what the runs share.
+        sb3_kernels: compute each run's network work with SB3's own calls on its weights alone, not with
+            batched products (module docstring, "Floating point").
+    """
+
+    def __init__(self, key: BatchKey, *, sb3_kernels: bool = False) -> None:
+        self.sb3_kernels = sb3_kernels
         obs_shape, self.encoding, arch, activation, self.batch_size, n_actions = key
         self.obs_shape = obs_shape
         self.features = int(np.prod(obs_shape))
@@ -178,7 +196,7 @@ class BatchGroup:
         maps too large for the evaluator's cache (`harness.greedy.CACHE_VALUES`) are left to evaluate chunk by
         chunk, alone."""
         runs = [r for r in runs if r.evaluator.cached_observations is not None]
-        if len(runs) < 2:
+        if len(runs) < 2 or self.sb3_kernels:
             return
         observations = [r.evaluator.cached_observations.reshape(len(r.evaluator.states), -1) for r in runs]
         x = torch.zeros((len(runs), max(len(o) for o in observations), self.features))
@@ -204,7 +222,8 @@ class BatchGroup:
                              else int(run.action_space.sample()))
         greedy = choice < 0
         if greedy.any():
-            q = self.nets.online.forward(torch.from_numpy(obs).reshape(len(obs), 1, -1))[:, 0]
+            x = torch.from_numpy(obs).reshape(len(obs), 1, -1)
+            q = self._forward(self.nets.online, x)[:, 0]
             if masks is not None:
                 masked = torch.from_numpy(np.array([r.masking for r in self.runs]))[:, None] & ~torch.from_numpy(masks)
                 q = q.masked_fill(masked, -torch.inf)
@@ -238,9 +257,31 @@ class BatchGroup:
                 run.last_loss = float(losses[k])
                 run.n_updates += 1
 
+    def _forward(self, mlp: StackedMLP, x: torch.Tensor) -> torch.Tensor:
+        """``mlp.forward(x)``, or with `sb3_kernels` each run's ``addmm`` on its own rows, stacked."""
+        if not self.sb3_kernels:
+            return mlp.forward(x)
+        return torch.stack([mlp.forward_one(k, x[k]) for k in range(len(x))])
+
     def td_update(self, active: np.ndarray) -> np.ndarray:
         """One TD update of the ``active`` runs from the minibatches in the sample arrays; returns every run's
         loss (B,) (meaningless where not active)."""
+        loss = self._sb3_losses(active) if self.sb3_kernels else self._losses()
+        weight = torch.from_numpy(active.astype(np.float32))
+        params = self.nets.online.params
+        for p in params:  # zeroed in place: the gradients' tensors (and the Adam views of them) stay the same
+            if p.grad is not None:
+                p.grad.zero_()
+        (loss * weight).sum().backward()
+        if self.sb3_kernels:
+            self._sb3_clip(params, active)
+        else:
+            self._clip(params)
+        self.adam.step(params, active)
+        return loss.detach().numpy()
+
+    def _losses(self) -> torch.Tensor:
+        """Every run's TD loss (B,) on its minibatch, all runs' networks at once (batched products)."""
         b, bs = len(self.runs), self.batch_size
         h = self._hyper
         x = torch.from_numpy(self._obs).reshape(b, bs, -1)
@@ -259,15 +300,45 @@ class BatchGroup:
         if h["huber"].any():
             huber = F.smooth_l1_loss(current, target, reduction="none").mean(dim=1)
             loss = torch.where(torch.from_numpy(h["huber"]), huber, loss)
-        weight = torch.from_numpy(active.astype(np.float32))
-        params = self.nets.online.params
-        for p in params:  # zeroed in place: the gradients' tensors (and the Adam views of them) stay the same
-            if p.grad is not None:
-                p.grad.zero_()
-        (loss * weight).sum().backward()
-        self._clip(params)
-        self.adam.step(params, active)
-        return loss.detach().numpy()
+        return loss
+
+    def _sb3_losses(self, active: np.ndarray) -> torch.Tensor:
+        """Every run's TD loss (B,; 0 where not active) as ``PaperDQN.train`` computes it, line for line: its
+        target and online networks alone (``addmm``), the target's max, ``LOSSES[loss]`` on (batch, 1) columns."""
+        bs = self.batch_size
+        losses = []
+        for k, run in enumerate(self.runs):
+            if not active[k]:
+                losses.append(torch.zeros(()))
+                continue
+            # copies into torch's memory, as SB3's ReplayBuffer.to_torch makes them
+            observations = torch.tensor(self._obs[k])
+            next_observations = torch.tensor(self._next[k])
+            rewards = torch.tensor(self._rewards[k]).reshape(-1, 1)
+            dones = torch.tensor(self._dones[k]).reshape(-1, 1)
+            with torch.no_grad():
+                next_q = self.nets.target.forward_one(k, next_observations.reshape(bs, -1))
+                if run.config.aids.mask_target:
+                    next_q = next_q.masked_fill(~action_masks(next_observations, self.encoding), -torch.inf)
+                next_q, _ = next_q.max(dim=1)
+                target_q = rewards + (1 - dones) * run.config.dqn.gamma * next_q.reshape(-1, 1)
+            current_q = torch.gather(self.nets.online.forward_one(k, observations.reshape(bs, -1)), dim=1,
+                                     index=torch.from_numpy(self._actions[k]).reshape(-1, 1))
+            losses.append(LOSSES[run.config.dqn.loss](current_q, target_q))
+        return torch.stack(losses)
+
+    @torch.no_grad()
+    def _sb3_clip(self, params: list[torch.Tensor], active: np.ndarray) -> None:
+        """``torch.nn.utils.clip_grad_norm_``'s own steps on each active run's gradients alone."""
+        for k in np.flatnonzero(active):
+            max_norm = self._hyper["max_norm"][k]
+            if np.isinf(max_norm):
+                continue
+            grads = [p.grad[k] for p in params]
+            total = torch.nn.utils.get_total_norm(grads)
+            coef = torch.clamp(float(max_norm) / (total + 1e-6), max=1.0)
+            for g in grads:
+                g.mul_(coef)
 
     @torch.no_grad()
     def _clip(self, params: list[torch.Tensor]) -> None:

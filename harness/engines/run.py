@@ -36,7 +36,7 @@ from harness.engines.replay import RunReplay
 from harness.environment import make_env
 from harness.greedy import GreedyEvaluator
 from harness.recorder import EpisodeRecorder, Learner, Row
-from harness.run_folder import CONFIG, EPISODES, MODEL, SUMMARY, TB
+from harness.run_folder import CONFIG, EPISODES, MODEL, SUMMARY, TB, RunFolderLock
 from harness.schedules import EpisodeSchedule
 from harness.writers import EpisodesCsv, SummaryJson, TensorBoardEvents, atomic_write
 
@@ -80,6 +80,8 @@ class RunState:
     #: every run whose episode ended in this step; None once the recorder has read them
     q_cache: np.ndarray | None = field(default=None, repr=False)
     _pending: tuple | None = field(default=None, repr=False)
+    #: the run folder's lock (`harness.run_folder.RunFolderLock`), held from `open_run` to `close_run` or `abandon_run`
+    lock: RunFolderLock | None = field(default=None, repr=False)
 
     # --- the config's values, by SB3's names ---------------------------------------------------------------
 
@@ -154,8 +156,27 @@ class RunState:
 
 def open_run(config: ExperimentConfig, run_dir: Path, *, hparam_keys: Sequence[str] | None = None,
              tb_dir: Path | None = None, on_episode: Callable[[Row], None] | None = None) -> RunState:
-    """Prepare ``run_dir`` as `harness.train.train` does (a folder of another config or seed is refused) and
+    """Prepare ``run_dir`` as `harness.train.train` does (a folder of another config or seed is refused, and
+    so is one that another run holds: the run holds the folder's lock until `close_run` or `abandon_run`) and
     build the run's environment, SB3 model (initial weights) and generators. ``config`` carries its seed."""
+    from harness.train import RunFolderRefusedError, foreign_content
+
+    problem = foreign_content(run_dir, config)
+    if problem is not None:
+        raise RunFolderRefusedError("--out", run_dir, problem, "")
+    lock = RunFolderLock(run_dir).acquire()
+    try:
+        run = _open_run(config, run_dir, hparam_keys=hparam_keys, tb_dir=tb_dir, on_episode=on_episode)
+    except BaseException:
+        lock.release()
+        raise
+    run.lock = lock
+    return run
+
+
+def _open_run(config: ExperimentConfig, run_dir: Path, *, hparam_keys: Sequence[str] | None,
+              tb_dir: Path | None, on_episode: Callable[[Row], None] | None) -> RunState:
+    """`open_run` in ``run_dir``, whose lock the caller holds."""
     from harness.train import RunFolderRefusedError, _prepare_run_dir, foreign_content, run_hparams
 
     problem = foreign_content(run_dir, config)
@@ -214,6 +235,8 @@ def close_run(run: RunState) -> dict[str, Any]:
         summary["evaluation"] = evaluate_run(run.run_dir, run.config.evaluation)
     recorder.close(summary)
     run.env.close()
+    if run.lock is not None:
+        run.lock.release()
     return summary
 
 
@@ -224,3 +247,5 @@ def abandon_run(run: RunState) -> None:
         inner = getattr(writer, "writer", None)
         if inner is not None:
             inner.close()
+    if run.lock is not None:
+        run.lock.release()

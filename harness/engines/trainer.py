@@ -11,6 +11,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from harness.config import ExperimentConfig
 from harness.engines.adam import PerRunAdam
 from harness.engines.batch import BatchGroup, BatchKey, batch_key
@@ -54,10 +56,12 @@ def finish_run(run: RunState, nets: BatchedQNets, adam: PerRunAdam) -> None:
 
 
 class BatchTrainer:
-    """The runs one process trains, grouped by `BatchKey`."""
+    """The runs one process trains, grouped by `BatchKey`; ``sb3_kernels``: `BatchGroup`'s, SB3's own
+    floating-point calls per run (slower; a batch of one is then the SB3 engine's run bit for bit)."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, sb3_kernels: bool = False) -> None:
         self.groups: dict[BatchKey, BatchGroup] = {}
+        self.sb3_kernels = sb3_kernels
 
     def __len__(self) -> int:
         return sum(len(g) for g in self.groups.values())
@@ -71,7 +75,7 @@ class BatchTrainer:
         key = batch_key(run)
         group = self.groups.get(key)
         if group is None:
-            group = self.groups[key] = BatchGroup(key)
+            group = self.groups[key] = BatchGroup(key, sb3_kernels=self.sb3_kernels)
         group.add(run, recorder_for(run))
 
     def step(self) -> list[RunState]:
@@ -96,10 +100,16 @@ class BatchTrainer:
 
 
 def train_batched(items: Sequence[tuple[ExperimentConfig, Path]], *,
-                  on_episode: Callable[[Row], None] | None = None, **outputs: Any) -> list[RunResult]:
+                  on_episode: Callable[[Row], None] | None = None, sb3_kernels: bool = False,
+                  **outputs: Any) -> list[RunResult]:
     """Train every (config with its seed, run folder) of ``items`` in one batch to the end; their results in
-    order. ``outputs``: `harness.engines.run.open_run`'s ``hparam_keys`` and ``tb_dir``."""
-    trainer = BatchTrainer()
+    order. ``sb3_kernels``: `BatchTrainer`'s. ``outputs``: `harness.engines.run.open_run`'s ``hparam_keys`` and
+    ``tb_dir``. Torch runs on ``torch_threads`` threads (the largest of the configs'), as `harness.train.train`
+    sets them for its run: torch's default, one per core, spends most of a small batch's time waking threads
+    on a busy machine (a sweep's workers take one thread each, `harness.sweep.workers`)."""
+    if items:
+        torch.set_num_threads(max(config.torch_threads for config, _ in items))
+    trainer = BatchTrainer(sb3_kernels=sb3_kernels)
     runs = [open_run(config, Path(run_dir), on_episode=on_episode, **outputs) for config, run_dir in items]
     for run in runs:
         trainer.add(run)

@@ -80,6 +80,9 @@ def run_sweep(spec_path: str | Path, *, seeds: int | None = None, workers: int =
     if batch_runs is not None and batch_runs < 1:
         raise ConfigError("--batch-size-runs", str(batch_runs), "must be at least 1.")
     loaded = load_sweep(spec_path, overrides)
+    if batch_runs is not None and (engine or loaded.spec.engine) != "batched":
+        raise ConfigError("--batch-size-runs", str(batch_runs), f"applies to --engine batched only; this sweep "
+                          f"runs on the {engine or loaded.spec.engine} engine.")
     check_seeds(seeds, len(loaded.cells))
     ranges = [key for key, value in loaded.spec.params.items() if not isinstance(value, list)]
     if ranges:

@@ -82,7 +82,7 @@ def _left(run: SweepRun, sweep: Sweep, study: st.SweepStudy, state: RunState) ->
     """Deal with a run that left the batch: store its result, or its failure, or drop it."""
     claim: st.Claim = state.tag
     if state.error is None:
-        store_result(run, sweep, study, claim, state.result)
+        store_result(run, sweep, study, claim, state.result, engine="batched")
     elif isinstance(state.error, st.ClaimLostError):
         drop_lost(claim)
     elif isinstance(state.error, OSError) and is_disk_full(state.error):

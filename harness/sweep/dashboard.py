@@ -1,8 +1,9 @@
 """``python -m harness.sweep.dashboard SWEEP_DIR``: optuna-dashboard on a sweep's study (``make dashboard``).
 
-The storage comes from the folder's ``sweep.json`` (its journal file, or its PostgreSQL URL, whose masked password
-the driver then reads from ``PGPASSWORD`` or ``~/.pgpass``). Each trial shows its cell's swept values as params,
-the objective is named ``convergence_episode`` (see the README, "Optuna dashboard").
+The storage is the folder's journal file, or, when its ``sweep.json`` names a PostgreSQL server, the ``--storage``
+URL given (or ``GRIDNAV_STORAGE`` naming that same server; `harness.sweep.folder.storage_to_open`), the password
+in the URL or read by the driver from ``PGPASSWORD`` or ``~/.pgpass``. Each trial shows its cell's swept values as
+params, the objective is named ``convergence_episode`` (see the README, "Optuna dashboard").
 """
 
 from __future__ import annotations
@@ -20,12 +21,12 @@ from harness.sweep.storage import open_storage
 from harness.sweep.workers import SweepRun
 
 
-def storage_of(sweep_dir: str | Path) -> BaseStorage:
-    """The Optuna storage that holds the study of the sweep folder ``sweep_dir``."""
+def storage_of(sweep_dir: str | Path, storage: str | None = None) -> BaseStorage:
+    """The Optuna storage that holds the study of the sweep folder ``sweep_dir`` (``storage``: ``--storage``)."""
     sweep_dir = Path(sweep_dir)
     if not (sweep_dir / SWEEP_FILE).is_file():
         raise ConfigError(str(sweep_dir), "", f"is not a sweep folder (it has no {SWEEP_FILE}).")
-    run = SweepRun.from_folder(sweep_dir)
+    run = SweepRun.from_folder(sweep_dir, storage)
     return open_storage(run.storage_url, sweep_dir)
 
 
@@ -34,9 +35,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("sweep_dir", help="a sweep folder (runs/<name>/)")
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    parser.add_argument("--storage", default=None, help="the study's storage URL, when sweep.json names a server "
+                        "(opened only when you confirm it: this, or GRIDNAV_STORAGE naming the same server)")
     args = parser.parse_args(argv)
     try:
-        storage = storage_of(args.sweep_dir)
+        storage = storage_of(args.sweep_dir, args.storage)
     except ConfigError as exc:
         print(exc.line(), file=sys.stderr)
         return 2

@@ -2,7 +2,8 @@
 
 A sweep folder (``runs/<name>/``, or ``--out``) holds:
 
-- ``sweep.json`` (`SWEEP_FILE`): the last invocation's spec path, storage, seeds and overrides (`read_meta`);
+- ``sweep.json`` (`SWEEP_FILE`): the last invocation's spec path, storage, seeds and overrides (`read_meta`;
+  the storage a reader may open: `storage_to_open`);
 - ``cells.yaml`` (`CELLS_FILE`): every cell's index, swept values, paper numbers and effective config
   (`read_cells`);
 - ``timing.json`` (`TIMING_FILE`): the last invocation's wall seconds, workers and run counts (`read_timing`);
@@ -16,19 +17,21 @@ report (`harness.report`, `harness.analysis`) reads them through the functions h
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import ValidationError
 
 from envs.gridmap import GridMap
-from harness.config import ExperimentConfig, first_error, validate
+from harness.config import ExperimentConfig, first_error, load_yaml_text, validate
 from harness.environment import make_env
 from harness.errors import ConfigError
+from harness.limits import NestingError, load_json_text
 from harness.run_folder import is_complete
 from harness.sweep.spec import Cell, Sweep, SweepSpec, load_sweep
+from harness.sweep.storage import mask_url, same_server, url_to_open
 
 #: The last invocation's spec, storage, seeds and overrides; also the marker of a sweep folder.
 SWEEP_FILE = "sweep.json"
@@ -39,6 +42,8 @@ TIMING_FILE = "timing.json"
 #: Prefixes of the folders ``cell-<i>`` and ``cell-<i>/seed-<s>``.
 CELL_PREFIX = "cell-"
 SEED_PREFIX = "seed-"
+#: The environment setting that confirms the server a sweep folder's ``sweep.json`` names (`storage_to_open`).
+STORAGE_ENV = "GRIDNAV_STORAGE"
 
 
 @dataclass(frozen=True)
@@ -71,12 +76,45 @@ def is_sweep_folder(folder: str | Path) -> bool:
 def read_meta(sweep_dir: str | Path) -> dict[str, Any]:
     """``sweep.json``: the last invocation's name, spec (absolute path), storage (password masked), seeds,
     overrides and fingerprint."""
-    return json.loads((Path(sweep_dir) / SWEEP_FILE).read_text(encoding="utf-8"))
+    path = Path(sweep_dir) / SWEEP_FILE
+    try:
+        return load_json_text(path.read_text(encoding="utf-8"))
+    except (NestingError, json.JSONDecodeError) as exc:
+        raise ConfigError(str(path), "", f"is damaged: {exc}.") from None
+
+
+def storage_to_open(sweep_dir: str | Path, given: str | None = None) -> str | None:
+    """The storage a reader of the sweep folder opens (report, dashboard, analyses): None for the folder's own
+    journal file, else a URL the user confirmed.
+
+    A folder is data: anyone may have written the server its ``sweep.json`` names, and opening it would send
+    that server the user's name and the password of ``PGPASSWORD``. So a server named there is opened only at
+    the user's word: ``given`` (the command line's ``--storage``, opened whatever ``sweep.json`` names, since the
+    user chose it), or the environment's `STORAGE_ENV` when it names the same server (`same_server`). A folder
+    whose study is in its journal file reads that file, ``given`` or not.
+
+    Raises:
+        ConfigError: ``sweep.json`` names a server that neither confirms, or its storage is not a URL.
+    """
+    source = str(Path(sweep_dir) / SWEEP_FILE)
+    stored = read_meta(sweep_dir).get("storage")
+    if stored is None:
+        return None
+    if not isinstance(stored, str):
+        raise ConfigError(source, "storage", f"must be a storage URL or null, not {stored!r}.")
+    if given is not None:
+        return url_to_open(given)
+    confirmed = os.environ.get(STORAGE_ENV)
+    if confirmed and same_server(confirmed, stored):
+        return url_to_open(confirmed)
+    raise ConfigError(source, "storage", f"names the server {mask_url(stored)}, which is opened only when you "
+                      f"confirm it (a sweep folder may name any server, and would be sent your password): pass "
+                      f"--storage URL, or set {STORAGE_ENV} to that URL.")
 
 
 def read_cells(sweep_dir: str | Path) -> list[CellEntry]:
     """``cells.yaml``: every cell of the sweep, in index order."""
-    cells = yaml.safe_load((Path(sweep_dir) / CELLS_FILE).read_text(encoding="utf-8"))
+    cells = load_yaml_text((Path(sweep_dir) / CELLS_FILE).read_text(encoding="utf-8"))
     return [CellEntry(cell["cell"], cell["values"], cell.get("paper"), cell["config"], cell.get("label"))
             for cell in cells]
 

@@ -213,9 +213,20 @@ class RunLog:
             cell = self.sweep.cells[cell_index]
             seconds = (trial.datetime_complete - trial.datetime_start).total_seconds() if (
                 trial.datetime_complete and trial.datetime_start) else float("nan")
-            # Runs left after this one, counting those reported after it in this batch as not yet finished.
+            # Runs left after this one: those unfinished now, and the pairs that runs reported after it in this
+            # batch finish (a run stopped by a fault, a full disk or a dead worker, finishes none: its pair runs
+            # again), so that the count never rises.
+            after = {t.number for t in fresh[i + 1:]}
+            later = {st.pair_of(t) for t in fresh[i + 1:] if self._finishes(t)} - {
+                st.pair_of(t) for t in trials if t.number not in after and self._finishes(t)}
             print(f"run cell {cell.index} ({cell.title}) seed {seed}: {self._outcome(trial)}, {seconds:.1f} s; "
-                  f"{unfinished + len(fresh) - 1 - i} runs left", flush=True)
+                  f"{unfinished + len(later)} runs left", flush=True)
+
+    @staticmethod
+    def _finishes(trial: FrozenTrial) -> bool:
+        """Whether ``trial`` finished its pair (`harness.sweep.study.statuses`): COMPLETE, or failed by its own
+        run (``error``)."""
+        return trial.state == TrialState.COMPLETE or (trial.state == TrialState.FAIL and "error" in trial.user_attrs)
 
 
 def _update(bar: Any, now: st.Progress) -> None:

@@ -3,7 +3,7 @@
 Everything here is plumbing below the claim protocol (`harness.sweep.study`) and ``harness tune``:
 
 * **URLs.** A PostgreSQL URL's password is masked wherever the harness writes or prints it (`mask_url`,
-  `url_to_save`, `scrub`); a masked URL read back is opened without it (`url_to_open`).
+  `url_to_save`, `scrub`); a masked URL is opened without it (`url_to_open`), never with the mask as the password.
 * **Whole journal records.** The journal file is appended in whole records only (`WholeRecordJournal`); a torn
   tail left by a crash is set aside on the next start (`repair_journal`); a damaged record in the middle is an
   error naming its line. Reports read a journal without its lock (`ReadOnlyJournal`). A full disk is
@@ -85,9 +85,15 @@ def _env_seconds(name: str, default: float) -> float:
     return value
 
 
+#: The least number of heartbeats a grace must hold (`Timing`): a grace of G s needs heartbeats every G/3 s or
+#: more often, so that one late beat (a loaded machine, a slow query) does not fail a healthy trial.
+BEATS_PER_GRACE = 3
+
+
 @dataclass(frozen=True)
 class Timing:
-    """Seconds that govern fault handling, from the environment (defaults in brackets).
+    """Seconds that govern fault handling, from the environment (defaults in brackets). A grace shorter than
+    `BEATS_PER_GRACE` heartbeats is refused (`ConfigError`, exit 2), so that the smallest grace is 3 s.
 
     Attributes:
         heartbeat_seconds: between two heartbeats of a running trial, RDB storage
@@ -109,10 +115,11 @@ class Timing:
         timing = cls(heartbeat_seconds=max(1, round(_env_seconds("GRIDNAV_HEARTBEAT_SECONDS", 10))),
                      grace_seconds=max(1, round(_env_seconds("GRIDNAV_HEARTBEAT_GRACE_SECONDS", 60))),
                      retry_seconds=_env_seconds("GRIDNAV_STORAGE_RETRY_SECONDS", 60))
-        if timing.heartbeat_seconds >= timing.grace_seconds:  # every healthy trial would be declared dead
-            raise ConfigError("GRIDNAV_HEARTBEAT_SECONDS", "", f"must be less than GRIDNAV_HEARTBEAT_GRACE_SECONDS "
-                              f"({timing.heartbeat_seconds} s >= {timing.grace_seconds} s, whole seconds): a "
-                              "healthy trial would miss its grace between two heartbeats and be failed.")
+        if timing.grace_seconds < BEATS_PER_GRACE * timing.heartbeat_seconds:
+            raise ConfigError("GRIDNAV_HEARTBEAT_SECONDS", "", f"must be at most GRIDNAV_HEARTBEAT_GRACE_SECONDS "
+                              f"/ {BEATS_PER_GRACE} ({timing.heartbeat_seconds} s against "
+                              f"{timing.grace_seconds} s, whole seconds): with fewer than {BEATS_PER_GRACE} "
+                              "heartbeats in its grace, one late beat of a healthy trial would have it failed.")
         return timing
 
 
@@ -149,14 +156,47 @@ def url_to_save(url: str | None) -> str | None:
     return None if url is None else mask_url(url)
 
 
-def url_to_open(saved: str | None) -> str | None:
-    """A URL read back from ``sweep.json``: a masked password is dropped, so that the driver reads it from where
-    PostgreSQL users keep it (``PGPASSWORD`` or ``~/.pgpass``)."""
-    if saved is None or _password(saved) is not None or ":***@" not in saved:
-        return saved
+#: What `mask_url` writes in place of a password.
+MASK = "***"
+
+
+def _without_password(url: Any) -> str:
+    """The SQLAlchemy URL ``url`` rendered without any password (``user@host``, not ``user:***@host``).
+
+    Built afresh with ``URL.create``: ``URL.set(password=None)`` leaves the password as it was (None means
+    "unchanged" there), so the mask would be sent to the server as the password."""
     import sqlalchemy
 
-    return sqlalchemy.engine.make_url(saved).set(password=None).render_as_string(hide_password=False)
+    bare = sqlalchemy.engine.URL.create(url.drivername, username=url.username, password=None, host=url.host,
+                                        port=url.port, database=url.database, query=url.query)
+    return bare.render_as_string(hide_password=False)
+
+
+def url_to_open(saved: str | None) -> str | None:
+    """``saved`` as it is opened: a masked password (``***``, or ``%2A%2A%2A`` as SQLAlchemy quotes it) is
+    dropped, so that the driver reads the password from where PostgreSQL users keep it (``PGPASSWORD`` or
+    ``~/.pgpass``) and the mask never reaches the server. Any other URL is returned as it is."""
+    if saved is None:
+        return None
+    try:
+        import sqlalchemy
+
+        parsed = sqlalchemy.engine.make_url(saved)
+    except Exception:  # not a URL SQLAlchemy parses: opening it fails with its own error line
+        return saved
+    return _without_password(parsed) if parsed.password == MASK else saved
+
+
+def same_server(first: str, second: str) -> bool:
+    """Whether the storage URLs ``first`` and ``second`` name the same database as the same user: equal in
+    everything but the password (driver, user, host, port, database and query, as written)."""
+    try:
+        import sqlalchemy
+
+        return _without_password(sqlalchemy.engine.make_url(first)) == \
+            _without_password(sqlalchemy.engine.make_url(second))
+    except Exception:  # a URL SQLAlchemy does not parse is compared as text
+        return first == second
 
 
 def scrub(text: str, url: str | None) -> str:
@@ -386,6 +426,7 @@ def open_storage(url: str | None, sweep_dir: Path, *, timing: Timing | None = No
     A fresh database that another process is initialising at the same moment is always retried.
     """
     timing = timing or Timing.from_env()
+    url = url_to_open(url)  # a masked password (a resume line's URL) is never sent as the password
     if url is None and read_only:
         return JournalStorage(ReadOnlyJournal(sweep_dir / JOURNAL_FILE))
     if url is None:

@@ -12,7 +12,19 @@ under faults:
   when its recorded process is gone or a zombie; on any host, when its heartbeat (RDB storage, every
   `Timing.heartbeat_seconds`) is older than `Timing.grace_seconds` (Optuna's ``fail_stale_trials``).
 * **Kept results.** Results that could not be stored (the server stayed away past the retry bound) wait in
-  ``pending-results/`` of the sweep folder and are stored by the next start (`SweepStudy.store_pending`).
+  ``pending-results/`` of the sweep folder and are stored by the next start (`SweepStudy.store_pending`). A
+  result whose trial was failed meanwhile is stored on a new trial of its pair (``stored_late_for``).
+* **One result per pair.** Optuna's storages offer no compare-and-set on "this pair has no COMPLETE trial", only
+  state changes that happen once (a finished trial stays as it is). So a result is stored in three steps
+  (`SweepStudy._storing`): put it on its RUNNING trial and mark that trial ``completing``; read the pair's trials;
+  then complete it, withdraw it (PRUNED, ``duplicate_of``: the pair has a COMPLETE trial, or a lower-numbered
+  trial of the pair is completing) or, while a higher-numbered trial of the pair is completing, wait and read
+  again. Each store writes its mark before it reads, so of two overlapping stores at least one sees the other:
+  the higher-numbered one withdraws, the lower one waits until the higher one has withdrawn or completed. A pair
+  ends with one COMPLETE trial in every order of the two stores' steps (``tests/test_exactly_once.py``), whichever
+  process stores second (a re-run or a late result) is dropped, and a store never waits on a lower-numbered one,
+  so no two stores wait on each other. A reader that finds two COMPLETE trials of a pair (a study written before
+  this rule) takes the lowest-numbered one (`SweepStudy.completed`).
 """
 
 from __future__ import annotations
@@ -23,9 +35,11 @@ import json
 import os
 import signal
 import socket
+import sys
 import threading
+import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -67,6 +81,34 @@ def result_matches(trial: FrozenTrial) -> bool:
     if not isinstance(summary, dict) or pair is None:
         return summary is None
     return summary.get("seed") == pair[1] and summary.get("cell", pair[0]) == pair[0]
+
+
+#: The user attribute of a trial whose run's result is on it and that is about to be COMPLETE (`SweepStudy._storing`).
+COMPLETING_ATTR = "completing"
+#: What `SweepStudy._storing` yields while a higher-numbered trial of its pair is completing: look again later.
+BLOCKED = "blocked"
+#: Seconds between two looks of a store that waits on another trial of its pair (`BLOCKED`).
+SETTLE_POLL_SECONDS = 0.25
+
+
+def settle_verdict(own: FrozenTrial, trials: list[FrozenTrial]) -> tuple[str, int | None]:
+    """What a RUNNING trial that holds its run's result does, from the trials of its pair (``trials``, read after
+    it was marked `COMPLETING_ATTR`): ``("complete", None)``; ``("withdraw", n)`` when trial ``n`` of the pair is
+    COMPLETE (the lowest such ``n``) or, lower-numbered than ``own``, completing; ``("wait", n)`` while trial ``n``,
+    higher-numbered, is completing (it withdraws once it sees ``own``, or completes if it read before ``own`` was
+    marked)."""
+    others = [t for t in trials if t.number != own.number and pair_of(t) == pair_of(own)]
+    complete = sorted(t.number for t in others if t.state == TrialState.COMPLETE)
+    if complete:
+        return "withdraw", complete[0]
+    completing = sorted(t.number for t in others
+                        if t.state == TrialState.RUNNING and t.user_attrs.get(COMPLETING_ATTR))
+    lower = [n for n in completing if n < own.number]
+    if lower:
+        return "withdraw", lower[0]
+    if completing:
+        return "wait", completing[0]
+    return "complete", None
 
 
 #: The study's objective, by name (``Study.set_metric_names``): a trial's convergence episode, or twice the
@@ -112,6 +154,15 @@ class Claim:
     @property
     def pair(self) -> Pair:
         return (self.cell, self.seed)
+
+
+@dataclass(frozen=True)
+class Settled:
+    """How a store of a result ended: ``stored`` on trial ``number``, or dropped because trial ``number`` holds (or
+    is storing) its pair's result."""
+
+    stored: bool
+    number: int
 
 
 class ClaimLostError(RuntimeError):
@@ -203,6 +254,14 @@ def fail_trial(storage: BaseStorage, trial: FrozenTrial, attrs: dict[str, Any]) 
     return False
 
 
+def _warn_dropped(number: int, pair: Pair, settled: Settled) -> Settled:
+    """Say on stderr that the result of trial ``number`` was dropped (`Settled`), if it was."""
+    if not settled.stored:
+        print(f"warning: run cell {pair[0]} seed {pair[1]}: trial {settled.number} holds this (cell, seed)'s "
+              f"result already; the result of trial {number} is dropped", file=sys.stderr)
+    return settled
+
+
 class SweepStudy:
     """The sweep's Optuna study and every access to its storage (see the module docstring)."""
 
@@ -252,11 +311,12 @@ class SweepStudy:
         return progress_of(self.trials(), targets)
 
     def completed(self, targets: list[Pair]) -> dict[Pair, FrozenTrial]:
-        """The COMPLETE trial of every finished target pair (the first, if a race ever made two), when its result
-        is that pair's (`result_matches`)."""
+        """The COMPLETE trial of every finished target pair, when its result is that pair's (`result_matches`). A
+        pair has one (the module docstring, "One result per pair"); of two in a study written before that rule,
+        the lowest-numbered one, so that every report and table picks the same."""
         wanted = set(targets)
         done: dict[Pair, FrozenTrial] = {}
-        for trial in self.trials(states=(TrialState.COMPLETE,)):
+        for trial in sorted(self.trials(states=(TrialState.COMPLETE,)), key=lambda t: t.number):
             pair = pair_of(trial)
             if pair in wanted and pair not in done and result_matches(trial):
                 done[pair] = trial
@@ -325,12 +385,14 @@ class SweepStudy:
     # --- one worker's trial ----------------------------------------------------------------------------------
 
     def _duplicate_of(self, claimed: FrozenTrial) -> int | None:
+        """The trial that makes a claimed one redundant: a COMPLETE trial of its pair, one that is storing its
+        result (`COMPLETING_ATTR`), or an earlier RUNNING one."""
         pair = pair_of(claimed)
         for other in self.trials():
             if other.number == claimed.number or pair_of(other) != pair:
                 continue
-            if other.state == TrialState.COMPLETE or (
-                    other.state == TrialState.RUNNING and other.number < claimed.number):
+            if other.state == TrialState.COMPLETE or (other.state == TrialState.RUNNING and (
+                    other.number < claimed.number or other.user_attrs.get(COMPLETING_ATTR))):
                 return other.number
         return None
 
@@ -396,9 +458,10 @@ class SweepStudy:
 
     def finish(self, claim: Claim, value: float, attrs: dict[str, Any],
                params: dict[str, Any] | None = None,
-               distributions: dict[str, optuna.distributions.BaseDistribution] | None = None) -> None:
+               distributions: dict[str, optuna.distributions.BaseDistribution] | None = None) -> Settled:
         """Store the run's results on its trial (``attrs`` as user attributes, the cell's swept ``params`` with
-        their ``distributions``) and mark it COMPLETE.
+        their ``distributions``) and mark it COMPLETE; or drop them, with a warning line, when another trial of
+        its pair holds the pair's result (the module docstring, "One result per pair").
 
         If the server does not answer, the results are first kept in ``pending-results/`` of the sweep folder and
         removed once stored, so that a storage that stays away past the retry bound loses nothing: the next
@@ -406,46 +469,129 @@ class SweepStudy:
         """
         params, distributions = params or {}, distributions or {}
 
-        def store() -> None:
-            self._store(claim.number, claim.trial_id, claim.pair, value, attrs, params, distributions)
+        def store() -> Settled:
+            return self._store(claim.number, claim.trial_id, claim.pair, value, attrs, params, distributions)
 
-        if self.url is not None:
-            try:
-                return store()
-            except Exception as exc:
-                if not is_unreachable(exc):
-                    raise
-            pending = self._pending_path(claim)
-            record = {"number": claim.number, "cell": claim.cell, "seed": claim.seed, "value": value,
-                      "attrs": attrs, "params": params}
-            self._write_pending(pending, record)
-            self._call(store, "storing a result")
-            pending.unlink(missing_ok=True)
-            return None
-        return self._call(store, "storing a result")
+        if self.url is None:
+            return _warn_dropped(claim.number, claim.pair, self._call(store, "storing a result"))
+        try:
+            return _warn_dropped(claim.number, claim.pair, store())
+        except Exception as exc:
+            if not is_unreachable(exc):
+                raise
+        pending = self._pending_path(claim)
+        record = {"number": claim.number, "cell": claim.cell, "seed": claim.seed, "value": value,
+                  "attrs": attrs, "params": params}
+        self._write_pending(pending, record)
+        settled = self._call(store, "storing a result")
+        pending.unlink(missing_ok=True)
+        return _warn_dropped(claim.number, claim.pair, settled)
 
     def _store(self, number: int, trial_id: int, pair: Pair, value: float, attrs: dict[str, Any],
-               params: dict[str, Any], distributions: dict[str, optuna.distributions.BaseDistribution]) -> None:
-        storage = self._storage
+               params: dict[str, Any], distributions: dict[str, optuna.distributions.BaseDistribution]) -> Settled:
+        """`_storing`, run to its end; while it is blocked it looks again every `SETTLE_POLL_SECONDS`, failing the
+        stale trials of the study (a store it waits on whose process died) once per heartbeat interval."""
+        steps, looked = self._storing(number, trial_id, pair, value, attrs, params, distributions), 0.0
+        while True:
+            try:
+                step = next(steps)
+            except StopIteration as end:
+                return end.value
+            if step == BLOCKED:
+                time.sleep(SETTLE_POLL_SECONDS)
+                if time.monotonic() - looked >= self.timing.heartbeat_seconds:
+                    looked = time.monotonic()
+                    self.fail_stale()
+
+    def _storing(self, number: int, trial_id: int, pair: Pair, value: float, attrs: dict[str, Any],
+                 params: dict[str, Any], distributions: dict[str, optuna.distributions.BaseDistribution],
+                 ) -> Generator[str | None, None, Settled]:
+        """Store the result of trial ``number`` (``trial_id``) of ``pair`` so that the pair ends with one COMPLETE
+        trial (the module docstring, "One result per pair"); returns how it settled. A generator, one storage step
+        at a time: it yields None between two steps, where another process may act, and `BLOCKED` while it waits
+        on another store of its pair, so that tests can run two stores in every order of their steps; `_store`
+        runs it to its end."""
         params = {key: param_value(val) for key, val in params.items() if key in distributions}
+        if self._mark_completing(trial_id, attrs, params, distributions):
+            yield None
+            settled = yield from self._settle(trial_id, value)
+            if settled is not None:
+                return settled
+        # The trial was failed meanwhile (its heartbeat stopped during an outage): keep the result on a new trial of
+        # its pair, unless the pair was run again and stored already (then the result is dropped).
+        while True:
+            yield None
+            stored = sorted(t.number for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+                            if pair_of(t) == pair)
+            if stored:
+                return Settled(False, stored[0])
+            yield None
+            late = self._add_late(number, pair, attrs, params, distributions)
+            yield None
+            settled = yield from self._settle(late, value)
+            if settled is not None:
+                return settled
+
+    def _mark_completing(self, trial_id: int, attrs: dict[str, Any], params: dict[str, Any],
+                         distributions: dict[str, optuna.distributions.BaseDistribution]) -> bool:
+        """Put a result on its RUNNING trial, then mark it `COMPLETING_ATTR`; False when the trial is finished."""
+        storage = self._storage
         try:
-            if storage.get_trial(trial_id).state == TrialState.RUNNING:
-                for key, val in attrs.items():
-                    storage.set_trial_user_attr(trial_id, key, val)
-                for key, val in params.items():
-                    storage.set_trial_param(trial_id, key, distributions[key].to_internal_repr(val),
-                                            distributions[key])
-                storage.set_trial_state_values(trial_id, state=TrialState.COMPLETE, values=[value])
-                return
+            for key, val in attrs.items():
+                storage.set_trial_user_attr(trial_id, key, val)
+            for key, val in params.items():
+                storage.set_trial_param(trial_id, key, distributions[key].to_internal_repr(val), distributions[key])
+            storage.set_trial_user_attr(trial_id, COMPLETING_ATTR, True)
         except optuna.exceptions.UpdateFinishedTrialError:
-            pass
-        # The trial was failed meanwhile (its heartbeat stopped during an outage): keep the result as a new
-        # COMPLETE trial of its pair, unless the pair was run again and finished already.
-        if any(pair_of(t) == pair for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))):
-            return
-        self.study.add_trial(optuna.trial.create_trial(
-            value=value, params=params, distributions={key: distributions[key] for key in params},
-            user_attrs={"cell": pair[0], "seed": pair[1], **attrs, "stored_late_for": number}))
+            return False
+        return True
+
+    def _add_late(self, number: int, pair: Pair, attrs: dict[str, Any], params: dict[str, Any],
+                  distributions: dict[str, optuna.distributions.BaseDistribution]) -> int:
+        """The id of a new RUNNING trial of ``pair`` that holds the result of failed trial ``number``, marked
+        `COMPLETING_ATTR` and claimed by this process (so that its death is seen as any worker's); one that this
+        process added before (a retried store whose answer was lost) is taken again."""
+        mine = {"host": socket.gethostname(), "pid": os.getpid(), "pid_start": process_start(os.getpid())}
+        for trial in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            a = trial.user_attrs
+            if a.get("stored_late_for") == number and all(a.get(k) == v for k, v in mine.items()):
+                return trial._trial_id
+        template = optuna.trial.create_trial(
+            state=TrialState.RUNNING, params=params, distributions={key: distributions[key] for key in params},
+            user_attrs={"cell": pair[0], "seed": pair[1], **attrs, "stored_late_for": number, **mine,
+                        "ppid": os.getppid(), COMPLETING_ATTR: True})
+        trial_id = self._storage.create_new_trial(self.study._study_id, template_trial=template)
+        self._beat(trial_id)
+        return trial_id
+
+    def _settle(self, trial_id: int, value: float) -> Generator[str | None, None, Settled | None]:
+        """Complete a trial marked `COMPLETING_ATTR`, or withdraw it, as `settle_verdict` says (a step at a time, as
+        `_storing`). Returns how it settled; None when the trial was failed under it."""
+        storage = self._storage
+        deadline = time.monotonic() + 2 * self.timing.grace_seconds + self.timing.retry_seconds
+        while True:
+            trials = self.study.get_trials(deepcopy=False)
+            own = next((t for t in trials if t._trial_id == trial_id), None)
+            if own is None or own.state != TrialState.RUNNING:
+                return Settled(True, own.number) if own is not None and own.state == TrialState.COMPLETE else None
+            verdict, other = settle_verdict(own, trials)
+            # Past the deadline the store it waits on hangs (its process frozen, not dead): this one withdraws,
+            # which keeps the pair at most one COMPLETE trial (if that store never completes, the pair counts as
+            # missing and runs again).
+            if verdict == "wait" and time.monotonic() < deadline:
+                self._beat(trial_id)  # a store that waits is alive: another process must not fail its trial
+                yield BLOCKED
+                continue
+            yield None
+            try:
+                if verdict == "complete":
+                    storage.set_trial_state_values(trial_id, state=TrialState.COMPLETE, values=[value])
+                else:
+                    storage.set_trial_user_attr(trial_id, "duplicate_of", other)
+                    storage.set_trial_state_values(trial_id, state=TrialState.PRUNED)
+            except optuna.exceptions.UpdateFinishedTrialError:  # failed under it
+                return None if verdict == "complete" else Settled(False, other)
+            return Settled(True, own.number) if verdict == "complete" else Settled(False, other)
 
     def _pending_path(self, claim: Claim) -> Path:
         return self.sweep_dir / PENDING_DIR / f"trial-{claim.number}.json"
@@ -479,10 +625,10 @@ class SweepStudy:
             pair = (int(record["cell"]), int(record["seed"]))
             trial = by_number.get(int(record["number"]))
             if pair in wanted and trial is not None and pair_of(trial) == pair:
-                self._call(lambda r=record, t=trial, p=pair: self._store(
+                settled = self._call(lambda r=record, t=trial, p=pair: self._store(
                     r["number"], t._trial_id, p, r["value"], r["attrs"], r.get("params", {}), distributions or {}),
                     "storing a kept result")
-                stored += 1
+                stored += _warn_dropped(int(record["number"]), pair, settled).stored
             path.unlink()
         return stored
 

@@ -110,6 +110,35 @@ def _held_out(runs: list[dict[str, Any]]) -> dict[str, float]:
     return {"held_out_success_rate": float(np.mean(rates))} if rates else {}
 
 
+def _engines(runs: list[dict[str, Any]]) -> dict[str, int]:
+    """How many of a cell's runs each engine trained (``engine`` beside a stored summary,
+    `harness.sweep.trial.store_result`; "not recorded" for runs stored before the engine was)."""
+    counts: dict[str, int] = {}
+    for summary in runs:
+        engine = str(summary.get("engine") or "not recorded")
+        counts[engine] = counts.get(engine, 0) + 1
+    return counts
+
+
+def engines_line(table: pd.DataFrame) -> str:
+    """The line above a Markdown table whose runs come from more than one engine (none otherwise): which cells
+    hold which engines' runs. The SB3 and the batched engine agree in distribution, but not run for run on every
+    CPU (`harness.engines.batch`, "Floating point"), so a cell whose seeds mix them is neither engine's result."""
+    if "_engines" not in table:
+        return ""
+    cells = [(int(row["_cell"]), row["_engines"]) for _, row in table.iterrows()
+             if isinstance(row["_engines"], dict) and row["_engines"]]
+    known = {engine for _, counts in cells for engine in counts if engine != "not recorded"}
+    if len(known) < 2:
+        return ""
+    parts = "; ".join(f"cell {index}: " + ", ".join(f"{engine} {n}" for engine, n in sorted(counts.items()))
+                      for index, counts in cells)
+    return (f"**Engines mixed**: these runs were trained on more than one engine (runs per engine, {parts}). The "
+            "SB3 and the batched engine agree in distribution, not run for run on every CPU, so a cell whose seeds "
+            "come from both is neither engine's result: a sweep resumed with another `--engine` than it began "
+            "with mixes them (README, \"Two engines\").\n\n")
+
+
 def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
     """One row per cell from the runs' summaries keyed by (cell, seed).
 
@@ -141,6 +170,8 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
             "paper_min_steps": paper.get("min_steps"),
             **_final_greedy(runs),
             "_conv_values": conv,
+            "_cell": cell.index,
+            "_engines": _engines(runs),
             "_budget_episodes": episode_budget(cell.config, runs),
             "_has_paper": cell.paper is not None,
             "_definition_text": describe(cell.config.convergence),
@@ -252,7 +283,7 @@ def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
             rate = row["held_out_success_rate"]
             cells.append("-" if rate is None or math.isnan(rate) else f"{rate:.0%}")
         lines.append("| " + " | ".join(cells) + " |")
-    return definition_line(table) + KM_LINE + "\n".join(lines) + "\n"
+    return definition_line(table) + engines_line(table) + KM_LINE + "\n".join(lines) + "\n"
 
 
 def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
@@ -295,6 +326,7 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
                                  and s["final_greedy"]["turns"] == s["optimal"]["turns"]),
             "paper_convergence_episode": paper.get("convergence_episode"), "paper_turns": paper.get("turns"),
             "_definition_text": describe(cell.config.convergence),
+            "_cell": cell.index, "_engines": _engines(runs),
         })
     for env_id, optimal in optima.items():
         name = "planner optimum (BFS)" if len(optima) == 1 else f"planner optimum (BFS), {env_id}"
@@ -334,7 +366,7 @@ def comparison_markdown(table: pd.DataFrame) -> str:
     first = table["config"].iloc[0] if len(table) else ""
     logrank_line = (f"log-rank p: the log-rank test of each row's convergence episodes (censored as for the KM "
                     f"median) against the first row's, {first}; \"-\" where it is undefined (neither converges).\n\n")
-    return definition_line(table) + KM_LINE + logrank_line + "\n".join(lines) + "\n"
+    return definition_line(table) + engines_line(table) + KM_LINE + logrank_line + "\n".join(lines) + "\n"
 
 
 def _p_text(value: Any) -> str:

@@ -65,14 +65,20 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
         except Exception as exc:  # a crash of one run is recorded on its trial, not the end of the sweep
             record_failure(study, claim, exc)
             return
-    store_result(run, sweep, study, claim, result)
+    store_result(run, sweep, study, claim, result, engine="sb3")
 
 
-def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim, result: Any) -> None:
-    """Store a finished run's `harness.train.RunResult` on the claim's trial (unless the claim was lost)."""
+def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim, result: Any, *,
+                 engine: str) -> None:
+    """Store a finished run's `harness.train.RunResult` on the claim's trial (unless the claim was lost), with
+    the cell and the ``engine`` that trained it (`harness.engines.ENGINES`: a batched sweep trains the cells it
+    cannot batch on SB3) beside its summary: ``summary.cell``, ``summary.engine``. The engines' runs agree in
+    distribution, not run for run on every CPU, so a table says when its runs come from both
+    (`harness.sweep.table.engines_line`)."""
     cell = sweep.cells[claim.cell]
     out = seed_dir(run.sweep_dir, claim.cell, claim.seed)
-    summary = {**result.summary, "cell": claim.cell}  # with its seed: checked against the trial's pair
+    # with its seed: checked against the trial's pair
+    summary = {**result.summary, "cell": claim.cell, "engine": engine}
     summary.pop("versions", None)
     value = objective_value(summary, cell.config.budget.episodes)
     if claim.lost.is_set():

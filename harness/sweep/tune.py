@@ -17,6 +17,13 @@ of a step budget, before it prunes anything.
 The ``--trials`` still to run are split over the workers, each with a sampler seed of its own (drawn from the
 study's trial count and the worker's number, so a resumed search samples new points too). A trial stopped from
 outside (an interrupt, its worker killed) is failed, marked `STOPPED_ATTR`, and not counted.
+
+``--trials`` bounds the study's total, however many ``harness tune`` processes (or hosts) share it, and a trial is
+counted when it is claimed (`run_share`): a worker asks for no trial once the study holds ``--trials`` (`held`:
+finished and counted, or running, or waiting), and a trial it was handed whose number is beyond the bound (two
+workers asked at once) is failed unrun, marked `STOPPED_ATTR`. A search whose own workers are done waits for the
+trials that other processes run on the study within the bound (`wait_for_others`), so that every process ends
+with the same results.
 """
 
 from __future__ import annotations
@@ -29,6 +36,8 @@ import os
 import signal
 import socket
 import sys
+import time
+import warnings
 import zlib
 from collections import deque
 from collections.abc import Callable
@@ -65,6 +74,7 @@ from harness.sweep.workers import (
     Workers,
     describe_exit,
     stop_signals,
+    stop_signum,
     worker_process,
 )
 
@@ -181,8 +191,9 @@ def make_objective(run: SweepRun, sweep: Sweep) -> Callable[[optuna.Trial], floa
                 out = Path(run.sweep_dir) / f"trial-{trial.number}" / f"seed-{seed}"
                 result = train(config, seed=seed, out=out, progress=False, on_episode=hook)
                 scores.append(trial_score(result.summary, result.episodes, config))
-        except KeyboardInterrupt as exc:  # Interrupted (SIGINT, SIGTERM) included; Optuna fails the trial
-            trial.set_user_attr(STOPPED_ATTR, f"stopped by {exc}" if str(exc) else "stopped by SIGINT")
+        except KeyboardInterrupt:  # Interrupted (SIGINT, SIGTERM) included; Optuna fails the trial
+            signum = stop_signum()  # what stopped the search, when its parent stopped this worker
+            trial.set_user_attr(STOPPED_ATTR, f"stopped by {signal.Signals(signum).name if signum else 'SIGINT'}")
             raise
         for seed, score in zip(run.seed_range(), scores, strict=True):  # scalars: one attribute per seed
             trial.set_user_attr(f"score.seed-{seed}", score)
@@ -232,27 +243,67 @@ def counted(study: optuna.Study) -> int:
     return sum(1 for t in study.get_trials(deepcopy=False) if counts(t))
 
 
+def holds(trial: FrozenTrial) -> bool:
+    """Whether ``trial`` takes one of the ``--trials``: it counts (`counts`) or may yet (running, waiting); only a
+    trial stopped from outside (`STOPPED_ATTR`) gives its place back."""
+    return STOPPED_ATTR not in trial.user_attrs
+
+
+def held(study: optuna.Study) -> int:
+    """How many of the study's trials take one of the ``--trials`` (`holds`)."""
+    return sum(1 for t in study.get_trials(deepcopy=False) if holds(t))
+
+
+class OverBoundError(Exception):
+    """A trial was claimed while the study already held its ``--trials`` (two workers asked at once)."""
+
+
+def run_share(study: optuna.Study, objective: Callable[[optuna.Trial], float], share: int, bound: int) -> int:
+    """Run up to ``share`` trials of ``study`` with ``objective``, none beyond the study's ``bound`` trials; return
+    how many ran. Before it asks for a trial it counts what the study holds (`held`) and stops at ``bound``; once
+    it has a trial it counts again what is held below that trial's number (the trials claimed before it), and a
+    trial that finds ``bound`` there is failed without running, marked `STOPPED_ATTR`, and this worker stops. Of
+    two workers that asked at once, the one with the higher-numbered trial gives way: every trial counted sits
+    below ``bound`` others, so the study never exceeds the bound."""
+    beyond: list[int] = []
+
+    def bounded(trial: optuna.Trial) -> float:
+        below = sum(1 for t in study.get_trials(deepcopy=False) if t.number < trial.number and holds(t))
+        if below >= bound:
+            trial.set_user_attr(STOPPED_ATTR, f"not run: the study held its {bound} trials when it was claimed")
+            beyond.append(trial.number)
+            raise OverBoundError(f"trial {trial.number} is beyond --trials {bound}")
+        return objective(trial)
+
+    ran = 0
+    while ran < share and held(study) < bound:
+        study.optimize(bounded, n_trials=1, catch=(Exception,))
+        if beyond:
+            break
+        ran += 1
+    return ran
+
+
 class _NoInterruptTraceback(logging.Filter):
     """Keep Optuna's line on a trial an interrupt failed, without its traceback (the parent says what stopped)."""
 
     def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and isinstance(record.exc_info[1], OverBoundError):
+            return False  # not a trial that ran: nothing to say
         if record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt):
             record.exc_info = None
         return True
 
 
 def _work(run: SweepRun, sweep: Sweep, share: int, seed: int, report: multiprocessing.connection.Connection) -> None:
-    """A worker: run up to ``share`` trials, fewer once the study counts ``run.trials``. A storage that stayed
-    away past the retry bound ends it with `EXIT_STORAGE`, the error sent to the parent, which prints it."""
+    """A worker: run up to ``share`` trials, fewer once the study holds ``run.trials`` (`run_share`). A storage
+    that stayed away past the retry bound ends it with `EXIT_STORAGE`, the error sent to the parent, which prints
+    it."""
     with worker_process():
         logging.getLogger("optuna.study._optimize").addFilter(_NoInterruptTraceback())
         try:
             study = _open(run, sweep, seed)
-            objective = make_objective(run, sweep)
-            for _ in range(share):
-                if counted(study) >= run.trials:
-                    break
-                study.optimize(objective, n_trials=1, catch=(Exception,))
+            run_share(study, make_objective(run, sweep), share, run.trials)
         except Exception as exc:
             outage = unavailable_in(exc)
             if outage is None:
@@ -288,6 +339,25 @@ def fail_dead_trials(study: optuna.Study, storage: BaseStorage) -> int:
         if dead:
             failed += fail_trial(storage, trial, {STOPPED_ATTR: "stopped: its worker died; failed on resume"})
     return failed
+
+
+def wait_for_others(study: optuna.Study, storage: BaseStorage) -> None:
+    """Until no trial of the study is running: those that other ``harness tune`` processes run within the bound
+    (this one's workers are done). A trial whose worker died is failed meanwhile as on a resume
+    (`fail_dead_trials`, and Optuna's heartbeat check on an RDB storage), so the wait ends."""
+    said = False
+    while True:
+        running = [t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)) if holds(t)]
+        if not running:
+            return
+        if not said:
+            print(f"waiting for {len(running)} trials that other processes run on this study", file=sys.stderr)
+            said = True
+        time.sleep(POLL_SECONDS)
+        fail_dead_trials(study, storage)
+        with warnings.catch_warnings():  # fail_stale_trials is "experimental" in Optuna
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)
 
 
 def shares(remaining: int, workers: int) -> list[int]:
@@ -421,9 +491,10 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     searcher = _Searcher(run, sweep, study, storage)  # the workers are handed the sweep loaded here
     with stop_signals():
         try:
-            for share in shares(trials - counted(study), workers):
+            for share in shares(max(0, trials - held(study)), workers):
                 searcher.start(share)
             searcher.wait()
+            wait_for_others(study, storage)
         except Interrupted as exc:
             searcher.stop(f"stopped by {signal.Signals(exc.signum).name}")
             raise TuneInterrupted(exc.signum, study, tune_dir) from None

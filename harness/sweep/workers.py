@@ -7,7 +7,12 @@ path to load again.
 
 A worker dies with its parent (Linux ``PR_SET_PDEATHSIG``: a kill -9 of the parent orphans none), and SIGINT or
 SIGTERM raise `Interrupted` once, in the parent (`stop_signals`) as in each worker (`worker_process`). The parent
-then stops its workers: SIGTERM, and SIGKILL for those still alive `STOP_SECONDS` later (`Workers.stop`).
+then stops its workers: SIGTERM, and SIGKILL for those still alive `STOP_SECONDS` later (`Workers.stop`); the
+workers record the signal that stopped the parent, not that SIGTERM (`stop_signum`).
+
+Every worker beats its liveness to its parent each `BEAT_SECONDS`; one silent for the grace (never less than
+`FROZEN_FLOOR_SECONDS`) is frozen and killed (`Workers.kill_frozen`). A worker says when its work is done, before
+the interpreter's exit stops its beats, so that a slow exit is not taken for a frozen worker.
 """
 
 from __future__ import annotations
@@ -29,9 +34,9 @@ from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any
 
-from harness.sweep.folder import SWEEP_FILE, read_meta
+from harness.sweep.folder import SWEEP_FILE, read_meta, storage_to_open
 from harness.sweep.spec import Sweep, load_sweep
-from harness.sweep.storage import mask_url, url_to_open, url_to_save, write_file
+from harness.sweep.storage import mask_url, url_to_save, write_file
 from harness.sweep.study import Pair, SweepStudy, process_start
 
 #: Seconds the workers get to stop after SIGINT/SIGTERM before they are killed.
@@ -91,11 +96,12 @@ class SweepRun:
     # --- a sweep's ---------------------------------------------------------------------------------------------
 
     @classmethod
-    def from_folder(cls, sweep_dir: str | Path) -> SweepRun:
-        """The sweep that ``sweep_dir`` holds, from the ``sweep.json`` its last invocation wrote (`save`; a masked
-        password there is read by the driver from ``PGPASSWORD`` or ``~/.pgpass``)."""
+    def from_folder(cls, sweep_dir: str | Path, storage: str | None = None) -> SweepRun:
+        """The sweep that ``sweep_dir`` holds, from the ``sweep.json`` its last invocation wrote (`save`), on the
+        storage `storage_to_open` allows: its journal, ``storage`` (the user's ``--storage``), or the server
+        ``sweep.json`` names once the user confirmed it."""
         meta = read_meta(sweep_dir)
-        return cls(meta["spec"], meta["overrides"], str(sweep_dir), url_to_open(meta["storage"]), meta["seeds"],
+        return cls(meta["spec"], meta["overrides"], str(sweep_dir), storage_to_open(sweep_dir, storage), meta["seeds"],
                    engine=meta.get("engine", "sb3"), batch_runs=meta.get("batch_runs"))
 
     def save(self, sweep: Sweep) -> None:
@@ -155,7 +161,12 @@ def _install_stop_handlers() -> dict[int, Any]:
 
 
 def stop_signum() -> int | None:
-    """The signal (SIGINT or SIGTERM) that asked this process to stop, or None while none came."""
+    """The signal (SIGINT or SIGTERM) that asked this process to stop, or None while none came. In a worker that
+    its parent stopped (SIGTERM, `Workers.stop`), the signal that stopped the parent: a SIGINT sent to the sweep
+    process alone is the worker's SIGINT too."""
+    shared = _parent.stopped_by
+    if _stop.signum == signal.SIGTERM and shared is not None and shared.value:
+        return int(shared.value)
     return _stop.signum
 
 
@@ -195,8 +206,14 @@ def worker_process() -> Iterator[None]:
 
 #: Seconds between two beats of a worker's liveness to its parent (`Worker.beat`).
 BEAT_SECONDS = 1.0
+#: The least silence after which a worker counts as frozen, whatever the grace: three beats, so that one late beat
+#: (a loaded machine) is not taken for a stopped process.
+FROZEN_FLOOR_SECONDS = 3 * BEAT_SECONDS
 #: Seconds a worker may take to start (spawn, import torch and SB3, unpickle the sweep) before its first beat.
 STARTUP_SECONDS = 120.0
+#: Seconds a worker that has finished its work (`Worker.finished`) may take to exit (the interpreter's clean-up:
+#: its threads, torch, the storage's connections) before it counts as frozen; it beats no more meanwhile.
+EXIT_SECONDS = 60.0
 
 
 def _beating(beat: Any) -> None:
@@ -210,10 +227,27 @@ def _beating(beat: Any) -> None:
     threading.Thread(target=loop, name="liveness-beat", daemon=True).start()
 
 
-def _run_worker(beat: Any, target: Callable[..., None], *args: Any) -> None:
-    """A worker process's entry point: beat to the parent, then run ``target(*args)``."""
+@dataclass
+class _Parent:
+    """What a worker process shares with its parent besides its beat: the signal that stopped the parent
+    (`Workers.stop`), 0 while none did; None in a process that is no worker."""
+
+    stopped_by: Any = None
+
+
+_parent = _Parent()
+
+
+def _run_worker(beat: Any, finished: Any, stopped_by: Any, target: Callable[..., None], *args: Any) -> None:
+    """A worker process's entry point: beat to the parent, run ``target(*args)``, and say it finished (the
+    monotonic clock into ``finished``) before the process exits, however ``target`` ended: from then on its
+    beats stop (the interpreter's exit ends their thread) and the parent must not take it for a frozen one."""
+    _parent.stopped_by = stopped_by
     _beating(beat)
-    target(*args)
+    try:
+        target(*args)
+    finally:
+        finished.value = time.monotonic()
 
 
 # --- the parent's workers -------------------------------------------------------------------------------------
@@ -237,6 +271,8 @@ class Worker:
         beat: the shared value the worker writes its monotonic clock into every `BEAT_SECONDS` (0 before its
             first beat); None once it was killed for not beating.
         started: the parent's monotonic clock when it started the worker.
+        finished: the shared value the worker writes its monotonic clock into once its work is done, just before
+            it exits (0 until then).
     """
 
     process: BaseProcess
@@ -245,6 +281,7 @@ class Worker:
     share: int = 0
     beat: Any = None
     started: float = 0.0
+    finished: Any = None
 
 
 class Workers:
@@ -253,27 +290,41 @@ class Workers:
     def __init__(self) -> None:
         self.context = multiprocessing.get_context("spawn")
         self.running: dict[int, Worker] = {}
+        #: The signal that stopped this process, shared with every worker (`stop`, `stop_signum`).
+        self.stopped_by = self.context.Value("i", 0, lock=False)
 
     def start(self, target: Callable[..., None], *args: Any,
               report: multiprocessing.connection.Connection | None = None, share: int = 0) -> Worker:
         """Start a worker process that runs ``target(*args)``, beating its liveness to this process."""
         beat = self.context.Value("d", 0.0, lock=False)  # 0: no beat yet
-        proc = self.context.Process(target=_run_worker, args=(beat, target, *args), daemon=False)
+        finished = self.context.Value("d", 0.0, lock=False)  # 0: still working
+        proc = self.context.Process(target=_run_worker, args=(beat, finished, self.stopped_by, target, *args),
+                                    daemon=False)
         proc.start()
-        worker = Worker(proc, process_start(proc.pid), report, share, beat, time.monotonic())
+        worker = Worker(proc, process_start(proc.pid), report, share, beat, time.monotonic(), finished)
         self.running[proc.sentinel] = worker
         return worker
 
+    @staticmethod
+    def patience(grace: float) -> float:
+        """Seconds of silence after which a working worker counts as frozen: ``grace``, at least
+        `FROZEN_FLOOR_SECONDS` (a grace shorter than three beats would take a late beat for a stopped process)."""
+        return max(grace, FROZEN_FLOOR_SECONDS)
+
     def frozen(self, grace: float) -> list[Worker]:
-        """The running workers that have not beaten for ``grace`` seconds: alive but making no progress (stopped
-        by SIGSTOP or Ctrl-Z), which no exit would ever report."""
-        now = time.monotonic()
+        """The running workers that have not beaten for `patience` seconds: alive but making no progress (stopped
+        by SIGSTOP or Ctrl-Z), which no exit would ever report. A worker that has said it finished is exiting,
+        not frozen, for `EXIT_SECONDS`; one that has not beaten yet is starting, for `STARTUP_SECONDS`."""
+        now, patience = time.monotonic(), self.patience(grace)
 
         def silent(worker: Worker) -> bool:
             if worker.beat is None:
                 return False
+            done = worker.finished.value if worker.finished is not None else 0.0
+            if done:
+                return now - done > max(patience, EXIT_SECONDS)
             last = worker.beat.value
-            return now - last > grace if last else now - worker.started > max(grace, STARTUP_SECONDS)
+            return now - last > patience if last else now - worker.started > max(patience, STARTUP_SECONDS)
 
         return [worker for worker in self.running.values() if silent(worker)]
 
@@ -282,8 +333,8 @@ class Workers:
         ``what`` it is; their exits then come through `wait` as any killed worker's."""
         frozen = self.frozen(grace)
         for worker in frozen:
-            print(f"warning: {what} {worker.process.pid} made no progress for {grace:g} s (stopped?); killing it",
-                  file=sys.stderr)
+            print(f"warning: {what} {worker.process.pid} made no progress for {self.patience(grace):g} s "
+                  "(stopped?); killing it", file=sys.stderr)
             with contextlib.suppress(ProcessLookupError):
                 os.kill(worker.process.pid, signal.SIGKILL)
             worker.beat = None  # killed: not reported again
@@ -299,9 +350,12 @@ class Workers:
 
     def stop(self) -> dict[int, str | None]:
         """SIGTERM every worker, SIGKILL those still alive `STOP_SECONDS` later; return the pids that ran
-        (pid -> start time)."""
+        (pid -> start time). The workers are told first which signal stopped this process (`stop_signum`), so
+        that the trials they fail say what the user sent (a SIGINT to this process alone), not the SIGTERM
+        with which this process stops them."""
         workers = list(self.running.values())
         pids = {w.process.pid: w.start for w in workers}
+        self.stopped_by.value = stop_signum() or 0
         for worker in workers:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(worker.process.pid, signal.SIGTERM)
