@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint smoke engines sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota dynamic clean
+.PHONY: install test lint docs smoke engines sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota dynamic clean
 
 install: $(STAMP)
 
@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet "$(TORCH)"
-	$(PY) -m pip install --quiet -e '.[test,bench,video,dashboard,zoo]'
+	$(PY) -m pip install --quiet -e '.[test,bench,video,dashboard,zoo,docs]'
 	touch $@
 
 # Test processes (pytest-xdist): most of the suite's time is sweeps in subprocesses waiting on a kill, a grace
@@ -22,13 +22,19 @@ $(STAMP): pyproject.toml
 TEST_WORKERS ?= 2
 test: install
 	$(PY) -m ruff check .
+	$(MKDOCS_BUILD)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
 
 lint: install
 	$(PY) -m ruff check .
 
+# The documentation site (mkdocs.yml, docs/): --strict fails on a broken link, anchor or page; make test builds it too.
+MKDOCS_BUILD := NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict --quiet --site-dir site
+docs: install  ## the documentation site into site/ (open site/index.html, or: mkdocs serve)
+	$(MKDOCS_BUILD)
+
 clean:
-	rm -rf $(VENV) runs .pytest_cache .ruff_cache
+	rm -rf $(VENV) runs site .pytest_cache .ruff_cache
 
 # --- the main jobs -----------------------------------------------------------------------------------------
 # auto: the cores this process may use (harness sweep --workers auto)
