@@ -39,10 +39,10 @@ from pathlib import Path
 import torch
 torch.set_num_threads(1)
 sys.path.insert(0, {repo!r})
-from harness.config import load_config
-from harness.engines.run import open_run
+from harness.config.schema import load_config
+from harness.engines.run_state import open_run
 from harness.engines.trainer import BatchTrainer
-from harness.train import train
+from harness.run.train import train
 variant, runs, steps, config = {variant!r}, {runs}, {steps}, {config!r}
 base = load_config(config, {{"budget.episodes": None, "budget.timesteps": steps}})
 starts = base.dqn.learning_starts

@@ -62,11 +62,11 @@ def time_greedy(run_dir: Path, evals: int) -> dict[str, Any]:
     """Time the recorder's greedy evaluation of the run's trained network ``evals`` times (milliseconds)."""
     import torch
 
-    from harness.algos.dqn import PaperDQN
-    from harness.config import load_config
-    from harness.environment import make_env
-    from harness.greedy import GreedyEvaluator
-    from harness.recorder import EpisodeRecorder, FunctionLearner
+    from harness.config.schema import load_config
+    from harness.core.environment import make_env
+    from harness.core.greedy import GreedyEvaluator
+    from harness.core.recorder import EpisodeRecorder, FunctionLearner
+    from harness.learners.dqn import PaperDQN
 
     config = load_config(run_dir / "config.yaml")
     env = make_env(config)

@@ -20,10 +20,10 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from envs.gridnav import GridNavEnv
-from harness.algos.dqn import PaperDQN, RecorderCallback, build_model
-from harness.recorder import EpisodeRecorder
-from harness.train import train
-from harness.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
+from harness.core.recorder import EpisodeRecorder
+from harness.learners.dqn import PaperDQN, RecorderCallback, build_model
+from harness.run.train import train
+from harness.run.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
 
 #: (label, the functions whose cumulative times are added up) of each reported part. Imported, not named by
 #: strings, so that a rename or a move fails here at import instead of reporting 0 s.

@@ -16,9 +16,9 @@ import torch
 from benchlib import arg_parser
 
 import envs  # noqa: F401 - registers the environments
-from harness.algos.dqn import build_model
-from harness.config import load_config
-from harness.schedules import EpisodeSchedule
+from harness.config.schema import load_config
+from harness.core.schedules import EpisodeSchedule
+from harness.learners.dqn import build_model
 
 
 def main(argv: Sequence[str] | None = None) -> int:

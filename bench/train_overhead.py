@@ -6,15 +6,15 @@ each in a fresh Python process (equal imports and warm-up), ``torch.set_num_thre
 - ``harness``: ``harness.train(config, overrides={budget.episodes: null, budget.timesteps: N})``: `PaperDQN` plus
   everything the harness does around it (config checks, per-episode greedy rollout and metrics, TensorBoard,
   ``episodes.csv``, ``summary.json``, ``model.zip``). It stops at the end of the episode that reaches N.
-- ``paper``: a bare script with the harness's own `harness.algos.dqn.PaperDQN`, built by
-  ``harness.algos.dqn.build_model`` (the exact kwargs ``harness train`` passes), then ``model.learn(N)``.
+- ``paper``: a bare script with the harness's own `harness.learners.dqn.PaperDQN`, built by
+  ``harness.learners.dqn.build_model`` (the exact kwargs ``harness train`` passes), then ``model.learn(N)``.
 - ``sb3``: a bare script with stock ``stable_baselines3.DQN("MlpPolicy", ...)`` and the config's ``dqn`` values
   (learning rate, gamma, buffer, batch, train frequency and its unit, gradient steps, learning starts, target update
   interval, tau, max grad norm, n steps, Adam's epsilon) and ``net_arch`` / activation, then ``model.learn(N)``. A
   config without gradient clipping (``max_grad_norm: null``) gets an infinite bound: stock SB3 always clips, so it
   still computes the norm.
 
-Both bare scripts drive epsilon by the config's per-episode schedule (`harness.schedules.EpisodeSchedule`,
+Both bare scripts drive epsilon by the config's per-episode schedule (`harness.core.schedules.EpisodeSchedule`,
 advanced by a small callback), because the share of greedy steps (a forward pass each) changes the cost of a
 step; SB3's own linear schedule is there with ``--sb3-exploration stock``. Both use SB3's logger with no outputs,
 as the harness does (SB3's default one makes an empty ``/tmp/SB3-*`` folder per run and writes nothing either).
@@ -100,10 +100,10 @@ def run_bare(config_path: Path, timesteps: int, variant: str, exploration: str) 
     from stable_baselines3.common.logger import Logger
 
     import envs  # noqa: F401 - registers the GridNav environments
-    from harness.algos.dqn import build_model
-    from harness.config import load_config
-    from harness.registry import ACTIVATIONS
-    from harness.schedules import EpisodeSchedule
+    from harness.config.registry import ACTIVATIONS
+    from harness.config.schema import load_config
+    from harness.core.schedules import EpisodeSchedule
+    from harness.learners.dqn import build_model
 
     config = load_config(config_path)
     torch.set_num_threads(config.torch_threads)

@@ -2,7 +2,7 @@
 
 - `on_files` adds two kinds of pages that are not files under docs/:
   - ``reference/config.md``, the config reference generated from the schema: every key of
-    `harness.config.ExperimentConfig` and of `harness.sweep.spec.SweepSpec` with its type, default, bounds and
+    `harness.config.schema.ExperimentConfig` and of `harness.sweep.spec.SweepSpec` with its type, default, bounds and
     description, so the documentation cannot drift from the code;
   - the repository's committed measurements (``results/*.md`` and their figures, ``BENCHMARKS.md`` and
     ``bench/growth.png``), under ``repo/`` at their repository paths, so that the links between them hold as
@@ -87,7 +87,7 @@ def _type_name(annotation: Any) -> str:
 
 
 def _choices(item: Any) -> list[str] | None:
-    """The names a registry validator accepts (`harness.config._registered`'s ``names``), or None."""
+    """The names a registry validator accepts (`harness.config.schema._registered`'s ``names``), or None."""
     func = getattr(item, "func", None)
     if func is None or not inspect.isfunction(func):
         return None
@@ -182,7 +182,7 @@ def markdown_table(docs: list[KeyDoc]) -> str:
 
 def experiment_keys() -> list[KeyDoc]:
     """Every key of an experiment config."""
-    from harness.config import ExperimentConfig
+    from harness.config.schema import ExperimentConfig
 
     return list(keys(ExperimentConfig))
 
@@ -199,8 +199,9 @@ def reference_markdown() -> str:
     return "\n".join([
         "# Config reference",
         "",
-        "Generated from the schema (`harness.config.ExperimentConfig` and `harness.sweep.spec.SweepSpec`) each time",
-        "the site is built, so it cannot drift from the code. Keys are written as `--set` and sweep specs write them",
+        "Generated from the schema (`harness.config.schema.ExperimentConfig` and",
+        "`harness.sweep.spec.SweepSpec`) each time the site is built, so it cannot drift from the code. Keys are",
+        "written as `--set` and sweep specs write them",
         "(dotted); `<key>` stands for a name you choose, `[]` for each item of a list, and a section's default is its",
         "keys' defaults. The narrative is [The experiment config](../config.md) and [Sweeps](../sweeps.md).",
         "",

@@ -9,11 +9,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from harness.errors import ConfigError, os_error_line
+from harness.config.errors import ConfigError, os_error_line
 
 
 def _overrides(pairs: Sequence[str] | None) -> dict:
-    from harness.config import parse_override
+    from harness.config.loader import parse_override
 
     return dict(parse_override(p) for p in pairs or ())
 
@@ -30,13 +30,13 @@ EXIT_INTERRUPTED = 130
 
 
 def _import_gym_packages(args: argparse.Namespace) -> None:
-    from harness.environment import import_gym_packages
+    from harness.core.environment import import_gym_packages
 
     import_gym_packages(args.gym_packages or ())
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from harness.train import TrainingInterrupted, train
+    from harness.run.train import TrainingInterrupted, train
 
     _import_gym_packages(args)
     # A log file, a pipe or CI gets a line every --log-every episodes; a terminal has the progress bar.
@@ -71,7 +71,7 @@ def _train_config(args: argparse.Namespace) -> str:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from harness.train import resolve
+    from harness.run.train import resolve
 
     _import_gym_packages(args)
     config, _ = resolve(args.config, args.seed, _overrides(args.set))
@@ -81,7 +81,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from harness import __version__
-    from harness.analysis.commands import add_parser as add_analyze_parser
+    from harness.reports.commands import add_parser as add_analyze_parser
 
     parser = argparse.ArgumentParser(prog="harness", description="Experiment harness for grid-world path planning.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -226,7 +226,8 @@ def signal_name(signum: int) -> str:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from optuna.trial import TrialState
 
-    from harness.sweep.tune import TuneInterrupted, TuneStorageError, counted, describe, tune
+    from harness.sweep.tune import TuneInterrupted, TuneStorageError, describe, tune
+    from harness.sweep.tune_trials import counted
 
     try:
         tune_dir, study = tune(args.spec, trials=args.trials, seeds=args.seeds, workers=args.workers,
@@ -257,7 +258,7 @@ def _tune_command(args: argparse.Namespace, tune_dir: Path | None) -> str:
     """The command that resumes a search (the storage URL with its password masked)."""
     import shlex
 
-    from harness.sweep.storage import mask_url
+    from harness.sweep.urls import mask_url
 
     words = ["harness", "tune", args.spec, "--trials", str(args.trials), "--workers", str(args.workers)]
     words += ["--seeds", str(args.seeds)] if args.seeds is not None else []
@@ -269,7 +270,7 @@ def _tune_command(args: argparse.Namespace, tune_dir: Path | None) -> str:
 
 
 def _cmd_play(args: argparse.Namespace) -> int:
-    from harness.play import play
+    from harness.run.play import play
 
     episodes, best = play(args.run_dir, episodes=args.episodes, gif=args.gif, mp4=args.mp4,
                           trust=args.trust_run_folder)
@@ -284,7 +285,7 @@ def _cmd_play(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from harness.report import write_report
+    from harness.reports.report import write_report
 
     path = write_report(args.dir, args.out, args.storage)
     print(f"report: {path}")
@@ -292,13 +293,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from harness.analysis.commands import run
+    from harness.reports.commands import run
 
     return run(args)
 
 
 def _cmd_import_zoo(args: argparse.Namespace) -> int:
-    from harness.zoo import imported_yaml, write_output
+    from harness.zoo.convert import imported_yaml, write_output
 
     text = imported_yaml(args.hyperparams, args.env_id, args.algo, entry=args.entry, name=args.name)
     write_output(text, args.out, args.overwrite)
@@ -306,7 +307,7 @@ def _cmd_import_zoo(args: argparse.Namespace) -> int:
 
 
 def _cmd_export_zoo(args: argparse.Namespace) -> int:
-    from harness.zoo import exported_yaml, load_config_or_run, write_output
+    from harness.zoo.convert import exported_yaml, load_config_or_run, write_output
 
     text = exported_yaml(load_config_or_run(args.config), args.config, args.out or "hyperparams.yml")
     write_output(text, args.out, args.overwrite)

@@ -40,7 +40,7 @@ def _tmpfs(mount: Path, options: str) -> Iterator[Path]:
 @pytest.fixture
 def ctrl_c() -> Iterator[None]:
     """Python's default SIGINT handler in this test process, as in a terminal: a test that sends itself SIGINT to
-    stop a run (`harness.interrupt` takes over only the default handler) also works in a pytest-xdist worker,
+    stop a run (`harness.core.interrupt` takes over only the default handler) also works in a pytest-xdist worker,
     which ignores SIGINT."""
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     yield

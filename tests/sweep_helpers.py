@@ -12,7 +12,7 @@ from conftest import REPO
 from optuna.trial import FrozenTrial, TrialState
 
 from harness.sweep.storage import open_storage
-from harness.sweep.study import pair_of
+from harness.sweep.trial_state import pair_of
 
 #: The training engines the sweep tests run on (``harness sweep --engine``), and the options that pick each.
 ENGINES = ("sb3", "batched")

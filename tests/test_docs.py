@@ -57,7 +57,7 @@ def test_the_site_builds_with_strict_link_checks(tmp_path: Path) -> None:
 
 
 def test_the_reference_lists_every_key_of_a_resolved_config_and_of_a_spec() -> None:
-    from harness.config import ExperimentConfig
+    from harness.config.schema import ExperimentConfig
     from harness.sweep.spec import SweepSpec
 
     documented = {doc.key for doc in hooks().experiment_keys()}

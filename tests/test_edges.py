@@ -16,10 +16,10 @@ from conftest import REPO, tiny_dqn
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from harness.cli import main
-from harness.config import validate
+from harness.config.schema import validate
+from harness.run.train import train
 from harness.sweep import load_sweep
 from harness.sweep.table import budget_text, trend_table, verdict
-from harness.train import train
 
 
 def failing(seed: int) -> dict:
@@ -133,7 +133,7 @@ def as_old_study(sweep_dir: Path, name: str) -> None:
     one mapping under ``summary``, its curves under ``curves`` and its values under ``values``."""
     import optuna
 
-    from harness.run_folder import read_episodes
+    from harness.run.run_folder import read_episodes
     from harness.sweep.attrs import trial_summary, trial_values
     from harness.sweep.storage import JOURNAL_FILE, open_storage
 
@@ -159,9 +159,9 @@ def as_old_study(sweep_dir: Path, name: str) -> None:
 def test_trials_hold_scalars_and_a_study_that_holds_curves_still_reports(tmp_path):
     from sweep_helpers import journal_trials, write_spec
 
-    from harness.report import write_report
+    from harness.reports.report import write_report
     from harness.sweep import SweepRun, collect, run_sweep
-    from harness.sweep.folder import read_sweep
+    from harness.sweep.sweep_folder import read_sweep
 
     out = tmp_path / "sweep"
     run_sweep(write_spec(tmp_path, "attrs"), seeds=1, workers=1, overrides={"budget.episodes": 4}, out=out,

@@ -1,13 +1,13 @@
-"""Training engines of ``harness sweep``: ``sb3`` (one run per process, `harness.train.train` on SB3's own
+"""Training engines of ``harness sweep``: ``sb3`` (one run per process, `harness.run.train.train` on SB3's own
 ``learn`` loop) and ``batched`` (many runs of the paper's DQN in one process, `harness.engines.trainer`).
 
-The batched engine trains `harness.algos.dqn.PaperDQN`'s algorithm update for update (see
-`harness.engines.batch`); `unbatchable` says which configs it does not take, and those run on the SB3 engine.
+The batched engine trains `harness.learners.dqn.PaperDQN`'s algorithm update for update (see
+`harness.engines.batch_group`); `unbatchable` says which configs it does not take, and those run on the SB3 engine.
 """
 
 from __future__ import annotations
 
-from harness.config import ExperimentConfig
+from harness.config.schema import ExperimentConfig
 
 #: ``--engine`` / the spec's ``engine:`` values; ``sb3`` is the default.
 ENGINES = ("sb3", "batched")

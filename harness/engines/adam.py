@@ -13,7 +13,7 @@ step t_k (counted from 1), with gradient g of its parameters:
 
 It is computed by PyTorch's fused Adam kernel (``torch._fused_adam_``, what ``torch.optim.Adam(fused=True)``
 runs, and what SB3's optimiser is here), on each run's rows with that run's step count, so a run's update is
-bit for bit the one ``torch.optim.Adam(fused=True)`` makes (tests/test_batched_engine.py).
+bit for bit the one ``torch.optim.Adam(fused=True)`` makes (tests/engines/test_batched_engine.py).
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ class PerRunAdam:
         the other runs' parameters, moments and step counts stay as they are.
 
         Each run's rows go through ``torch._fused_adam_``, the kernel of ``torch.optim.Adam(fused=True)`` that
-        SB3's optimiser runs here (`harness.algos.dqn.build_model`), called once per (learning rate, eps) among
+        SB3's optimiser runs here (`harness.learners.dqn.build_model`), called once per (learning rate, eps) among
         the runs, with each run's own step count: the update is the one SB3's Adam makes, to the bit, and it
         works through one run's tensors at a time (a few hundred kB, in cache) rather than through the whole
         batch's per elementwise operation.

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from harness.registry import ACTIVATIONS
+from harness.config.registry import ACTIVATIONS
 
 
 def linear_layers(module: nn.Module) -> list[nn.Linear]:

@@ -1,4 +1,4 @@
-"""Many runs in one process: groups of batchable runs (`harness.engines.batch.BatchGroup`, one per
+"""Many runs in one process: groups of batchable runs (`harness.engines.batch_group.BatchGroup`, one per
 `BatchKey`), stepped in turn until every run has left; finished runs write their folders.
 
 `BatchTrainer` is what a batched sweep worker drives (`harness.engines.worker`); `train_batched` trains a fixed
@@ -13,14 +13,14 @@ from typing import Any
 
 import torch
 
-from harness.config import ExperimentConfig
+from harness.config.schema import ExperimentConfig
+from harness.core.recorder import Row
 from harness.engines.adam import PerRunAdam
-from harness.engines.batch import BatchGroup, BatchKey, batch_key
+from harness.engines.batch_group import BatchGroup, BatchKey, batch_key
 from harness.engines.network import BatchedQNets
 from harness.engines.replay import replay_bytes
-from harness.engines.run import RunState, abandon_run, close_run, open_run, recorder_for, save_model
-from harness.recorder import Row
-from harness.train import RunResult
+from harness.engines.run_state import RunState, abandon_run, close_run, open_run, recorder_for, save_model
+from harness.run.train import RunResult
 
 #: A worker's memory budget (bytes) for its runs' replay memories, by default (``--batch-size-runs``).
 WORKER_BYTES = 2 * 1024**3
@@ -71,7 +71,7 @@ class BatchTrainer:
         return [run for group in self.groups.values() for run in group.runs]
 
     def add(self, run: RunState) -> None:
-        """Take an opened run (`harness.engines.run.open_run`) into the batch of its kind."""
+        """Take an opened run (`harness.engines.run_state.open_run`) into the batch of its kind."""
         key = batch_key(run)
         group = self.groups.get(key)
         if group is None:
@@ -103,8 +103,8 @@ def train_batched(items: Sequence[tuple[ExperimentConfig, Path]], *,
                   on_episode: Callable[[Row], None] | None = None, sb3_kernels: bool = False,
                   **outputs: Any) -> list[RunResult]:
     """Train every (config with its seed, run folder) of ``items`` in one batch to the end; their results in
-    order. ``sb3_kernels``: `BatchTrainer`'s. ``outputs``: `harness.engines.run.open_run`'s ``hparam_keys`` and
-    ``tb_dir``. Torch runs on ``torch_threads`` threads (the largest of the configs'), as `harness.train.train`
+    order. ``sb3_kernels``: `BatchTrainer`'s. ``outputs``: `harness.engines.run_state.open_run`'s ``hparam_keys`` and
+    ``tb_dir``. Torch runs on ``torch_threads`` threads (the largest of the configs'), as `harness.run.train.train`
     sets them for its run: torch's default, one per core, spends most of a small batch's time waking threads
     on a busy machine (a sweep's workers take one thread each, `harness.sweep.workers`)."""
     if items:

@@ -9,13 +9,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from harness.errors import ConfigError
+from harness.config.errors import ConfigError
 from harness.sweep import study as st
 from harness.sweep.attrs import trial_curves, trial_summary
-from harness.sweep.folder import SWEEP_FILE, TIMING_FILE, seed_dir
-from harness.sweep.run import execute
+from harness.sweep.launch import execute
+from harness.sweep.out_folder import check_out_folder, write_file
 from harness.sweep.spec import Sweep, check_seeds, load_sweep
-from harness.sweep.storage import SweepError, check_out_folder, repair_and_warn, write_file
+from harness.sweep.storage import SweepError, repair_and_warn
+from harness.sweep.sweep_folder import SWEEP_FILE, TIMING_FILE, seed_dir
 from harness.sweep.table import (
     budget_text,
     comparison_markdown,

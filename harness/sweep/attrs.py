@@ -83,7 +83,7 @@ def trial_values(attrs: dict[str, Any]) -> dict[str, Any]:
 def trial_curves(attrs: dict[str, Any], run_dir: Path) -> dict[str, list[int]]:
     """A trial's per-episode curves (`CURVE_COLUMNS`): an older study's stored ``curves``, else read from the run
     folder's ``episodes.csv`` at ``run_dir``; empty when the folder is not here (a run of another machine)."""
-    from harness.run_folder import EPISODES, read_episodes
+    from harness.run.run_folder import EPISODES, read_episodes
 
     if "curves" in attrs:
         return attrs["curves"]

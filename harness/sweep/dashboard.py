@@ -1,7 +1,7 @@
 """``python -m harness.sweep.dashboard SWEEP_DIR``: optuna-dashboard on a sweep's study (``make dashboard``).
 
 The storage is the folder's journal file, or, when its ``sweep.json`` names a PostgreSQL server, the ``--storage``
-URL given (or ``GRIDNAV_STORAGE`` naming that same server; `harness.sweep.folder.storage_to_open`), the password
+URL given (or ``GRIDNAV_STORAGE`` naming that same server; `harness.sweep.sweep_folder.storage_to_open`), the password
 in the URL or read by the driver from ``PGPASSWORD`` or ``~/.pgpass``. Each trial shows its cell's swept values as
 params, the objective is named ``convergence_episode`` (see the README, "Optuna dashboard").
 """
@@ -15,9 +15,9 @@ from pathlib import Path
 
 from optuna.storages import BaseStorage
 
-from harness.errors import ConfigError
-from harness.sweep.folder import SWEEP_FILE
+from harness.config.errors import ConfigError
 from harness.sweep.storage import open_storage
+from harness.sweep.sweep_folder import SWEEP_FILE
 from harness.sweep.workers import SweepRun
 
 

@@ -31,7 +31,8 @@ from optuna.study._frozen import FrozenStudy
 from optuna.study._study_direction import StudyDirection
 from optuna.trial import FrozenTrial, TrialState
 
-from harness.sweep.storage import StorageUnavailableError, Timing, mask_url, retry_unreachable
+from harness.sweep.storage import StorageUnavailableError, Timing, retry_unreachable
+from harness.sweep.urls import mask_url
 
 T = TypeVar("T")
 

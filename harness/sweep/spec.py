@@ -28,20 +28,19 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from harness import limits
-from harness.config import (
+from harness.config import limits
+from harness.config.errors import ConfigError
+from harness.config.loader import apply_overrides, read_yaml
+from harness.config.schema import (
     ExperimentConfig,
-    apply_overrides,
     first_error,
     flat_config,
     load_config,
     names_override,
-    read_yaml,
     resolved_map,
     validate,
 )
-from harness.errors import ConfigError
-from harness.preflight import check_env_config
+from harness.run.preflight import check_env_config
 
 #: The dotted key of a map; a relative file path under it in a spec is relative to the spec file.
 MAP_KEY = "env.kwargs.map"
@@ -176,7 +175,7 @@ class Sweep:
         return name if names.count(name) == 1 else f"{cell.index} {name}"
 
     def outputs(self, sweep_dir: str | Path, cell: Cell, seed: int) -> dict[str, Any]:
-        """`harness.train.train` keywords for a run of the sweep: its HPARAMS keys, and its event folder
+        """`harness.run.train.train` keywords for a run of the sweep: its HPARAMS keys, and its event folder
         ``<sweep>/tb/<run name>/seed-<s>/``, so that ``tensorboard --logdir <sweep>`` names every (cell, seed)
         by the cell's label or values (the run folder ``cell-<i>/seed-<s>/`` holds everything else)."""
         return {"hparam_keys": self.hparam_keys(),
@@ -297,7 +296,7 @@ def _load_with_set(config_path: Path, overrides: dict[str, Any], command_line: l
 
 def check_cell_environments(rows: list[tuple[dict[str, Any], ExperimentConfig]], spec: SweepSpec,
                             source: str) -> None:
-    """Build each distinct environment of the cells once (`harness.environment.check_env_config`; with an SB3
+    """Build each distinct environment of the cells once (`harness.core.environment.check_env_config`; with an SB3
     learner's section, its model too), so that an option the environment does not take, a bad map, a run too
     large for memory or a value the learner's class refuses fails before any sweep folder exists; a problem at a
     swept key is named ``params.KEY``."""

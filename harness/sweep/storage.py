@@ -25,7 +25,6 @@ import datetime
 import errno
 import json
 import os
-import re
 import shutil
 import sys
 import time
@@ -39,7 +38,9 @@ import optuna
 from optuna.storages import BaseStorage, JournalStorage, RDBStorage
 from optuna.storages.journal import BaseJournalBackend, JournalFileBackend, JournalFileOpenLock
 
-from harness.errors import ConfigError, storage_problem
+from harness.config.errors import ConfigError, storage_problem
+from harness.core.files import atomic_write_bytes
+from harness.sweep.urls import mask_url, scrub, url_to_open
 
 JOURNAL_FILE = "study.journal"
 #: The journal lock is taken away from a holder that kept it this many seconds (a dead process).
@@ -121,90 +122,6 @@ class Timing:
                               f"{timing.grace_seconds} s, whole seconds): with fewer than {BEATS_PER_GRACE} "
                               "heartbeats in its grace, one late beat of a healthy trial would have it failed.")
         return timing
-
-
-# --- URLs and their passwords ---------------------------------------------------------------------------------
-
-def mask_url(url: str | None) -> str:
-    """``url`` with its password (if any) replaced by ``***``, as SQLAlchemy renders it with ``hide_password``."""
-    if url is None:
-        return "journal file"
-    try:
-        import sqlalchemy
-
-        parsed = sqlalchemy.engine.make_url(url)
-    except Exception:  # not a URL SQLAlchemy parses: mask a "user:password@" part by hand
-        return re.sub(r"(://[^/:@]*:)[^@/]*@", r"\1***@", url)
-    return parsed.render_as_string(hide_password=True) if parsed.password is not None else url
-
-
-def _password(url: str | None) -> str | None:
-    if url is None:
-        return None
-    try:
-        import sqlalchemy
-
-        password = sqlalchemy.engine.make_url(url).password
-    except Exception:
-        found = re.search(r"://[^/:@]*:([^@/]*)@", url)
-        password = found.group(1) if found else None
-    return None if password in (None, "", "***") else str(password)
-
-
-def url_to_save(url: str | None) -> str | None:
-    """The form of ``url`` written into ``sweep.json``: the password masked, never stored."""
-    return None if url is None else mask_url(url)
-
-
-#: What `mask_url` writes in place of a password.
-MASK = "***"
-
-
-def _without_password(url: Any) -> str:
-    """The SQLAlchemy URL ``url`` rendered without any password (``user@host``, not ``user:***@host``).
-
-    Built afresh with ``URL.create``: ``URL.set(password=None)`` leaves the password as it was (None means
-    "unchanged" there), so the mask would be sent to the server as the password."""
-    import sqlalchemy
-
-    bare = sqlalchemy.engine.URL.create(url.drivername, username=url.username, password=None, host=url.host,
-                                        port=url.port, database=url.database, query=url.query)
-    return bare.render_as_string(hide_password=False)
-
-
-def url_to_open(saved: str | None) -> str | None:
-    """``saved`` as it is opened: a masked password (``***``, or ``%2A%2A%2A`` as SQLAlchemy quotes it) is
-    dropped, so that the driver reads the password from where PostgreSQL users keep it (``PGPASSWORD`` or
-    ``~/.pgpass``) and the mask never reaches the server. Any other URL is returned as it is."""
-    if saved is None:
-        return None
-    try:
-        import sqlalchemy
-
-        parsed = sqlalchemy.engine.make_url(saved)
-    except Exception:  # not a URL SQLAlchemy parses: opening it fails with its own error line
-        return saved
-    return _without_password(parsed) if parsed.password == MASK else saved
-
-
-def same_server(first: str, second: str) -> bool:
-    """Whether the storage URLs ``first`` and ``second`` name the same database as the same user: equal in
-    everything but the password (driver, user, host, port, database and query, as written)."""
-    try:
-        import sqlalchemy
-
-        return _without_password(sqlalchemy.engine.make_url(first)) == \
-            _without_password(sqlalchemy.engine.make_url(second))
-    except Exception:  # a URL SQLAlchemy does not parse is compared as text
-        return first == second
-
-
-def scrub(text: str, url: str | None) -> str:
-    """``text`` with the password of ``url`` masked wherever it occurs (driver messages may quote the URL)."""
-    password = _password(url)
-    if password and password in text:
-        text = text.replace(password, "***")
-    return text
 
 
 # --- the journal file -----------------------------------------------------------------------------------------
@@ -330,10 +247,8 @@ def repair_journal(sweep_dir: Path) -> Path | None:
         tmp = path.with_name(f"{JOURNAL_FILE}.repair")
         try:
             shutil.copyfile(path, copy)
-            tmp.write_bytes(b"".join(records))
-            os.replace(tmp, path)
+            atomic_write_bytes(path, b"".join(records), tmp=tmp)
         except OSError as exc:
-            tmp.unlink(missing_ok=True)
             if is_disk_full(exc):
                 copy.unlink(missing_ok=True)
                 raise DiskFullError(str(path), "its last record is torn and there is no space left on the device to "
@@ -513,46 +428,3 @@ def name_metric(study: optuna.Study, name: str) -> None:
     with warnings.catch_warnings():  # set_metric_names is "experimental" in Optuna
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         study.set_metric_names([name])
-
-
-# --- the output folder ----------------------------------------------------------------------------------------
-
-def write_file(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all (through a temporary file and a rename); a full disk is
-    `DiskFullError`."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        if is_disk_full(exc):
-            raise DiskFullError(str(path), "no space left on the device; free some space") from None
-        raise
-
-
-def check_out_folder(folder: Path, marker: str, name: str, *, legacy: tuple[str, ...] = ()) -> None:
-    """Refuse an output folder that is neither new, nor empty, nor this same sweep's or search's: a folder whose
-    ``marker`` file (JSON) names ``name``. A folder without the marker but holding one of ``legacy`` (files that
-    an older version wrote before it had markers) counts as the same. Anything else, a user's folder or one
-    holding another spec's results, is a `ConfigError` before anything is written into it."""
-    if not folder.exists():
-        return
-    if not folder.is_dir():
-        raise ConfigError("--out", "", f"{folder} exists and is not a folder.")
-    if not any(folder.iterdir()):
-        return
-    path = folder / marker
-    if not path.exists():
-        if any((folder / old).exists() for old in legacy):
-            return
-        raise ConfigError("--out", "", f"{folder} is not empty and holds no {marker}: choose a new or empty folder "
-                          "(nothing was written into it).")
-    try:
-        held = json.loads(path.read_text(encoding="utf-8")).get("name")
-    except (OSError, ValueError, AttributeError):
-        raise ConfigError(str(path), "", "cannot be read as the JSON this harness writes; choose another "
-                          "--out.") from None
-    if held != name:
-        raise ConfigError("--out", "", f"{folder} holds the results of {held!r} ({marker}), not of {name!r}: "
-                          "choose another folder.")

@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
-from harness.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes, describe
-from harness.survival import KMMedian, censoring_point, km_median, logrank
+from harness.core.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes, describe
+from harness.core.survival import KMMedian, censoring_point, km_median, logrank
 from harness.sweep.spec import Cell, Sweep
 
 #: Columns after the swept keys; the ``paper_*`` columns hold the paper's row (empty where it has none).
@@ -22,7 +22,7 @@ TABLE_COLUMNS = ("seeds", "converged_seeds", "convergence_definition", "converge
 
 NO_CONVERGENCE = "No convergence"
 #: What the Markdown tables say of their Kaplan-Meier column, once, beside the definition line.
-KM_LINE = ("The KM median (Kaplan-Meier, `harness/survival.py`) counts the runs that did not converge as censored "
+KM_LINE = ("The KM median (Kaplan-Meier, `harness/core/survival.py`) counts the runs that did not converge as censored "
            "at the budget (at a run's own episode count when it has no episode budget or stopped earlier), "
            "with its 95% interval (Brookmeyer-Crowley); \"not reached\" or \"-\" where the curve of seeds not yet "
            "converged does not fall to one half within the budget.\n\n")
@@ -58,7 +58,7 @@ def bootstrap_interval(values: Sequence[float], level: float = 0.95, resamples: 
 def censored_runs(cell: Cell, runs: list[dict[str, Any]]) -> tuple[list[int | None], list[int]]:
     """The runs of a cell as censored data: each run's ``convergence_episode`` (its summary's, by the cell's
     ``convergence.definition``: the episode the tables' convergence columns count; None for never) and the
-    episode it is censored at (`harness.survival.censoring_point` of the cell's ``budget.episodes`` and the
+    episode it is censored at (`harness.core.survival.censoring_point` of the cell's ``budget.episodes`` and the
     episodes the run recorded)."""
     budget = cell.config.budget.episodes
     return ([s["convergence_episode"] for s in runs],
@@ -66,7 +66,7 @@ def censored_runs(cell: Cell, runs: list[dict[str, Any]]) -> tuple[list[int | No
 
 
 def _km_columns(cell: Cell, runs: list[dict[str, Any]]) -> dict[str, float | None]:
-    """``km_median_episode``, ``km_ci_low``, ``km_ci_high``: `harness.survival.km_median` of the cell's runs."""
+    """``km_median_episode``, ``km_ci_low``, ``km_ci_high``: `harness.core.survival.km_median` of the cell's runs."""
     km = km_median(*censored_runs(cell, runs)) if runs else KMMedian(None, None, None)
     return {"km_median_episode": km.median, "km_ci_low": km.low, "km_ci_high": km.high}
 
@@ -104,7 +104,7 @@ def budget_text(sweep: Sweep) -> str:
 
 def _held_out(runs: list[dict[str, Any]]) -> dict[str, float]:
     """``held_out_success_rate``: the mean over seeds of the final policy's success rate on the held-out maps of
-    ``evaluation:`` (issue 21, `harness.evaluation`); nothing when the runs were not evaluated (the tables of
+    ``evaluation:`` (issue 21, `harness.run.evaluation`); nothing when the runs were not evaluated (the tables of
     other sweeps keep their columns)."""
     rates = [s["evaluation"]["success_rate"] for s in runs if s.get("evaluation")]
     return {"held_out_success_rate": float(np.mean(rates))} if rates else {}
@@ -123,7 +123,7 @@ def _engines(runs: list[dict[str, Any]]) -> dict[str, int]:
 def engines_line(table: pd.DataFrame) -> str:
     """The line above a Markdown table whose runs come from more than one engine (none otherwise): which cells
     hold which engines' runs. The SB3 and the batched engine agree in distribution, but not run for run on every
-    CPU (`harness.engines.batch`, "Floating point"), so a cell whose seeds mix them is neither engine's result."""
+    CPU (`harness.engines.batch_group`, "Floating point"), so a cell whose seeds mix them is neither engine's result."""
     if "_engines" not in table:
         return ""
     cells = [(int(row["_cell"]), row["_engines"]) for _, row in table.iterrows()
@@ -147,7 +147,7 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
     ``min_steps`` the medians over seeds; ``converged_seeds`` counts the seeds with a convergence episode.
     ``km_median_episode``, ``km_ci_low`` and ``km_ci_high`` are the Kaplan-Meier median of the convergence
     episode over all the seeds, those that did not converge censored at the budget, and its 95% interval
-    (`harness.survival.km_median`; empty where not reached). ``greedy_success_rate``, ``path_length``, ``turns``
+    (`harness.core.survival.km_median`; empty where not reached). ``greedy_success_rate``, ``path_length``, ``turns``
     and ``convergence_wall_seconds`` describe the final greedy path and the time to converge (see `_final_greedy`).
     """
     rows = []
@@ -293,7 +293,7 @@ def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, An
     ``turns`` are medians over those seeds; ``optimal_paths`` counts the seeds whose final greedy path has the
     planner's length and turns; ``wall_seconds`` and ``convergence_wall_seconds`` are median seconds per run and to
     convergence. ``km_median_episode``, ``km_ci_low``, ``km_ci_high`` are as in `trend_table`; ``logrank_p`` is
-    the p-value of the log-rank test (`harness.survival.logrank`) of the row's convergence episodes against the
+    the p-value of the log-rank test (`harness.core.survival.logrank`) of the row's convergence episodes against the
     first row's (the first cell: in ``sweeps/compare-m*.yaml`` the paper's method), empty for the first row, the
     planner's and where the test is undefined (no convergence in either).
     """
@@ -393,7 +393,7 @@ def _row_keys(sweep: Sweep, cell: Cell) -> dict[str, Any]:
 
 def definitions_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]],
                       curves: dict[tuple[int, int], dict[str, Any]] | None = None) -> pd.DataFrame:
-    """One row per cell: for every convergence definition (`harness.metrics.CONVERGENCE_DEFINITIONS`) the seeds it
+    """One row per cell: for every convergence definition (`harness.core.metrics.CONVERGENCE_DEFINITIONS`) the seeds it
     is known for (``<name>_seeds``), those that converged by it (``<name>_converged``) and their median episode
     (``<name>_episode``), beside the paper's convergence episode."""
     rows = []

@@ -10,12 +10,12 @@ import sys
 import traceback
 from typing import Any
 
-from harness.errors import ConfigError, os_error_line
+from harness.config.errors import ConfigError, os_error_line
 from harness.sweep import study as st
 from harness.sweep.attrs import trial_attrs
-from harness.sweep.folder import seed_dir
 from harness.sweep.spec import Sweep
 from harness.sweep.storage import DiskFullError, SweepError, is_disk_full
+from harness.sweep.sweep_folder import seed_dir
 from harness.sweep.workers import SweepRun, stop_signum
 
 
@@ -33,7 +33,7 @@ def objective_value(summary: dict[str, Any], episode_budget: int | None) -> floa
 
 def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim) -> None:
     """Train the claim's (cell, seed) into ``cell-<i>/seed-<s>/`` and store its results on the trial."""
-    from harness.train import train
+    from harness.run.train import train
 
     cell = sweep.cells[claim.cell]
     out = seed_dir(run.sweep_dir, claim.cell, claim.seed)
@@ -49,7 +49,7 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
         except st.ClaimLostError:
             drop_lost(claim)
             return
-        except KeyboardInterrupt:  # harness.train.TrainingInterrupted included: the run folder holds what ran
+        except KeyboardInterrupt:  # harness.run.train.TrainingInterrupted included: the run folder holds what ran
             signum = stop_signum()
             name = signal.Signals(signum).name if signum else "SIGINT"
             study.fail(claim, interrupted=f"stopped by {name} while training")
@@ -70,7 +70,7 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
 
 def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim, result: Any, *,
                  engine: str) -> None:
-    """Store a finished run's `harness.train.RunResult` on the claim's trial (unless the claim was lost), with
+    """Store a finished run's `harness.run.train.RunResult` on the claim's trial (unless the claim was lost), with
     the cell and the ``engine`` that trained it (`harness.engines.ENGINES`: a batched sweep trains the cells it
     cannot batch on SB3) beside its summary: ``summary.cell``, ``summary.engine``. The engines' runs agree in
     distribution, not run for run on every CPU, so a table says when its runs come from both
@@ -98,7 +98,7 @@ def drop_lost(claim: st.Claim) -> None:
 def record_failure(study: st.SweepStudy, claim: st.Claim, exc: Exception) -> None:
     """Fail the claim's trial with ``exc`` as its ``error``, and say why on stderr: one line for what a user or
     the system can cause (a folder in the way, a bad value, a file the system refused), a traceback for a bug."""
-    from harness.train import RunFolderRefusedError
+    from harness.run.train import RunFolderRefusedError
 
     study.fail(claim, error=f"{exc.__class__.__name__}: {exc}")
     where = f"run cell {claim.cell} seed {claim.seed} failed"

@@ -34,10 +34,12 @@ from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any
 
-from harness.sweep.folder import SWEEP_FILE, read_meta, storage_to_open
+from harness.sweep.out_folder import write_file
 from harness.sweep.spec import Sweep, load_sweep
-from harness.sweep.storage import mask_url, url_to_save, write_file
-from harness.sweep.study import Pair, SweepStudy, process_start
+from harness.sweep.study import SweepStudy
+from harness.sweep.sweep_folder import SWEEP_FILE, read_meta, storage_to_open
+from harness.sweep.trial_state import Pair, process_start
+from harness.sweep.urls import mask_url, url_to_save
 
 #: Seconds the workers get to stop after SIGINT/SIGTERM before they are killed.
 STOP_SECONDS = 10
@@ -67,11 +69,11 @@ class SweepRun:
         sweep_dir: the output folder: a sweep's (``runs/<name>/``) or a search's (``runs/<name>-tune/``).
         storage_url: the study's RDB URL (its password in clear), or None for the journal file in ``sweep_dir``.
         seeds: seeds per cell (a sweep) or per trial (a search), from ``first_seed`` on (`seed_range`).
-        trials: a search only: it runs until the study counts this many trials (``harness.sweep.tune.counted``);
+        trials: a search only: it runs until the study counts this many trials (``harness.sweep.tune_trials.counted``);
             None for a sweep.
         first_seed: a search only: the spec's ``first_seed``; a sweep's seeds always start at 0.
         engine: a sweep's training engine (`harness.engines.ENGINES`): ``sb3`` one run at a time per worker,
-            ``batched`` up to ``batch_runs`` runs at once per worker (`harness.sweep.batched`).
+            ``batched`` up to ``batch_runs`` runs at once per worker (`harness.sweep.batched_worker`).
         batch_runs: the batched engine's runs per worker (None: as many as fit its memory budget).
     """
 
@@ -265,7 +267,7 @@ class Worker:
 
     Attributes:
         process: the process.
-        start: its kernel start time (`harness.sweep.study.process_start`), which tells a reused pid apart.
+        start: its kernel start time (`harness.sweep.trial_state.process_start`), which tells a reused pid apart.
         report: a sweep's: the parent's end of the pipe the worker reports a `SweepError` on; None for a search.
         share: a search's: how many trials the worker was given; 0 for a sweep.
         beat: the shared value the worker writes its monotonic clock into every `BEAT_SECONDS` (0 before its

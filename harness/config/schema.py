@@ -1,0 +1,437 @@
+"""The experiment config: one typed, validated object, the single source of truth for a run.
+
+A config is YAML data (read by `ConfigLoader`, a ``yaml.SafeLoader``).
+Its keys are a public contract addressed by dotted path
+(``dqn.learning_rate``, ``exploration.initial``...) from ``--set``, sweep specs and tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    ValidationInfo,
+    create_model,
+    field_validator,
+    model_validator,
+)
+
+from envs.gridmap import BUILTIN_MAPS
+from harness.config import limits, sections
+from harness.config.errors import ConfigError, close_keys, model_keys
+from harness.config.heldout import EvaluationConfig, resolve_evaluation_maps
+from harness.config.learner_table import ALGORITHMS, SB3_ALGORITHMS
+from harness.config.loader import apply_overrides, read_yaml
+from harness.config.registry import ACTIVATIONS, CONVERGENCE_NAMES, DECIDED_AT_END, LOSSES
+
+
+def _registered(names: Collection[str], what: str) -> AfterValidator:
+    """A validator accepting only the names of a registry (`harness.config.registry`,
+    `harness.config.learner_table.ALGORITHMS`)."""
+
+    def check(value: str) -> str:
+        if value not in names:
+            raise ValueError(f"unknown {what} {value!r}; choose one of {sorted(names)}")
+        return value
+
+    return AfterValidator(check)
+
+
+#: A run's seed: numpy.random.seed takes 0 .. 2**32 - 1.
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]
+_SEED: TypeAdapter[int] = TypeAdapter(Seed, config=ConfigDict(strict=True))
+
+
+class KeyProblemError(ValueError):
+    """A cross-field rule broken at dotted ``key``: pydantic reports a model validator's error at the model,
+    and `first_error` puts it back at the key."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(problem)
+        self.key = key
+        self.problem = problem
+
+
+class _Strict(BaseModel):
+    # strict: a YAML ``true`` or ``'5'`` is not a number; numbers must be finite (``.inf``, ``.nan`` refused).
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, strict=True, allow_inf_nan=False)
+
+
+class EnvConfig(_Strict):
+    """``env``: a registered Gymnasium id, the keyword arguments of its environment class, the episode time
+    limit in steps (``max_episode_steps``; None keeps the registered limit, 1000 for the GridNav ids), and the
+    number of environments an SB3 learner steps at once (``n_envs``)."""
+
+    id: str = "GridNav-M1-v0"
+    kwargs: dict[str, Any] = Field(default_factory=dict)
+    max_episode_steps: int | None = Field(None, ge=1)
+    #: Environments stepped side by side (SB3's ``n_envs``, a ``DummyVecEnv``) for the SB3 learners; episodes
+    #: and timesteps count across all of them. ``dqn`` and ``qlearning`` step one (Algorithm 1).
+    n_envs: int = Field(1, ge=1, le=limits.MAX_N_ENVS)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_time_limit(cls, data: Any) -> Any:
+        """Fold ``kwargs.max_episode_steps`` into ``max_episode_steps``: both are the time limit (``gymnasium.make``
+        takes it as a keyword), and configs and sweeps have written it either way; a resolved config (a run
+        folder's ``config.yaml``) names it once. An older ``config.yaml`` that holds both still reads."""
+        kwargs = data.get("kwargs") if isinstance(data, dict) else None
+        if not isinstance(kwargs, dict) or "max_episode_steps" not in kwargs:
+            return data
+        kwargs = dict(kwargs)
+        steps, given = kwargs.pop("max_episode_steps"), data.get("max_episode_steps")
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+            raise KeyProblemError("kwargs.max_episode_steps", f"must be a whole number >= 1, got {steps!r}.")
+        if steps is not None and given is not None and given != steps:
+            raise KeyProblemError("kwargs.max_episode_steps", f"is {steps} but max_episode_steps is {given}: both "
+                                  "are the time limit; give it once, as env.max_episode_steps.")
+        return {**data, "kwargs": kwargs, "max_episode_steps": given if steps is None else steps}
+
+
+class DQNConfig(_Strict):
+    """``dqn``: Stable-Baselines3 DQN keywords, plus the loss (``mse``, the paper's, or ``huber``, SB3's)."""
+
+    learning_rate: float = Field(0.01, gt=0)
+    gamma: float = Field(0.95, ge=0, le=1)
+    buffer_size: int = Field(20000, ge=1)
+    batch_size: int = Field(32, ge=1)
+    train_freq: int = Field(1, ge=1)
+    gradient_steps: int = Field(1, ge=1)
+    learning_starts: int = Field(32, ge=0)
+    target_update_interval: int = Field(200, ge=1)
+    tau: float = Field(1.0, gt=0, le=1)
+    max_grad_norm: float | None = Field(10.0, gt=0)  # None: no gradient clipping
+    n_steps: int = Field(1, ge=1)
+    loss: Annotated[str, _registered(LOSSES, "loss")] = "mse"
+    #: ``train_freq`` counts environment steps (``step``, one update per step, Algorithm 1) or finished episodes
+    #: (``episode``: one replay per episode, as Keras-era scripts often do); SB3's ``(train_freq, unit)``.
+    train_freq_unit: Literal["step", "episode"] = "step"
+    #: Adam's epsilon: PyTorch's default 1e-8 (Keras' is 1e-7).
+    adam_eps: float = Field(1e-8, gt=0, lt=1)
+
+    @field_validator("learning_rate")
+    @classmethod
+    def _float32(cls, value: float) -> float:
+        if value > limits.FLOAT32_MAX:  # torch would hold it as inf
+            raise ValueError(f"is above {limits.FLOAT32_MAX:.4g}, the largest float32, the precision the network "
+                             "trains in")
+        return value
+
+
+class QLearningConfig(_Strict):
+    """``qlearning``: tabular Q-learning by the paper's Eq. 1 (alpha the learning rate)."""
+
+    alpha: float = Field(0.1, gt=0, le=1)
+    gamma: float = Field(0.95, ge=0, le=1)
+    initial_q: float = 0.0
+    #: How the greedy move is chosen among equal Q-values, in training and in the greedy evaluation: ``random``
+    #: uniformly among the tied moves, from the run's seeded generator (Sutton and Barto's convention), or
+    #: ``first`` the first of them in action order (numpy's argmax; the behaviour before issue 17).
+    tie_break: Literal["random", "first"] = "random"
+
+
+class PolicyConfig(_Strict):
+    """``policy``: the Q-network's hidden layer sizes and activation (paper Fig. 3: 128, 128, ReLU)."""
+
+    net_arch: list[int] = Field(default_factory=lambda: [128, 128])
+    activation: Annotated[str, _registered(ACTIVATIONS, "activation")] = "relu"
+    #: Initial weights: ``torch`` (PyTorch's default, Kaiming-uniform) or ``glorot_uniform`` with zero biases,
+    #: Keras' default for Dense layers (the paper's Table 1 is Keras ``model.summary()`` output).
+    init: Literal["torch", "glorot_uniform"] = "torch"
+
+    @field_validator("net_arch")
+    @classmethod
+    def _positive_layers(cls, value: list[int]) -> list[int]:
+        if any(size < 1 for size in value):
+            raise ValueError("every layer size must be >= 1")
+        if len(value) > limits.MAX_HIDDEN_LAYERS:
+            raise ValueError(f"has {len(value)} layers; at most {limits.MAX_HIDDEN_LAYERS} are allowed")
+        return value
+
+
+class ExplorationConfig(_Strict):
+    """``exploration``: epsilon of epsilon-greedy, updated once per episode or once per step (``decay_per``).
+
+    ``exponential``: epsilon_n = max(final, initial * decay**n) after n finished episodes (or steps).
+    ``linear``: epsilon goes from ``initial`` to ``final`` over ``decay_episodes`` episodes (or ``decay_steps``
+    steps), then stays. The paper's "exploration factor" is ``initial``; Algorithm 1 says "bring it down to minimum
+    by decaying" without saying how often.
+    """
+
+    schedule: Literal["exponential", "linear"] = "exponential"
+    decay_per: Literal["episode", "step"] = "episode"
+    initial: float = Field(0.9, ge=0, le=1)
+    final: float = Field(0.01, ge=0, le=1)
+    decay: float = Field(0.99, gt=0, le=1)
+    decay_episodes: int = Field(500, ge=1)
+    decay_steps: int = Field(10_000, ge=1)
+
+    @model_validator(mode="after")
+    def _final_at_most_initial(self) -> ExplorationConfig:
+        if self.final > self.initial:
+            raise ValueError(f"final ({self.final}) must not be above initial ({self.initial})")
+        return self
+
+
+class AidsConfig(_Strict):
+    """``aids``: learning aids within the paper's assumptions, all off by default (the paper's literal setting).
+
+    - ``action_masking``: exploration and the greedy choice take only moves into free cells (the robot senses
+      nearby obstacles, section 3); ``mask_target``: the TD target's max ignores blocked moves too.
+    - ``shaping``: potential-based reward shaping from the Manhattan distance to the known target
+      (`envs.wrappers.PotentialShaping`, magnitude ``shaping_scale``); the reported reward stays the paper's.
+
+    Turn-aware learning is an environment option: ``env.kwargs.turn_penalty`` with ``observe_heading: true``.
+    """
+
+    action_masking: bool = False
+    mask_target: bool = False
+    shaping: bool = False
+    shaping_scale: float = Field(1.0, gt=0)
+
+
+class BudgetConfig(_Strict):
+    """``budget``: training stops at whichever limit comes first (episodes, environment timesteps)."""
+
+    episodes: int | None = Field(1000, ge=1)
+    timesteps: int | None = Field(200_000, ge=1)
+
+    @model_validator(mode="after")
+    def _some_limit(self) -> BudgetConfig:
+        if self.episodes is None and self.timesteps is None:
+            raise ValueError("set at least one of budget.episodes and budget.timesteps")
+        return self
+
+
+class ConvergenceConfig(_Strict):
+    """``convergence``: which definition gives the run's ``convergence_episode`` (and early stop), and the
+    parameters of all of them (`harness.core.metrics`; every definition is computed for every run).
+
+    ``definition``: one of `harness.config.registry.CONVERGENCE_NAMES`; ``greedy_window`` (the default): the first
+    episode e such that the greedy rollouts after episodes e .. e + window - 1 all reach the goal.
+    ``window`` (W, episodes), ``fraction`` (p, of a window's episodes), ``tolerance`` (t, relative to min_steps).
+    """
+
+    definition: Annotated[str, _registered(CONVERGENCE_NAMES, "convergence definition")] = "greedy_window"
+    window: int = Field(20, ge=1)
+    fraction: float = Field(0.9, gt=0, le=1)
+    tolerance: float = Field(0.1, ge=0)
+
+
+class _RunHead(_Strict):
+    """The keys a config lists before the SB3 learners' sections (`ExperimentConfig` documents them all)."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    seed: Seed = 0
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    algo: Annotated[str, _registered(ALGORITHMS, "algorithm")] = "dqn"
+    dqn: DQNConfig = Field(default_factory=DQNConfig)
+    qlearning: QLearningConfig = Field(default_factory=QLearningConfig)
+
+
+#: `_RunHead` and one section per SB3 learner of the table (`harness.config.learner_table.SB3_ALGORITHMS`, in its
+#: order), named as the learner and holding its class's constructor keywords: a learner added to the table gets its
+#: section here. Built by ``create_model`` because the names are the table's data; a base class so that a resolved
+#: config lists its keys in the same order as before (the head, the sections, then `ExperimentConfig`'s own).
+_WithSections = create_model("_WithSections", __base__=_RunHead, __module__=__name__,
+                             **{name: (dict[str, Any], Field(default_factory=dict)) for name in SB3_ALGORITHMS})
+
+
+class ExperimentConfig(_WithSections):
+    """One training run: what to train, on what, for how long, and how to judge it.
+
+    ``algo`` names the learner (`harness.config.learner_table.ALGORITHMS`): ``dqn`` (the paper's, section ``dqn``),
+    ``qlearning``, or one of `harness.config.learner_table.SB3_ALGORITHMS`, whose section (``ppo:`` ...) holds that
+    class's own constructor keywords (checked against its signature; the library's defaults for the keys not given).
+    """
+
+    policy: PolicyConfig = Field(default_factory=PolicyConfig)
+    exploration: ExplorationConfig = Field(default_factory=ExplorationConfig)
+    aids: AidsConfig = Field(default_factory=AidsConfig)
+    budget: BudgetConfig = Field(default_factory=BudgetConfig)
+    convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
+    early_stop: bool = False
+    #: Write a checkpoint every this many episodes (`harness.core.checkpoint`); None: none.
+    checkpoint_every: int | None = Field(None, ge=1)
+    evaluation: EvaluationConfig | None = None  # held-out maps after training (issue 21, harness.run.evaluation)
+    torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.run.preflight.check_threads`
+
+    @field_validator("early_stop")
+    @classmethod
+    def _decidable(cls, value: bool, info: ValidationInfo) -> bool:
+        convergence = info.data.get("convergence")  # absent when it failed its own validation
+        if value and convergence is not None and convergence.definition in DECIDED_AT_END:
+            raise ValueError(f"cannot stop early on convergence.definition {convergence.definition!r}, which only "
+                             f"the whole run decides; choose another definition or set early_stop: false")
+        return value
+
+    @model_validator(mode="after")
+    def _fits_algorithm(self) -> ExperimentConfig:
+        problem = algorithm_problem(self)
+        if problem is not None:
+            raise KeyProblemError(*problem)
+        return self
+
+    def with_seed(self, seed: int, source: str = "--seed") -> ExperimentConfig:
+        """This config with ``seed``. Only the seed is checked: the rest was validated when the config was."""
+        try:
+            checked = _SEED.validate_python(seed)
+        except ValidationError as exc:
+            raise ConfigError(source, "seed", first_error(exc)[1]) from None
+        return self.model_copy(update={"seed": checked})
+
+    @property
+    def section(self) -> dict[str, Any]:
+        """The configured SB3 algorithm's section (empty for ``dqn`` and ``qlearning``)."""
+        return getattr(self, self.algo) if ALGORITHMS[self.algo].sb3 else {}
+
+    @property
+    def gamma(self) -> float:
+        """The discount factor of the configured algorithm (1 for ARS, which does not discount)."""
+        if not ALGORITHMS[self.algo].sb3:  # the harness's own learners: their typed section's gamma
+            return self.dqn.gamma if self.algo == "dqn" else self.qlearning.gamma
+        return float(sections.default(self.algo, "gamma", self.section, fallback=1.0))
+
+    def to_yaml(self) -> str:
+        """The config as YAML; loading it back gives an equal config."""
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
+def first_error(exc: ValidationError, model: type[BaseModel] | None = None) -> tuple[str, str]:
+    """The dotted key and a one-sentence message of a validation error's first problem; given the validated
+    ``model``, an unknown key names the close known ones (``dqn.learnig_rate: unknown key; did you mean
+    dqn.learning_rate?``)."""
+    error = exc.errors()[0]
+    loc = [str(part) for part in error["loc"]]
+    cause = (error.get("ctx") or {}).get("error")
+    if isinstance(cause, KeyProblemError):  # a cross-field rule: at its own key, below the model that checked it
+        return ".".join([*loc, cause.key]), cause.problem
+    key = ".".join(loc)
+    message = error["msg"].removeprefix("Value error, ")
+    if error["type"] == "extra_forbidden":
+        message = "unknown key" + close_keys(key, model_keys(model, loc) if model is not None else [])
+    elif error["type"] == "missing":
+        message = "required key is missing."
+    return key, message
+
+
+def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
+    """Validate a config mapping; the first problem is raised as a `ConfigError` naming ``source`` and the key."""
+    try:
+        config = ExperimentConfig.model_validate(data)
+    except ValidationError as exc:
+        key, message = first_error(exc, ExperimentConfig)
+        raise ConfigError(source, key, message) from None
+    return config
+
+
+#: What each learning aid and option is for, where an SB3 learner refuses it.
+_VALUE_AIDS = "exploration masking is for the value-based learners dqn and qlearning (maskable_ppo masks by " \
+              "the environment's action_masks() by itself)"
+
+
+def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
+    """The first key that does not fit the configured algorithm, as (key, one sentence), or None; the model
+    validator of `ExperimentConfig`, so that no config object breaks it.
+
+    Every non-empty SB3 section is checked against its class's signature (`harness.config.sections.checked_section`),
+    whichever algorithm runs; options that only the paper's learners implement are refused for the others.
+    """
+    for name in SB3_ALGORITHMS:
+        section = getattr(config, name)
+        if section:
+            try:
+                sections.checked_section(name, section)
+            except sections.SectionError as exc:
+                return f"{name}.{exc.key}", exc.problem
+    algo, algorithm = config.algo, ALGORITHMS[config.algo]
+    if config.checkpoint_every is not None and not algorithm.resumable:
+        return "checkpoint_every", f"{algo} cannot be checkpointed: its update has no point between two steps " \
+            "where a checkpoint could be taken; leave checkpoint_every unset."
+    if not algorithm.sb3:
+        if config.env.n_envs > 1:
+            return "env.n_envs", f"{algo} steps one environment (Algorithm 1); n_envs > 1 is for the SB3 learners."
+        return None
+    if config.aids.action_masking and not algorithm.masked:
+        return "aids.action_masking", f"does not apply to {algo}: {_VALUE_AIDS}; choose maskable_ppo for masks."
+    if config.aids.mask_target:
+        return "aids.mask_target", f"does not apply to {algo}: the masked TD target is the paper's DQN and " \
+            "Q-learning option."
+    if config.exploration != ExplorationConfig():
+        own = " (its own exploration_fraction, exploration_initial_eps, exploration_final_eps)" \
+            if algorithm.value_based else ""
+        how = f"explores by its own section's keys{own}" if own else "does not explore by epsilon"
+        return "exploration", f"is the epsilon schedule of dqn and qlearning; {algo} {how}, so leave exploration " \
+            "at its defaults."
+    if config.policy.init != "torch":
+        return "policy.init", f"{config.policy.init} is an option of the paper's DQN; {algo} initialises its " \
+            "network by its library's own scheme."
+    if config.budget.timesteps is None:
+        return "budget.timesteps", f"{algo} needs a budget in environment steps (its schedules run over it)."
+    return None
+
+
+def resolved_map(spec: str, base_dir: Path) -> str:
+    """A map file path made absolute against ``base_dir`` when the file exists there; other specs unchanged."""
+    if "\n" in spec or spec in BUILTIN_MAPS or spec.startswith("random:") or Path(spec).is_absolute():
+        return spec
+    candidate = base_dir / spec
+    return str(candidate.resolve()) if candidate.exists() else spec
+
+
+def _resolve_map_path(data: dict[str, Any], base_dir: Path) -> None:
+    """Make a relative ``env.kwargs.map`` file path absolute, relative to the config file when it exists there."""
+    kwargs = (data.get("env") or {}).get("kwargs") if isinstance(data.get("env"), dict) else None
+    if not isinstance(kwargs, dict) or not isinstance(kwargs.get("map"), str):
+        return
+    kwargs["map"] = resolved_map(kwargs["map"], base_dir)
+
+
+def names_override(key: str, overrides: Collection[str]) -> bool:
+    """True when the problem at dotted ``key`` comes from an override: the key one sets, lies under or above."""
+    return any(key == k or key.startswith(f"{k}.") or k.startswith(f"{key}.") for k in overrides)
+
+
+def validate_overridden(data: dict[str, Any], overrides: Collection[str], source: str,
+                        override_source: str = "--set") -> ExperimentConfig:
+    """Validate ``data`` (with ``overrides`` already applied); a problem at an overridden key names
+    ``override_source``: ``--set a.b.c.d=1`` is the command line's mistake, not the file's."""
+    try:
+        return validate(data, source)
+    except ConfigError as exc:
+        if exc.key and names_override(exc.key, overrides):
+            raise ConfigError(override_source, exc.key, exc.problem) from None
+        raise
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
+    """Read, override and validate an experiment config file."""
+    data = apply_overrides(read_yaml(path), overrides or {})
+    _resolve_map_path(data, Path(path).parent)
+    resolve_evaluation_maps(data, lambda spec: resolved_map(spec, Path(path).parent))
+    return validate_overridden(data, list(overrides or {}), str(path))
+
+
+def flat_config(config: ExperimentConfig) -> dict[str, Any]:
+    """Every leaf of a config by its dotted key (``dqn.learning_rate``, ``env.kwargs.map``...), in JSON types;
+    a list (``policy.net_arch``) is one leaf."""
+    flat: dict[str, Any] = {}
+
+    def walk(node: dict[str, Any], prefix: str) -> None:
+        for key, value in node.items():
+            if isinstance(value, dict) and value:
+                walk(value, f"{prefix}{key}.")
+            else:
+                flat[f"{prefix}{key}"] = value
+
+    walk(config.model_dump(mode="json"), "")
+    return flat

@@ -1,0 +1,351 @@
+"""One training run from a config: the Python API behind ``harness train``."""
+
+from __future__ import annotations
+
+import random
+import shutil
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import pandas as pd
+import torch
+
+from envs.planning import env_optimum
+from harness.config.errors import ConfigError
+from harness.config.learner_table import ALGORITHMS
+from harness.config.loader import apply_overrides
+from harness.config.schema import ExperimentConfig, flat_config, load_config, validate_overridden
+from harness.core.checkpoint import (
+    FIX,
+    Checkpoint,
+    CheckpointMismatchError,
+    capture_rng,
+    read_checkpoint,
+    write_checkpoint,
+)
+from harness.core.environment import make_env
+from harness.core.files import atomic_write
+from harness.core.greedy import GreedyEvaluator
+from harness.core.interrupt import stop_on_sigint, stop_requested
+from harness.core.progress import progress_bar
+from harness.core.recorder import EpisodeRecorder, EpisodeWriter, Learner
+from harness.learners import RUNNERS
+from harness.run.evaluation import evaluate_run
+from harness.run.preflight import check_env_config
+from harness.run.run_folder import (
+    CHECKPOINT,
+    CONFIG,
+    DERIVED_FILES,
+    EPISODES,
+    LOCK,
+    MODEL,
+    QTABLE,
+    RUN_FILES,
+    SUMMARY,
+    TB,
+    RunFolderLock,
+    is_complete,
+    read_config,
+)
+from harness.run.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A finished run: its folder, its ``summary.json`` content, and its ``episodes.csv`` rows as a DataFrame
+    (built from the recorded rows, as the file holds them)."""
+
+    run_dir: Path
+    summary: dict[str, Any]
+    episodes: pd.DataFrame
+
+
+class RunFolderRefusedError(ConfigError):
+    """A run folder that holds something other than a run of this config and seed: ``reason`` says what."""
+
+    def __init__(self, source: str, run_dir: Path, reason: str, hint: str) -> None:
+        super().__init__(source, str(run_dir), reason + hint)
+        self.run_dir, self.reason = run_dir, reason
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT stopped the run at the end of a step; its folder was written (``summary.json`` has
+    ``"interrupted": true``) and ``result`` is its `RunResult`. A KeyboardInterrupt, so that code which does not
+    know it still stops."""
+
+    def __init__(self, result: RunResult) -> None:
+        super().__init__(f"{result.run_dir}: interrupted after {result.summary['episodes']} episodes")
+        self.result = result
+
+
+def default_run_dir(config: ExperimentConfig) -> Path:
+    """``runs/<name>/seed-<N>/``."""
+    return Path("runs") / config.name / f"seed-{config.seed}"
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python's ``random``, NumPy's global generator and torch."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def resolve(config: ExperimentConfig | str | Path, seed: int | None = None,
+            overrides: dict[str, Any] | None = None) -> tuple[ExperimentConfig, str]:
+    """The effective config and the name of its source; ``seed`` (if given) wins over the config's.
+
+    A config object was validated when it was made: with no ``overrides`` it is not validated again, and a
+    seed is set on it by `ExperimentConfig.with_seed`, which checks the seed alone.
+    """
+    if isinstance(config, ExperimentConfig):
+        source = "config"
+        data = config.model_dump()
+        if overrides:
+            config = validate_overridden(apply_overrides(data, overrides), list(overrides), source)
+    else:
+        source = str(config)
+        config = load_config(config, overrides)
+    if seed is not None:
+        config = config.with_seed(seed)
+    check_env_config(config, source)
+    return config, source
+
+
+def foreign_content(run_dir: Path, config: ExperimentConfig) -> str | None:
+    """Why ``run_dir`` is not a folder that ``config`` (with its seed) may write into, or None when it is: a
+    missing or empty folder, or one holding only the files of a run of this same config and seed."""
+    if not run_dir.exists():
+        return None
+    if not run_dir.is_dir():
+        return "is not a folder."
+    names = {p.name for p in run_dir.iterdir()} - {LOCK}  # a lock (or a killed run's file) is no content
+    if not names:
+        return None
+    unknown = sorted(names - set(RUN_FILES) - set(DERIVED_FILES))
+    if unknown:
+        return f"holds {len(unknown)} file(s) that no run writes (such as {unknown[0]!r})."
+    try:
+        saved = read_config(run_dir)
+    except (OSError, UnicodeDecodeError, ValueError):  # ConfigError and YAMLError are ValueErrors
+        # A run that stopped before its config was whole (a full disk, a kill) left only run files and no
+        # summary: its folder is re-run, as a sweep's resume needs. A finished run's damaged config is not.
+        return None if not is_complete(run_dir) else f"holds run files without a valid {CONFIG}."
+    if saved == config:
+        return None
+    if saved.model_copy(update={"seed": config.seed}) == config:
+        return f"holds the run of seed {saved.seed}, not of seed {config.seed}."
+    return "holds the run of a different config (its config.yaml differs)."
+
+
+def _refuse_foreign(run_dir: Path, config: ExperimentConfig, overwrite: bool, source: str) -> str | None:
+    """Refuse a folder that holds anything but a run of this config and seed (unless ``overwrite``); what it
+    holds else (`foreign_content`), which ``overwrite`` lets the run replace."""
+    problem = foreign_content(run_dir, config)
+    if problem is not None and not (overwrite and run_dir.is_dir()):
+        hint = " Pass --overwrite to replace its run files." if run_dir.is_dir() else ""
+        raise RunFolderRefusedError(source, run_dir, problem, hint)
+    return problem
+
+
+def _checkpoint_to_continue(run_dir: Path, config: ExperimentConfig, overwrite: bool, source: str,
+                            trust: bool = False) -> Checkpoint | None:
+    """The checkpoint a run of ``config`` in ``run_dir`` continues from (`harness.core.checkpoint`), or None: none
+    there, or ``overwrite`` (a run from the start). Refuses, before anything is written, a folder that holds
+    anything but a run of this config and seed (unless ``overwrite``) and a damaged checkpoint; one of an older
+    harness (a pickle) is read only with ``trust``."""
+    problem = _refuse_foreign(run_dir, config, overwrite, source)
+    if overwrite or problem is not None or not (run_dir / CHECKPOINT).is_file():
+        return None
+    return read_checkpoint(run_dir / CHECKPOINT, config.to_yaml(), trust=trust)
+
+
+def _prepare_run_dir(run_dir: Path, keep: Sequence[str] = ()) -> None:
+    """Create ``run_dir`` and remove an earlier run's files but ``keep`` (never files that no run writes)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in (*RUN_FILES, *DERIVED_FILES):
+        if name in keep:
+            continue
+        target = run_dir / name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        elif target.exists() or target.is_symlink():
+            target.unlink()
+
+
+def start_from_run(config: ExperimentConfig, source_dir: Path, run_dir: Path) -> Path:
+    """The trained model file of ``source_dir`` that a run of ``config`` in ``run_dir`` starts from (``--from``);
+    `ConfigError` naming ``--from`` when the folder is not a run with a model, is ``run_dir`` itself, or trained
+    another learner, network or observation (the weights would not fit)."""
+    if source_dir.resolve() == run_dir.resolve():
+        raise ConfigError("--from", str(source_dir), "is the run folder this run writes; choose another --out.")
+    source = read_config(source_dir)
+    model = source_dir / (QTABLE if source.algo == "qlearning" else MODEL)
+    if not model.is_file():
+        raise ConfigError("--from", str(source_dir), f"holds no trained model ({model.name}).")
+    if source.algo != "qlearning":  # SB3's set_parameters reads it: parameter files of tensors alone, no data
+        from harness.run.play import check_parameters
+
+        check_parameters(model)
+    if source.algo != config.algo:
+        raise ConfigError("--from", str(source_dir), f"trained {source.algo}, not {config.algo}: its weights do "
+                          "not fit this learner.")
+    if config.algo != "qlearning" and (source.policy.net_arch, source.policy.activation) != \
+            (config.policy.net_arch, config.policy.activation):
+        raise ConfigError("--from", str(source_dir), f"has the network {source.policy.net_arch} "
+                          f"{source.policy.activation}, this config {config.policy.net_arch} "
+                          f"{config.policy.activation}: its weights do not fit.")
+    mine, theirs = make_env(config), make_env(source, str(source_dir / CONFIG))
+    try:
+        if mine.observation_space != theirs.observation_space:
+            raise ConfigError("--from", str(source_dir), f"observed {theirs.observation_space}, this config "
+                              f"observes {mine.observation_space}: its weights do not fit.")
+        if config.algo == "qlearning" and GreedyEvaluator(mine.unwrapped).states != \
+                GreedyEvaluator(theirs.unwrapped).states:
+            raise ConfigError("--from", str(source_dir), "has a Q-table of another map's states.")
+    finally:
+        mine.close()
+        theirs.close()
+    return model
+
+
+def run_hparams(config: ExperimentConfig, keys: Sequence[str] | None = None) -> dict[str, Any]:
+    """The hyper-parameters a run shows in TensorBoard's HPARAMS tab, by dotted config key (`flat_config`).
+
+    ``keys`` None (a single run): every key of the config, less the other algorithms' sections (and
+    ``policy.*`` for Q-learning). Given (a sweep, `Sweep.hparam_keys`): those keys and ``seed``, so that every
+    run of a sweep has the same columns there.
+    """
+    flat = flat_config(config)
+    if keys is None:
+        others = [name for name in ALGORITHMS if name != config.algo]
+        others += ["policy"] if config.algo == "qlearning" else []
+        return {k: v for k, v in flat.items() if k.split(".")[0] not in others}
+    return {k: flat[k] for k in ("seed", *keys) if k in flat}
+
+
+def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out: str | Path | None = None,
+          overrides: dict[str, Any] | None = None, progress: bool | None = None,
+          on_episode: Callable[[dict[str, Any]], None] | None = None, log_every: int | None = None,
+          log_stream: TextIO | None = None, hparam_keys: Sequence[str] | None = None,
+          tb_dir: str | Path | None = None, overwrite: bool = False,
+          start_from: str | Path | None = None, trust_run_folder: bool = False) -> RunResult:
+    """Train one run and write its folder (see the README, "What a run writes").
+
+    Args:
+        config: a config object or the path of a YAML config.
+        seed: overrides ``config.seed``.
+        out: the run folder (default ``runs/<name>/seed-<N>/``).
+        overrides: dotted-key overrides, as ``--set`` gives them.
+        progress: show a progress bar (default: when stderr is a terminal and ``CI`` is unset).
+        on_episode: called with each ``episodes.csv`` row as training goes (see `EpisodeRecorder`).
+        log_every: print a line every this many episodes to ``log_stream`` (default stdout); None: no lines.
+        hparam_keys: the dotted config keys TensorBoard's HPARAMS tab shows (see `run_hparams`).
+        tb_dir: the folder of the TensorBoard event file (default ``<run folder>/tb``; a sweep names it by cell).
+        overwrite: write into a folder that holds something other than a run of this config and seed
+            (its run files are replaced; files no run writes are left alone), or start again a run that holds
+            a checkpoint.
+        start_from: a run folder whose trained model (``model.zip``, ``qtable.npy``) the run starts from, as
+            rl-zoo's ``--trained-agent`` (`start_from_run`); the new run counts its episodes and steps afresh.
+        trust_run_folder: continue from a checkpoint that an older harness wrote as a pickle (unpickling it runs
+            whatever code it holds: only for folders from a trusted source); a checkpoint of this harness never
+            needs it.
+
+    A folder holding a checkpoint of this config (``checkpoint_every``, `harness.core.checkpoint`) is continued from
+    it: its episodes up to the checkpoint are kept, the rest run again, as a run that never stopped runs them.
+    The run holds its folder's lock (`harness.run.run_folder.RunFolderLock`) from before it reads the folder to its
+    end: a second ``train`` on the same folder meanwhile is refused.
+
+    Raises:
+        ConfigError: for a bad config, a foreign run folder or one in use, before anything is written.
+        TrainingInterrupted: after SIGINT stopped the run and its folder was written.
+    """
+    config, _ = resolve(config, seed, overrides)
+    run_dir = Path(out) if out is not None else default_run_dir(config)
+    start = start_from_run(config, Path(start_from), run_dir) if start_from is not None else None
+    source = "--out" if out is not None else "run folder"
+    _refuse_foreign(run_dir, config, overwrite, source)  # before the lock creates the folder
+    with RunFolderLock(run_dir):
+        return _train_in(config, run_dir, source, start=start, start_from=start_from, progress=progress,
+                         on_episode=on_episode, log_every=log_every, log_stream=log_stream, hparam_keys=hparam_keys,
+                         tb_dir=tb_dir, overwrite=overwrite, trust_run_folder=trust_run_folder)
+
+
+def _train_in(config: ExperimentConfig, run_dir: Path, source: str, *, start: Path | None,
+              start_from: str | Path | None, progress: bool | None,
+              on_episode: Callable[[dict[str, Any]], None] | None, log_every: int | None,
+              log_stream: TextIO | None, hparam_keys: Sequence[str] | None, tb_dir: str | Path | None,
+              overwrite: bool, trust_run_folder: bool) -> RunResult:
+    """`train` in ``run_dir``, whose lock the caller holds."""
+    resumed = _checkpoint_to_continue(run_dir, config, overwrite, source, trust_run_folder)
+    _prepare_run_dir(run_dir, keep=(CHECKPOINT, TB) if resumed is not None else ())
+    tb_path = Path(tb_dir) if tb_dir is not None else run_dir / TB
+    if resumed is None:
+        shutil.rmtree(tb_path, ignore_errors=True)  # a rerun's events replace the earlier run's
+    else:
+        print(f"{run_dir}: continuing from its checkpoint after episode {len(resumed.rows)} "
+              f"({resumed.rows[-1]['timesteps'] if resumed.rows else 0} timesteps)", file=sys.stderr)
+    atomic_write(run_dir / CONFIG, config.to_yaml())
+    torch.set_num_threads(config.torch_threads)
+    seed_everything(config.seed)
+    env = make_env(config)
+    evaluator = GreedyEvaluator(env.unwrapped)
+    writers: list[EpisodeWriter] = [
+        EpisodesCsv(run_dir / EPISODES), SummaryJson(run_dir / SUMMARY),
+        TensorBoardEvents(tb_path, run_hparams(config, hparam_keys), time_limit=env.spec.max_episode_steps
+                          if env.spec is not None else None,
+                          collision_ends=env.unwrapped.on_collision == "terminate")]
+    bar = progress_bar(progress, total=config.budget.episodes, desc=f"{config.name} seed {config.seed}", unit="ep",
+                       leave=False)
+    if bar is not None:
+        writers.append(ProgressBar(bar))
+    if log_every is not None:
+        writers.append(LogLines(config.name, config.seed, log_every, log_stream or sys.stdout,
+                                config.budget.episodes))
+    if resumed is not None:
+        for writer in writers:
+            writer.resume(resumed.rows)
+    continued_from = [*resumed.continued_from, len(resumed.rows)] if resumed is not None else []
+    config_yaml = config.to_yaml()
+
+    def save_checkpoint(recorder: EpisodeRecorder, state: dict[str, Any]) -> None:
+        write_checkpoint(run_dir / CHECKPOINT, Checkpoint(
+            config_yaml, list(recorder.rows), recorder.last_greedy, recorder.wall_seconds,
+            {**state, "rng": capture_rng()}, continued_from))
+
+    recorders: list[EpisodeRecorder] = []
+
+    def record(learner: Learner) -> EpisodeRecorder:
+        recorder = EpisodeRecorder(config, evaluator, learner, writers, on_episode=on_episode,
+                                   save_checkpoint=save_checkpoint if config.checkpoint_every else None,
+                                   start_from=start)
+        if resumed is not None:
+            recorder.resume(resumed.rows, resumed.last_greedy, resumed.wall_seconds, resumed.learner)
+        recorders.append(recorder)
+        return recorder
+
+    with stop_on_sigint():
+        try:
+            params = RUNNERS[config.algo](config, env, evaluator, record, run_dir)
+        except CheckpointMismatchError as exc:  # data that checksums but does not fit: not this run's
+            raise ConfigError(str(run_dir / CHECKPOINT), "", f"does not fit this run ({exc}); {FIX}.") from None
+        finally:
+            env.close()
+            if bar is not None:
+                bar.close()
+        interrupted = stop_requested()
+        (recorder,) = recorders
+        summary = {**recorder.summary(env_optimum(env.unwrapped), params), "interrupted": interrupted,
+                   "continued_from": continued_from, "started_from": str(start_from) if start_from else None}
+        if config.evaluation is not None and not interrupted:  # issue 21: the final policy on held-out maps
+            summary["evaluation"] = evaluate_run(run_dir, config.evaluation)
+        recorder.close(summary)
+    if not interrupted:  # a run that ended needs no checkpoint; a stopped one keeps it, to be continued
+        (run_dir / CHECKPOINT).unlink(missing_ok=True)
+    result = RunResult(run_dir, summary, recorder.frame())
+    if interrupted:
+        raise TrainingInterrupted(result)
+    return result
