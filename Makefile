@@ -76,18 +76,18 @@ PORT := 6006
 tensorboard: install  ## TensorBoard on runs/ (every run writes its event files to runs/.../tb/); HOST=0.0.0.0 to share it
 	$(VENV)/bin/tensorboard --logdir runs --host $(HOST) --port $(PORT)
 
-ablation: install  ## issue 5: the -best configs, ablations on M1 and M2 (10 seeds), random maps -> results/ablation.md
+ablation: install  ## the -best configs, ablations on M1 and M2 (10 seeds), random maps -> results/ablation.md
 	$(SWEEP_CMD) sweeps/best.yaml && $(HARNESS) report runs/best
 	$(SWEEP_CMD) sweeps/ablation-m2.yaml && $(HARNESS) report runs/ablation-m2
 	$(SWEEP_CMD) sweeps/ablation-m1.yaml && $(HARNESS) report runs/ablation-m1
 	$(SWEEP_CMD) sweeps/robust.yaml && $(HARNESS) report runs/robust
 	$(HARNESS) analyze ablation
 
-# Issue 18: the SB3 engine against the batched engine, experiments/m1.yaml and m2-best.yaml on 30 seeds each
+# The SB3 engine against the batched engine, experiments/m1.yaml and m2-best.yaml on 30 seeds each
 # -> results/engines.md (Kaplan-Meier, log-rank by first_success and greedy_window, run-by-run comparison).
 # 120 runs: 58 min on 2 cores (2026-12-15), three quarters of it the SB3 engine.
 ENGINE_SWEEPS := m1 m2
-engines: install  ## issue 18: both engines on 30 seeds of m1 and m2-best -> results/engines.md
+engines: install  ## both engines on 30 seeds of m1 and m2-best -> results/engines.md
 	@set -e; $(foreach m,$(ENGINE_SWEEPS),$(foreach e,sb3 batched,\
 	  $(SWEEP_CMD) sweeps/engines-$(m).yaml --engine $(e) --out runs/engines-$(m)-$(e);))
 	$(HARNESS) analyze engines $(foreach m,$(ENGINE_SWEEPS),$(m)=runs/engines-$(m)-sb3,runs/engines-$(m)-batched) \
@@ -99,33 +99,33 @@ engines: install  ## issue 18: both engines on 30 seeds of m1 and m2-best -> res
 CLOSEST_M1 := --set exploration.final=0.1 --set convergence.definition=first_success
 CLOSEST_M2 := --set env.kwargs.encoding=onehot --set convergence.definition=first_greedy_success
 
-audit-m1: install  ## issue 9, stage 1 on M1: 16 choices x 10 seeds x 1000 episodes -> runs/audit-m1 (~70 min on 2 cores)
+audit-m1: install  ## the reproduction audit, stage 1 on M1: 16 choices x 10 seeds x 1000 episodes -> runs/audit-m1 (~70 min on 2 cores)
 	-$(SWEEP_CMD) sweeps/audit-m1.yaml
 
-audit-m2: install  ## issue 9, stage 1 on M2 -> runs/audit-m2 (~70 min on 2 cores)
+audit-m2: install  ## the reproduction audit, stage 1 on M2 -> runs/audit-m2 (~70 min on 2 cores)
 	-$(SWEEP_CMD) sweeps/audit-m2.yaml
 
-audit-grid: install  ## issue 9, stage 2: the two choices that moved convergence most, together, both maps (~25 min)
+audit-grid: install  ## the reproduction audit, stage 2: the two choices that moved convergence most, together, both maps (~25 min)
 	-$(SWEEP_CMD) sweeps/audit-grid-m1.yaml
 	-$(SWEEP_CMD) sweeps/audit-grid-m2.yaml
 
-audit-tables: install  ## issue 9: Tables 3 and 4 under the closest choice and definition (~20 min)
+audit-tables: install  ## Tables 3 and 4 under the closest choice and definition (~20 min)
 	-$(SWEEP_CMD) sweeps/m1.yaml $(CLOSEST_M1) --out runs/tables-m1-closest
 	-$(SWEEP_CMD) sweeps/m2.yaml $(CLOSEST_M2) --out runs/tables-m2-closest
 
-audit-tables-qlearning: install  ## issue 17: Tables 3 and 4 with the learning rate read as tabular Q-learning's alpha, 10 seeds (~4 min)
+audit-tables-qlearning: install  ## Tables 3 and 4 with the learning rate read as tabular Q-learning's alpha, 10 seeds (~4 min)
 	-$(SWEEP_CMD) sweeps/tables-m1-qlearning.yaml
 	-$(SWEEP_CMD) sweeps/tables-m2-qlearning.yaml
 
-audit-report: install  ## issue 9: results/audit.md from the run folders of the four targets above
+audit-report: install  ## results/audit.md from the run folders of the four targets above
 	$(HARNESS) analyze audit runs/audit-m1 runs/audit-m2 --grid runs/audit-grid-m1 runs/audit-grid-m2 \
 	  --tables runs/tables-m1-closest runs/tables-m2-closest
 	$(HARNESS) analyze audit --qlearning-tables runs/tables-m1-qlearning runs/tables-m2-qlearning \
 	  --out results/audit-qlearning.md
 
-audit: audit-m1 audit-m2 audit-grid audit-tables audit-tables-qlearning audit-report  ## issue 9, all of it (~3 h on 2 cores)
+audit: audit-m1 audit-m2 audit-grid audit-tables audit-tables-qlearning audit-report  ## the reproduction audit, all of it (~3 h on 2 cores)
 
-# Issue 17: each of the paper's learners on each map, in the harness (a sweep) and in its independent reference
+# The cross-check: each of the paper's learners on each map, in the harness (a sweep) and in its independent reference
 # (tests/reference/), on the same seeds (each spec's `seeds`: Q-learning 30, the DQN 20 on M1 and 10 on M2); then
 # results/crosscheck.md. Measured here on 2026-12-15 (a machine about five times slower than the day before):
 # Q-learning about 2 min per map and side, the DQN about 100-500 s a run, about 80 min for M1 and 40 for M2.
@@ -134,7 +134,7 @@ XC_LEARNER = $(lastword $(subst -, ,$(1)))
 XC_ENV = GridNav-$(shell echo $(firstword $(subst -, ,$(1))) | tr a-z A-Z)-v0
 XC_SEEDS = $(shell sed -n 's/^seeds: *//p' sweeps/crosscheck-$(1).yaml)
 
-crosscheck: install  ## issue 17: harness vs independent reference learners on both maps -> results/crosscheck.md (~2 h)
+crosscheck: install  ## harness vs independent reference learners on both maps -> results/crosscheck.md (~2 h)
 	@set -e; $(foreach p,$(XC_PAIRS),\
 	  $(SWEEP_CMD) sweeps/crosscheck-$(p).yaml --out runs/crosscheck-$(p); \
 	  $(HARNESS) analyze crosscheck-reference tests/reference/$(call XC_LEARNER,$(p)).py --env-id $(call XC_ENV,$(p)) \
@@ -142,32 +142,32 @@ crosscheck: install  ## issue 17: harness vs independent reference learners on b
 	$(HARNESS) analyze crosscheck $(foreach p,$(XC_PAIRS),$(p)=runs/crosscheck-$(p),runs/crosscheck-ref/$(p)) \
 	  --out results/crosscheck.md --figure results/figures/crosscheck.png --findings results/crosscheck-findings.md
 
-sota-m1: install  ## issue 12: 9 learners x 10 seeds x 15,000 environment steps on M1 -> runs/sota-m1 (~14 min)
+sota-m1: install  ## 9 learners x 10 seeds x 15,000 environment steps on M1 -> runs/sota-m1 (~14 min)
 	-$(SWEEP_CMD) sweeps/sota-m1.yaml
 
-sota-m2: install  ## issue 12: the same on M2 -> runs/sota-m2 (~13 min)
+sota-m2: install  ## the same on M2 -> runs/sota-m2 (~13 min)
 	-$(SWEEP_CMD) sweeps/sota-m2.yaml
 
-sota-tuned-m1: install  ## issue 12: the 8 tuned learners (experiments/sota/tuned/) x 10 seeds on M1 -> runs/sota-tuned-m1 (~10 min)
+sota-tuned-m1: install  ## the 8 tuned learners (experiments/sota/tuned/) x 10 seeds on M1 -> runs/sota-tuned-m1 (~10 min)
 	-$(SWEEP_CMD) sweeps/sota-tuned-m1.yaml
 
-sota-tuned-m2: install  ## issue 12: the same on M2 -> runs/sota-tuned-m2 (~10 min)
+sota-tuned-m2: install  ## the same on M2 -> runs/sota-tuned-m2 (~10 min)
 	-$(SWEEP_CMD) sweeps/sota-tuned-m2.yaml
 
-sota-qlearning: install  ## issue 17: the tabular learners of make sota again, after the tie-break fix -> results/sota-qlearning.md (~3 min)
+sota-qlearning: install  ## the tabular learners of make sota again, after the tie-break fix -> results/sota-qlearning.md (~3 min)
 	-$(SWEEP_CMD) sweeps/sota-qlearning-m1.yaml
 	-$(SWEEP_CMD) sweeps/sota-qlearning-m2.yaml
 	-$(SWEEP_CMD) sweeps/sota-qlearning-tuned-m1.yaml
 	-$(SWEEP_CMD) sweeps/sota-qlearning-tuned-m2.yaml
 	$(HARNESS) analyze sota runs/sota-qlearning-m1 runs/sota-qlearning-m2 \
 	  --tuned runs/sota-qlearning-tuned-m1 runs/sota-qlearning-tuned-m2 --out results/sota-qlearning.md \
-	  --note "Issue 17: the tabular learners of results/sota.md again, after the tie-break fix (qlearning.tie_break: random), by make sota-qlearning. No other learner is re-run here (their code did not change): compare with results/sota.md, whose other rows stand."
+	  --note "The tabular learners of results/sota.md again, after the tie-break fix (qlearning.tie_break: random), by make sota-qlearning. No other learner is re-run here (their code did not change): compare with results/sota.md, whose other rows stand."
 
 DYNAMIC_SEEDS ?= 10
 DYNAMIC_STEPS ?= 15000
 DYNAMIC_SWEEPS := dynamic-m1 dynamic-m2 dynamic-generalise
 
-dynamic: install  ## issue 21: the comparison's learners with moving obstacles and on unseen maps, 10 seeds x 15,000 steps -> results/dynamic.md (~1 h on 2 cores; DYNAMIC_SEEDS=N, DYNAMIC_STEPS=N for less)
+dynamic: install  ## the comparison's learners with moving obstacles and on unseen maps, 10 seeds x 15,000 steps -> results/dynamic.md (~1 h on 2 cores; DYNAMIC_SEEDS=N, DYNAMIC_STEPS=N for less)
 	start=$$(date +%s); \
 	for sweep in $(DYNAMIC_SWEEPS); do \
 	  $(SWEEP_CMD) sweeps/$$sweep.yaml --seeds $(DYNAMIC_SEEDS) --set budget.timesteps=$(DYNAMIC_STEPS); done; \
@@ -178,14 +178,14 @@ dynamic: install  ## issue 21: the comparison's learners with moving obstacles a
 TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
 TUNE_DIRS := $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)
 
-sota: sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2  ## issue 12: all four, then results/sota.md and its figures (~47 min)
+sota: sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2  ## all four, then results/sota.md and its figures (~47 min)
 	$(HARNESS) analyze sota runs/sota-m1 runs/sota-m2 --tuned runs/sota-tuned-m1 runs/sota-tuned-m2 \
 	  $(if $(wildcard $(TUNE_DIRS)),--tuning $(wildcard $(TUNE_DIRS)))
 
-tune-sota: install  ## issue 12: one equal TPE search (16 trials x 2 seeds on M2) per learner -> experiments/sota/tuned/ (~33 min)
+tune-sota: install  ## one equal TPE search (16 trials x 2 seeds on M2) per learner -> experiments/sota/tuned/ (~33 min)
 	for learner in $(TUNE_SOTA); do \
 	  $(HARNESS) tune sweeps/tune-sota/m2-$$learner.yaml --trials 16 --workers 2 || exit $$?; done
 	$(HARNESS) analyze tuned-configs $(foreach l,$(TUNE_SOTA),sweeps/tune-sota/m2-$(l).yaml)
 
-bench: install  ## every benchmark of issue 6 (bench/); rewrites BENCHMARKS.md and bench/growth.png (~21 min on 2 cores, bench/batched.py ~9 of them)
+bench: install  ## every benchmark (bench/); rewrites BENCHMARKS.md and bench/growth.png (~21 min on 2 cores, bench/batched.py ~9 of them)
 	$(PY) bench/run_all.py

@@ -1,4 +1,4 @@
-"""Throughput of the batched engine against the SB3 engine: run-steps per second per core (issue 18).
+"""Throughput of the batched engine against the SB3 engine: run-steps per second per core.
 
 Each variant trains runs of ``--config`` (default ``experiments/m1.yaml``, the paper's literal M1 setting) for
 ``--timesteps`` environment steps each (``budget.timesteps``, no episode budget: a run stops at the end of the

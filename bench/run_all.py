@@ -1,8 +1,8 @@
-"""Run every benchmark of issue 6 and rewrite ``BENCHMARKS.md``: figures, their commands, the machine, the goals.
+"""Run every benchmark and rewrite ``BENCHMARKS.md``: figures, their commands, the machine, the goals.
 
 Runs, each as ``python bench/NAME.py ... --json PATH`` in its own process, one after the other: ``env_speed``
 (item 1), ``train_overhead`` (2), ``sweep_scaling`` (3), ``end_to_end`` (4), ``growth`` (5), ``memory`` (6),
-``batched`` (issue 18). Then
+``batched``. Then
 writes ``--out`` (default ``BENCHMARKS.md``): date, machine (cores, CPU model, memory, load, library versions, git
 commit), the exact command of every figure, a table per item with the median and the spread, and the issue's goals
 with pass / fail. The section ``## Where the time goes`` (written by hand from a profile) is kept from the existing
@@ -65,7 +65,7 @@ BENCHES = (
           ("--sizes", "9", "21", "--timesteps", "200", "--evals", "10")),
     Bench("memory", "6. Memory", (),
           ("--timesteps", "200", "--sweep-episodes", "5", "--sweep-cells", "1")),
-    Bench("batched", "7. Batched engine (issue 18)", (),
+    Bench("batched", "7. Batched engine", (),
           ("--timesteps", "200", "--batch-sizes", "1", "5", "--sb3-runs", "1")),
 )
 
@@ -285,7 +285,7 @@ def goal_rss(results: dict[str, Any]) -> list[list[str]]:
 
 def goal_batched(results: dict[str, Any]) -> list[list[str]]:
     data = results.get("batched", {})
-    label = "Batched engine >= 5x the SB3 engine per core at B = 25 (issue 18)"
+    label = "Batched engine >= 5x the SB3 engine per core at B = 25"
     rows = {r["runs"]: r for r in data.get("results", []) if r["variant"] == "batched"}
     sb3 = [r for r in data.get("results", []) if r["variant"] == "sb3"]
     if 25 not in rows or not sb3:
@@ -341,7 +341,7 @@ def render(results: dict[str, Any], args: argparse.Namespace, info: dict[str, An
              f"{' --full' if args.full else ''}` (`make bench`) on {started.isoformat(timespec='seconds')}, in "
              f"{seconds / 60:.1f} min. Every figure is measured side by side in this one run; medians with their "
              "spread (min-max) over the repeats.", "", "## Machine", "", *machine_lines(info, load_end), "",
-             "## Goals (issue 6)", "", *goals(results), ""]
+             "## Goals", "", *goals(results), ""]
     png = os.path.relpath(png_path(args), args.out.parent)
     for bench in BENCHES:
         if bench.name not in results:

@@ -21,7 +21,7 @@ _REGISTERED = {
     "GridNav-M2-v0": {"map": "m2"},
     # No default map: without ``map=`` GridNav-v0 is an error naming the option, not M1 under another name.
     "GridNav-v0": {"map": None},
-    # Issue 21: the same maps with moving obstacles (2 patrols each, given by the map files).
+    # The same maps with moving obstacles (2 patrols each, given by the map files).
     "GridNav-Dynamic-M1-v0": {"map": "m1-dynamic", "n_movers": 2},
     "GridNav-Dynamic-M2-v0": {"map": "m2-dynamic", "n_movers": 2},
     "GridNav-Dynamic-v0": {"map": None, "n_movers": 2},

@@ -1,4 +1,4 @@
-# The simplest setting found that makes the paper's DQN converge fast and reliably on M2 (issue 5; measured in
+# The simplest setting found that makes the paper's DQN converge fast and reliably on M2 (the learning aids; measured in
 # results/ablation.md). Everything not named here is the paper's (experiments/m2.yaml): network, memory, batch,
 # discount, MSE loss, exploration factor 0.9 decayed per episode, sparse +1/-1/0 reward as reported.
 name: m2-best

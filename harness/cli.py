@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from harness.config.errors import ConfigError, os_error_line
+from harness.engines import ENGINES
 
 
 def _overrides(pairs: Sequence[str] | None) -> dict:
@@ -118,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "in the sweep folder)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of every cell's base config")
     p.add_argument("--out", default=None, help="sweep folder (default runs/<name>/)")
-    p.add_argument("--engine", choices=("sb3", "batched"), default=None,
+    p.add_argument("--engine", choices=ENGINES, default=None,
                    help="sb3: one run per worker at a time; batched: many runs of the paper's DQN per worker at "
                         "once (default: the spec's engine, else sb3)")
     p.add_argument("--batch-size-runs", type=int, default=None, metavar="B",

@@ -1,4 +1,4 @@
-# What each learning aid contributes on M2 (issue 5): the paper's literal setting, each aid alone, and the
+# What each learning aid contributes on M2: the paper's literal setting, each aid alone, and the
 # combinations, over 10 seeds, with one budget for all rows: 200 episodes or 20,000 steps, a 200-step time limit,
 # stopping at convergence. "tuned learner" = learning rate 0.001 and a soft target update (tau 0.02 every step).
 name: ablation-m2

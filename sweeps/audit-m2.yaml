@@ -1,11 +1,11 @@
-# Issue 9's audit on M2, stage 1: one unstated choice at a time, starting from the literal setting (Table 2, as
+# The reproduction audit on M2, stage 1: one unstated choice at a time, starting from the literal setting (Table 2, as
 # experiments/m2.yaml reads it), 10 seeds, the paper's 1000-episode budget. The paper reports convergence at
 # episode 690 for this setting. `make audit` runs it; `harness analyze audit` reads every run's episodes.csv and
 # writes results/audit.md with every convergence definition per cell.
 name: audit-m2
 base: ../experiments/m2.yaml
 mode: cells
-engine: batched  # many runs per worker process (issue 18; results/engines.md: the same runs as --engine sb3)
+engine: batched  # many runs per worker process (the batched engine; results/engines.md: the same runs as --engine sb3)
 seeds: 10
 cells:
   - {}                                                       # the literal setting

@@ -1,4 +1,4 @@
-# The issue 5 goal, measured on the shipped -best configs at their own settings (200 episodes, no early stop),
+# The the learning aids goal, measured on the shipped -best configs at their own settings (200 episodes, no early stop),
 # over 10 seeds: convergence, the final greedy path against the planner's optimum, wall time.
 name: best
 mode: configs

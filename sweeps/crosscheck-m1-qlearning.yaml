@@ -1,4 +1,4 @@
-# Issue 17's cross-check on M1: the harness's tabular Q-learning on the seeds its independent reference
+# The cross-check: cross-check on M1: the harness's tabular Q-learning on the seeds its independent reference
 # (tests/reference/qlearning.py) runs too; `make crosscheck` compares the two (results/crosscheck.md).
 name: crosscheck-m1-qlearning
 mode: configs

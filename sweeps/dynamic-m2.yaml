@@ -1,7 +1,7 @@
-# Issue 21: the learners of the state-of-the-art comparison (sweeps/sota-m2.yaml, issue 12) on M2 with two moving
+# Moving obstacles and unseen maps: the learners of the state-of-the-art comparison (sweeps/sota-m2.yaml) on M2 with two moving
 # obstacles (GridNav-Dynamic-M2-v0: the patrols of envs/maps/m2-dynamic.txt), every learner under the budget of
 # 15,000 environment steps, 10 seeds. Tabular Q-learning applies: the patrols repeat every episode, so its state
-# (the robot's cell x the movers' phase, info["phase"]) holds them. A2C and masked Q-learning of issue 12 are left
+# (the robot's cell x the movers' phase, info["phase"]) holds them. A2C and masked Q-learning of the state-of-the-art comparison are left
 # out to keep `make dynamic` near an hour on 2 cores.
 # `make dynamic` runs it; `harness analyze dynamic` reads the runs and writes results/dynamic.md.
 name: dynamic-m2

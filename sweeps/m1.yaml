@@ -3,7 +3,7 @@
 name: sweep-m1
 base: ../experiments/m1.yaml
 mode: zip
-engine: batched  # many runs per worker process (issue 18; results/engines.md: the same runs as --engine sb3)
+engine: batched  # many runs per worker process (the batched engine; results/engines.md: the same runs as --engine sb3)
 params:
   dqn.learning_rate:   [0.4, 0.3, 0.2, 0.1, 0.01]
   dqn.gamma:           [0.4, 0.5, 0.6, 0.7, 0.8]

@@ -3,7 +3,7 @@
 name: sweep-m2
 base: ../experiments/m2.yaml
 mode: zip
-engine: batched  # many runs per worker process (issue 18; results/engines.md: the same runs as --engine sb3)
+engine: batched  # many runs per worker process (the batched engine; results/engines.md: the same runs as --engine sb3)
 params:
   dqn.learning_rate:   [0.02, 0.12, 0.22, 0.32, 0.42]
   dqn.gamma:           [0.6, 0.7, 0.8, 0.85, 0.9]

@@ -1,4 +1,4 @@
-# Robustness of experiments/m2-best.yaml (issue 5): procedural maps (envs.random_map, obstacle density 0.25)
+# Robustness of experiments/m2-best.yaml: procedural maps (envs.random_map, obstacle density 0.25)
 # of 9x9 to 21x21, ten maps per size (map seed k), one training seed each; up to 300 episodes, stopping at
 # convergence. Grid mode over one key: one cell per map.
 name: robust

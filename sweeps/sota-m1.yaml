@@ -1,4 +1,4 @@
-# Issue 12: the paper's learner against SB3 and sb3-contrib baselines on M1, every learner under one budget of
+# The state-of-the-art comparison: the paper's learner against SB3 and sb3-contrib baselines on M1, every learner under one budget of
 # 15,000 environment steps (about two thirds of the 22,225 steps the literal setting takes for the paper's 1000
 # episodes on M1), 10 seeds.
 # `make sota` runs it; `harness analyze sota` reads the runs and writes results/sota.md and results/sota-m1.png.

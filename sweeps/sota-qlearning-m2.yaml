@@ -1,4 +1,4 @@
-# Issue 17: the tabular learners of sweeps/sota-m2.yaml again, after the tie-break fix
+# The tabular learners of sweeps/sota-m2.yaml again, after the tie-break fix
 # (qlearning.tie_break: random), under the comparison's budget of 15,000 environment steps and its 10 seeds.
 # Only the tabular learner's code changed, so the other learners of results/sota.md stand as measured.
 # `make sota-qlearning` runs it beside sweeps/sota-qlearning-tuned-m2.yaml and writes results/sota-qlearning.md.

@@ -1,5 +1,5 @@
-# Issue 17: the tuned tabular learners of sweeps/sota-tuned-m2.yaml again, after the tie-break fix (their values
-# are issue 12's, found by searches that broke ties toward the first move), under the comparison's budget of 15,000
+# The cross-check: the tuned tabular learners of sweeps/sota-tuned-m2.yaml again, after the tie-break fix (their values
+# are the state-of-the-art comparison's, found by searches that broke ties toward the first move), under the comparison's budget of 15,000
 # environment steps and its 10 seeds. `make sota-qlearning` runs it beside sweeps/sota-qlearning-m2.yaml.
 name: sota-qlearning-tuned-m2
 mode: configs

@@ -1,4 +1,4 @@
-# Issue 12: every learner of sweeps/sota-m2.yaml that has knobs, tuned by one equal search each
+# The state-of-the-art comparison: every learner of sweeps/sota-m2.yaml that has knobs, tuned by one equal search each
 # (sweeps/tune-sota/, `make tune-sota`: 4 keys, 16 trials x 2 seeds on M2, seeds 100-101), under the comparison's
 # budget of 15,000 environment steps and its 10 seeds.
 # `make sota` runs it; `harness analyze sota` reads it beside runs/sota-m2 (learners named "<learner> (tuned)").

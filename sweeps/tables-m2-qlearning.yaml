@@ -1,4 +1,4 @@
-# The paper's Table 4 (M2) read with its "learning rate" as the tabular learner's alpha (issue 17): the same five
+# The paper's Table 4 (M2) read with its "learning rate" as the tabular learner's alpha: the same five
 # (learning rate, discount, exploration) rows, zipped, under the paper's comparator, tabular Q-learning by Eq. 1
 # (experiments/m2-qlearning.yaml, ties broken at random). `make audit-tables-qlearning` runs it; the audit
 # report judges every definition row by row.

@@ -1,4 +1,5 @@
-"""Issue 20's rough edges: the trend table's verdict when the budget ends before the paper's episode, one error
+"""The rough-edges round: rough edges: the trend table's verdict when the budget ends before the paper's episode, one
+error
 line for an animation that cannot be written, TensorBoard's address, and the zoo's series in TensorBoard."""
 
 from __future__ import annotations
@@ -129,7 +130,8 @@ def test_tensorboard_has_sb3s_time_series_and_the_zoos_eval_series(tmp_path):
 
 
 def as_old_study(sweep_dir: Path, name: str) -> None:
-    """Rewrite a sweep's journal as a study written before issue 20 stores it: each complete trial's summary as
+    """Rewrite a sweep's journal as a study written before scalar trial attributes stores it: each complete trial's
+    summary as
     one mapping under ``summary``, its curves under ``curves`` and its values under ``values``."""
     import optuna
 

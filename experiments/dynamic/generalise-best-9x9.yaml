@@ -1,4 +1,4 @@
-# Issue 21's generalisation runs: our best variant of the paper's learner (experiments/m2-best.yaml: masks,
+# Generalisation runs: our best variant of the paper's learner (experiments/m2-best.yaml: masks,
 # masked target, shaping, soft target) trained on a fresh random map at every reset and judged on held-out maps.
 # The robot sees its 5x5 egocentric window and the goal's offset (env.kwargs.view), so one network reads maps of
 # any size (this file: 9x9 maps; its -11x11 twin: 11x11).

@@ -1,4 +1,4 @@
-# Issue 21's generalisation runs: MaskablePPO at the comparison's settings (experiments/sota/m1-maskable-ppo.yaml) on a fresh random
+# Generalisation runs: MaskablePPO at the comparison's settings (experiments/sota/m1-maskable-ppo.yaml) on a fresh random
 # map at every reset, with the egocentric window; see generalise-best-9x9.yaml.
 name: generalise-maskable-ppo-11x11
 env:

@@ -1,4 +1,4 @@
-# Issue 21's generalisation runs: PPO at the comparison's settings (experiments/sota/m1-ppo.yaml) on a fresh random
+# Generalisation runs: PPO at the comparison's settings (experiments/sota/m1-ppo.yaml) on a fresh random
 # map at every reset, with the egocentric window; see generalise-best-9x9.yaml.
 name: generalise-ppo-11x11
 env:

@@ -1,4 +1,4 @@
-"""The ``evaluation:`` section of an experiment config (issue 21): held-out maps the trained policy is judged on.
+"""The ``evaluation:`` section of an experiment config: held-out maps the trained policy is judged on.
 
 ```yaml
 evaluation:
@@ -61,10 +61,12 @@ class EvaluationConfig(BaseModel):
     - ``episodes``: deterministic (greedy) episodes per map, each from its own seed (run seed + episode index).
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
 
     maps: list[str] = Field(min_length=1)
+    """Map names, files or random:HxW:DENSITY:SEED[-LAST] ranges, at most 1,000 maps in all."""
     episodes: int = Field(1, ge=1, le=10_000)
+    """Greedy episodes per map (episode k resets with seed + k)."""
 
     @field_validator("maps")
     @classmethod

@@ -63,7 +63,8 @@ class KeyProblemError(ValueError):
 
 class _Strict(BaseModel):
     # strict: a YAML ``true`` or ``'5'`` is not a number; numbers must be finite (``.inf``, ``.nan`` refused).
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, strict=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, strict=True, allow_inf_nan=False,
+                              use_attribute_docstrings=True)  # a field's docstring is its description
 
 
 class EnvConfig(_Strict):
@@ -72,11 +73,15 @@ class EnvConfig(_Strict):
     number of environments an SB3 learner steps at once (``n_envs``)."""
 
     id: str = "GridNav-M1-v0"
+    """A Gymnasium id registered by `import envs` (GridNav-M1-v0, GridNav-M2-v0, GridNav-v0, the Dynamic ids)."""
     kwargs: dict[str, Any] = Field(default_factory=dict)
+    """Keyword arguments of the environment class (map, on_collision, encoding, n_movers, view, ...), checked
+    against its signature."""
     max_episode_steps: int | None = Field(None, ge=1)
-    #: Environments stepped side by side (SB3's ``n_envs``, a ``DummyVecEnv``) for the SB3 learners; episodes
-    #: and timesteps count across all of them. ``dqn`` and ``qlearning`` step one (Algorithm 1).
+    """The time limit, in steps, after which an episode is truncated; null keeps the registered 1000."""
     n_envs: int = Field(1, ge=1, le=limits.MAX_N_ENVS)
+    """Environments stepped side by side (SB3's ``n_envs``, a ``DummyVecEnv``) for the SB3 learners; episodes and
+    timesteps count across all of them. ``dqn`` and ``qlearning`` step one (Algorithm 1)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -101,22 +106,35 @@ class DQNConfig(_Strict):
     """``dqn``: Stable-Baselines3 DQN keywords, plus the loss (``mse``, the paper's, or ``huber``, SB3's)."""
 
     learning_rate: float = Field(0.01, gt=0)
+    """Adam's learning rate (the paper's Table 2: 0.01)."""
     gamma: float = Field(0.95, ge=0, le=1)
+    """The discount factor (Table 2: 0.95)."""
     buffer_size: int = Field(20000, ge=1)
+    """Transitions the replay memory holds (Table 2's memory: 20000)."""
     batch_size: int = Field(32, ge=1)
+    """Transitions per minibatch (Table 2: 32)."""
     train_freq: int = Field(1, ge=1)
+    """Update every this many environment steps (or episodes, with train_freq_unit: episode)."""
     gradient_steps: int = Field(1, ge=1)
+    """Gradient steps per update."""
     learning_starts: int = Field(32, ge=0)
+    """Environment steps of uniformly random moves before the first update."""
     target_update_interval: int = Field(200, ge=1)
+    """Environment steps between two target-network updates (C in Algorithm 1; the paper gives none)."""
     tau: float = Field(1.0, gt=0, le=1)
+    """The target update's Polyak coefficient: 1 copies the network (a hard update), less moves the target that
+    fraction."""
     max_grad_norm: float | None = Field(10.0, gt=0)  # None: no gradient clipping
+    """Clip the gradient's norm to this; null: no clipping (SB3's default is 10)."""
     n_steps: int = Field(1, ge=1)
+    """Returns over this many steps in the TD target (1: the paper's one-step target)."""
     loss: Annotated[str, _registered(LOSSES, "loss")] = "mse"
-    #: ``train_freq`` counts environment steps (``step``, one update per step, Algorithm 1) or finished episodes
-    #: (``episode``: one replay per episode, as Keras-era scripts often do); SB3's ``(train_freq, unit)``.
+    """The TD loss: mse (the paper's mean squared error) or huber (SB3's)."""
     train_freq_unit: Literal["step", "episode"] = "step"
-    #: Adam's epsilon: PyTorch's default 1e-8 (Keras' is 1e-7).
+    """``train_freq`` counts environment steps (``step``, one update per step, Algorithm 1) or finished episodes
+    (``episode``: one replay per episode, as Keras-era scripts often do); SB3's ``(train_freq, unit)``."""
     adam_eps: float = Field(1e-8, gt=0, lt=1)
+    """Adam's epsilon: PyTorch's default 1e-8 (Keras' is 1e-7)."""
 
     @field_validator("learning_rate")
     @classmethod
@@ -131,22 +149,27 @@ class QLearningConfig(_Strict):
     """``qlearning``: tabular Q-learning by the paper's Eq. 1 (alpha the learning rate)."""
 
     alpha: float = Field(0.1, gt=0, le=1)
+    """The step size of Eq. 1 (the learning rate of tabular Q-learning)."""
     gamma: float = Field(0.95, ge=0, le=1)
+    """The discount factor of Eq. 1."""
     initial_q: float = 0.0
-    #: How the greedy move is chosen among equal Q-values, in training and in the greedy evaluation: ``random``
-    #: uniformly among the tied moves, from the run's seeded generator (Sutton and Barto's convention), or
-    #: ``first`` the first of them in action order (numpy's argmax; the behaviour before issue 17).
+    """Every state-action value before training (above 0: optimistic initial values)."""
     tie_break: Literal["random", "first"] = "random"
+    """How the greedy move is chosen among equal Q-values, in training and in the greedy evaluation: ``random``
+    uniformly among the tied moves, from the run's seeded generator (Sutton and Barto's convention), or ``first``
+    the first of them in action order (numpy's argmax; the behaviour before the tie-break fix)."""
 
 
 class PolicyConfig(_Strict):
     """``policy``: the Q-network's hidden layer sizes and activation (paper Fig. 3: 128, 128, ReLU)."""
 
     net_arch: list[int] = Field(default_factory=lambda: [128, 128])
+    """Hidden layer sizes of the network, input to output (the paper's Fig. 3: 128, 128)."""
     activation: Annotated[str, _registered(ACTIVATIONS, "activation")] = "relu"
-    #: Initial weights: ``torch`` (PyTorch's default, Kaiming-uniform) or ``glorot_uniform`` with zero biases,
-    #: Keras' default for Dense layers (the paper's Table 1 is Keras ``model.summary()`` output).
+    """The hidden layers' activation: relu (the paper's), tanh, elu or leaky_relu."""
     init: Literal["torch", "glorot_uniform"] = "torch"
+    """Initial weights: ``torch`` (PyTorch's default, Kaiming-uniform) or ``glorot_uniform`` with zero biases,
+    Keras' default for Dense layers (the paper's Table 1 is Keras ``model.summary()`` output)."""
 
     @field_validator("net_arch")
     @classmethod
@@ -168,12 +191,20 @@ class ExplorationConfig(_Strict):
     """
 
     schedule: Literal["exponential", "linear"] = "exponential"
+    """How epsilon decays: exponential (epsilon_n = max(final, initial * decay**n)) or linear (from initial to
+    final over decay_episodes or decay_steps)."""
     decay_per: Literal["episode", "step"] = "episode"
+    """Epsilon moves on once per finished episode or once per environment step."""
     initial: float = Field(0.9, ge=0, le=1)
+    """Epsilon at the start: the paper's exploration factor (Table 2: 0.9)."""
     final: float = Field(0.01, ge=0, le=1)
+    """Epsilon's floor; at most initial."""
     decay: float = Field(0.99, gt=0, le=1)
+    """The exponential schedule's factor per episode (or step)."""
     decay_episodes: int = Field(500, ge=1)
+    """Episodes of the linear schedule's decay (decay_per: episode)."""
     decay_steps: int = Field(10_000, ge=1)
+    """Environment steps of the linear schedule's decay (decay_per: step)."""
 
     @model_validator(mode="after")
     def _final_at_most_initial(self) -> ExplorationConfig:
@@ -194,16 +225,22 @@ class AidsConfig(_Strict):
     """
 
     action_masking: bool = False
+    """Explore and act greedily only among moves into free cells (the robot senses nearby obstacles)."""
     mask_target: bool = False
+    """The TD target's max ignores blocked moves too."""
     shaping: bool = False
+    """Potential-based shaping towards the known goal (Manhattan distance; the optimal policy is unchanged)."""
     shaping_scale: float = Field(1.0, gt=0)
+    """The shaping potential's magnitude."""
 
 
 class BudgetConfig(_Strict):
     """``budget``: training stops at whichever limit comes first (episodes, environment timesteps)."""
 
     episodes: int | None = Field(1000, ge=1)
+    """Stop after this many training episodes; null: no episode limit."""
     timesteps: int | None = Field(200_000, ge=1)
+    """Stop after this many environment steps (across all n_envs); null: no step limit."""
 
     @model_validator(mode="after")
     def _some_limit(self) -> BudgetConfig:
@@ -222,18 +259,28 @@ class ConvergenceConfig(_Strict):
     """
 
     definition: Annotated[str, _registered(CONVERGENCE_NAMES, "convergence definition")] = "greedy_window"
+    """Which definition gives convergence_episode, early stop and the tables' verdict: first_success,
+    first_greedy_success, greedy_window, training_window or stable_steps."""
     window: int = Field(20, ge=1)
+    """W: the window, in episodes, of greedy_window, training_window and stable_steps."""
     fraction: float = Field(0.9, gt=0, le=1)
+    """p: the share of a window's episodes that must succeed (training_window, stable_steps)."""
     tolerance: float = Field(0.1, ge=0)
+    """t: an episode is near the minimum when it reaches the goal in at most (1 + t) x min_steps steps
+    (stable_steps)."""
 
 
 class _RunHead(_Strict):
     """The keys a config lists before the SB3 learners' sections (`ExperimentConfig` documents them all)."""
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    """The run's name: its default folder is runs/<name>/seed-<seed>/; letters, digits, '_', '.', '-'."""
     seed: Seed = 0
+    """The run's seed: the first env.reset's, SB3's global generators' and the initial weights'."""
     env: EnvConfig = Field(default_factory=EnvConfig)
     algo: Annotated[str, _registered(ALGORITHMS, "algorithm")] = "dqn"
+    """The learner (harness.config.learner_table.ALGORITHMS): dqn (the paper's), qlearning (Eq. 1), or an SB3 /
+    sb3-contrib learner whose section holds its constructor keywords."""
     dqn: DQNConfig = Field(default_factory=DQNConfig)
     qlearning: QLearningConfig = Field(default_factory=QLearningConfig)
 
@@ -243,7 +290,9 @@ class _RunHead(_Strict):
 #: section here. Built by ``create_model`` because the names are the table's data; a base class so that a resolved
 #: config lists its keys in the same order as before (the head, the sections, then `ExperimentConfig`'s own).
 _WithSections = create_model("_WithSections", __base__=_RunHead, __module__=__name__,
-                             **{name: (dict[str, Any], Field(default_factory=dict)) for name in SB3_ALGORITHMS})
+                             **{name: (dict[str, Any], Field(default_factory=dict, description=(
+                                 f"The {name} learner's own constructor keywords (the library's defaults for those "
+                                 "not given), checked against its class's signature."))) for name in SB3_ALGORITHMS})
 
 
 class ExperimentConfig(_WithSections):
@@ -260,10 +309,13 @@ class ExperimentConfig(_WithSections):
     budget: BudgetConfig = Field(default_factory=BudgetConfig)
     convergence: ConvergenceConfig = Field(default_factory=ConvergenceConfig)
     early_stop: bool = False
-    #: Write a checkpoint every this many episodes (`harness.core.checkpoint`); None: none.
+    """Stop training once the run has converged by convergence.definition."""
     checkpoint_every: int | None = Field(None, ge=1)
-    evaluation: EvaluationConfig | None = None  # held-out maps after training (issue 21, harness.run.evaluation)
+    """Write a checkpoint every this many episodes (`harness.core.checkpoint`); None: none."""
+    evaluation: EvaluationConfig | None = None  # held-out maps after training (harness.run.evaluation)
+    """Held-out maps the final policy is judged on after training; null: none."""
     torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.run.preflight.check_threads`
+    """torch.set_num_threads of the training process; at most this machine's usable cores."""
 
     @field_validator("early_stop")
     @classmethod

@@ -60,6 +60,18 @@ def qualified_name(cls: type) -> str:
     return f"{cls.__module__}.{cls.__qualname__}"
 
 
+def lineage(cls: type) -> list[str]:
+    """The qualified names of ``cls`` and its bases, nearest first (``object`` left out)."""
+    return [qualified_name(c) for c in cls.__mro__ if c is not object]
+
+
+def same_kind(live: type, name: str, bases: list[str]) -> bool:
+    """Whether a live object of class ``live`` takes the state of a captured ``name`` (whose bases were
+    ``bases``): the same class, or one derived from the other. rl-baselines3-zoo, once imported, replaces
+    Gymnasium's ``TimeLimit`` with its ``PatchedTimeLimit`` subclass, so one process may build either."""
+    return name in lineage(live) or qualified_name(live) in bases
+
+
 def _is_object(value: Any) -> bool:
     """An instance of a plain Python class, which `restore` can build again from its attributes."""
     cls = type(value)
@@ -146,7 +158,8 @@ class _Capture:
         if getstate is not object.__getstate__:  # what pickling it leaves out or replaces is not its state
             state = value.__getstate__()
             attrs = {k: v for k, v in attrs.items() if isinstance(state, dict) and k in state and state[k] is v}
-        return {f"{TAG}obj": qualified_name(type(value)), "attrs": {k: self.value(v) for k, v in attrs.items()}}
+        return {f"{TAG}obj": qualified_name(type(value)), "attrs": {k: self.value(v) for k, v in attrs.items()},
+                "bases": lineage(type(value))[1:]}
 
 
 def capture(value: Any) -> Any:
@@ -231,7 +244,7 @@ class _Restore:
         if tag in ("generator", "randomstate", "pyrandom", "torchgen"):
             return self._generator(tag, body, path)
         if tag == "obj":
-            return self._object(body, data["attrs"], fresh, path)
+            return self._object(body, data["attrs"], fresh, path, data.get("bases", []))
         raise SnapshotMismatchError(f"{path}: an unknown tag {tag!r}")
 
     def _generator(self, tag: str, body: Any, path: str) -> Any:
@@ -257,8 +270,8 @@ class _Restore:
         self.made[index] = generator
         return generator
 
-    def _object(self, name: str, attrs: dict[str, Any], fresh: Any, path: str) -> Any:
-        matched = fresh is not _MISSING and _is_object(fresh) and qualified_name(type(fresh)) == name
+    def _object(self, name: str, attrs: dict[str, Any], fresh: Any, path: str, bases: list[str]) -> Any:
+        matched = fresh is not _MISSING and _is_object(fresh) and same_kind(type(fresh), name, bases)
         cls = type(fresh) if matched else self.classes.get(name)
         if cls is None:
             here = "nothing" if fresh is _MISSING or fresh is None else f"a {qualified_name(type(fresh))}"

@@ -234,7 +234,7 @@ def close_run(run: RunState) -> dict[str, Any]:
     recorder = run.recorder
     summary = {**recorder.summary(env_optimum(run.env.unwrapped), param_count(run.model)), "interrupted": False,
                "continued_from": [], "started_from": None}
-    if run.config.evaluation is not None:  # the final policy on held-out maps, from model.zip (issue 21)
+    if run.config.evaluation is not None:  # the final policy on held-out maps, from model.zip
         summary["evaluation"] = evaluate_run(run.run_dir, run.config.evaluation)
     recorder.close(summary)
     run.env.close()

@@ -59,7 +59,7 @@ class PaperDQN(DQN):
     def __init__(self, *args: Any, loss: str = "mse", action_masking: bool = False, mask_target: bool = False,
                  encoding: str = "codes", movers: bool = False, **kwargs: Any) -> None:
         self.loss = loss
-        self.movers = movers  # mover cells count as blocked in the masks (issue 21)
+        self.movers = movers  # mover cells count as blocked in the masks
         self.action_masking = action_masking
         self.mask_target = mask_target
         self.encoding = encoding

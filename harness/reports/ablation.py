@@ -1,8 +1,8 @@
-"""The ablation report (issue 5): ``results/ablation.md`` from the ablation and robustness sweeps.
+"""The ablation report: ``results/ablation.md`` from the ablation and robustness sweeps.
 
 Reads the finished sweeps ``runs/best``, ``runs/ablation-m1``, ``runs/ablation-m2`` and ``runs/robust`` (run
 them with ``make ablation``), copies their figures into ``results/figures/`` and writes one Markdown report: the
-goal of issue 5 on the -best configs, what each aid contributes per map, then convergence against map size.
+goal of the learning aids on the -best configs, what each aid contributes per map, then convergence against map size.
 
 Usage: harness analyze ablation [--runs runs] [--out results/ablation.md]
 """
@@ -86,7 +86,7 @@ def write_ablation(runs: Path, out: Path, storage: str | None = None) -> Path:
     figures = out.parent / "figures"
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     parts = [
-        "# Ablation: what makes the paper's DQN converge (issue 5)\n",
+        "# Ablation: what makes the paper's DQN converge\n",
         f"Produced by `make ablation` (the sweeps `sweeps/best.yaml`, `sweeps/ablation-m1.yaml`, "
         f"`sweeps/ablation-m2.yaml`, `sweeps/robust.yaml` with `--workers 2`, then `harness analyze ablation`) "
         f"at commit {commit}, on "

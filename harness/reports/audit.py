@@ -1,4 +1,5 @@
-"""Issue 9's audit report: every convergence definition for every cell of the audit sweeps -> results/audit.md.
+"""The reproduction audit's report: every convergence definition for every cell of the audit sweeps ->
+results/audit.md.
 
 Usage (``make audit-report`` runs it after the sweeps)::
 
@@ -254,7 +255,7 @@ def qlearning_tables(sweep_dirs: Sequence[Path], params: ConvergenceConfig) -> l
     cells, then the rows judged against the paper's trend under each definition in turn."""
     if not sweep_dirs:
         return []
-    out = ["## Tables 3 and 4 under tabular Q-learning (issue 17)", "",
+    out = ["## Tables 3 and 4 under tabular Q-learning", "",
            "The trend tables name a learning rate, a discount and an exploration factor, which fit Eq. 1's "
            "tabular learner as well as the DQN: here each row runs under `algo: qlearning` with the row's "
            "learning rate as alpha (ties between equal Q-values broken at random, the README's choice).", ""]
@@ -271,7 +272,7 @@ def preamble(params: ConvergenceConfig, audit: bool, note: str | None) -> list[s
     why = ("Why do our convergence episodes differ from the paper's? Every choice the paper leaves open (README, "
            "\"The paper's unstated choices\") is varied one at a time from the literal setting (Table 2), and every "
            "run is judged" if audit else "Every run is judged")
-    out = ["# Reproduction audit (issue 9)" if audit else "# Tables 3 and 4 under tabular Q-learning (issue 17)",
+    out = ["# Reproduction audit" if audit else "# Tables 3 and 4 under tabular Q-learning",
            "", why + " by every convergence definition the paper's text allows (README, \"The measures, defined "
            "once\"): `first_success`, `first_greedy_success`, `greedy_window` (W = "
            f"{params.window}), `training_window` (W = {params.window}, p = {params.fraction}), `stable_steps` "

@@ -1,7 +1,8 @@
 """``harness analyze <analysis>``: the command line of `harness.reports`, one subcommand per report.
 
 ``audit``, ``sota``, ``ablation``, ``crosscheck``, ``crosscheck-reference`` and ``tuned-configs`` take the options
-their scripts (``results/*.py``, ``python -m harness.crosscheck``) took before issue 19. The analysis modules are
+their scripts (``results/*.py``, ``python -m harness.crosscheck``) took before the single validation. The analysis
+modules are
 imported only when their subcommand runs: they import matplotlib and scipy, which every other ``harness`` command
 can do without.
 """
@@ -45,14 +46,15 @@ def _storage_option(p: Any) -> None:
 
 
 def _audit_parser(which: Any) -> None:
-    p = which.add_parser("audit", help="issue 9: every convergence definition for every cell -> results/audit.md",
-                         description="Issue 9's audit report: every convergence definition for every cell of the "
+    p = which.add_parser("audit", help="every convergence definition for every cell -> results/audit.md",
+                         description="The reproduction audit's report: every convergence definition for every cell "
+                                     "of the "
                                      "audit sweeps -> results/audit.md.")
     p.add_argument("audits", nargs="*", type=Path, help="stage-1 audit sweep folders (one per map)")
     p.add_argument("--grid", nargs="*", type=Path, default=[], help="stage-2 grid sweep folders")
     p.add_argument("--tables", nargs="*", type=Path, default=[], help="Tables 3/4 re-run, closest choices")
     p.add_argument("--qlearning-tables", nargs="*", type=Path, default=[],
-                   help="Tables 3/4 with the learning rate read as tabular Q-learning's alpha (issue 17)")
+                   help="Tables 3/4 with the learning rate read as tabular Q-learning's alpha")
     p.add_argument("--definition", default=None,
                    help="definition for --tables (default: the one each re-run's config names)")
     p.add_argument("--out", type=Path, default=Path("results/audit.md"))
@@ -73,8 +75,9 @@ def _audit(args: argparse.Namespace) -> int:
 
 
 def _sota_parser(which: Any) -> None:
-    p = which.add_parser("sota", help="issue 12: the paper's learner against SB3 baselines -> results/sota.md",
-                         description="Issue 12's comparison report: the paper's learner against SB3 and "
+    p = which.add_parser("sota", help="the paper's learner against SB3 baselines -> results/sota.md",
+                         description="The state-of-the-art comparison's report: the paper's learner against SB3 "
+                                     "and "
                                      "sb3-contrib baselines -> results/sota.md.")
     p.add_argument("sweeps", nargs="+", type=Path, help="sweep folders of sweeps/sota-m*.yaml")
     p.add_argument("--tuned", nargs="*", type=Path, default=[],
@@ -99,8 +102,8 @@ def _sota(args: argparse.Namespace) -> int:
 
 
 def _ablation_parser(which: Any) -> None:
-    p = which.add_parser("ablation", help="issue 5: the ablation and robustness sweeps -> results/ablation.md",
-                         description="The ablation report (issue 5): results/ablation.md from the ablation and "
+    p = which.add_parser("ablation", help="the ablation and robustness sweeps -> results/ablation.md",
+                         description="The ablation report: results/ablation.md from the ablation and "
                                      "robustness sweeps.")
     p.add_argument("--runs", default="runs", type=Path)
     p.add_argument("--out", default=Path("results") / "ablation.md", type=Path)
@@ -119,7 +122,7 @@ def _ablation(args: argparse.Namespace) -> int:
 
 
 def _crosscheck_parsers(which: Any) -> None:
-    ref = which.add_parser("crosscheck-reference", help="issue 17: run a reference learner on seeds 0 .. n-1",
+    ref = which.add_parser("crosscheck-reference", help="run a reference learner on seeds 0 .. n-1",
                            description="Run a reference learner (tests/reference/) on seeds 0 .. n-1, each seed "
                                        "writing OUT/seed-<s>.csv.")
     ref.add_argument("script", type=Path)
@@ -129,8 +132,8 @@ def _crosscheck_parsers(which: Any) -> None:
     ref.add_argument("--episodes", type=int, default=None, help="the script's episode budget (default: its own)")
     ref.add_argument("--workers", type=_workers, default=1, help="processes at a time, or 'auto' for the usable cores")
     ref.set_defaults(analyze=_crosscheck_reference)
-    rep = which.add_parser("crosscheck", help="issue 17: harness vs reference learners -> results/crosscheck.md",
-                           description="The cross-check report (issue 17): each of the paper's learners beside an "
+    rep = which.add_parser("crosscheck", help="harness vs reference learners -> results/crosscheck.md",
+                           description="The cross-check report: each of the paper's learners beside an "
                                        "implementation that shares none of its code.")
     rep.add_argument("pairs", nargs="+", type=_pair, help="NAME=SWEEP_DIR,REFERENCE_DIR")
     rep.add_argument("--out", type=Path, default=Path("results/crosscheck.md"))
@@ -180,8 +183,9 @@ def _crosscheck(args: argparse.Namespace) -> int:
 
 
 def _tuned_configs_parser(which: Any) -> None:
-    p = which.add_parser("tuned-configs", help="issue 12: the tuned learners' configs -> experiments/sota/tuned/",
-                         description="Issue 12: the tuned learners' experiment configs, from each learner's "
+    p = which.add_parser("tuned-configs", help="the tuned learners' configs -> experiments/sota/tuned/",
+                         description="The state-of-the-art comparison's tuned learners' experiment configs, "
+                                     "from each learner's "
                                      "harness tune search.")
     p.add_argument("specs", nargs="+", type=Path, help="tuning specs (sweeps/tune-sota/*.yaml)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="where the tuning folders are")
@@ -202,8 +206,9 @@ def _tuned_configs(args: argparse.Namespace) -> int:
 
 
 def _engines_parser(which: Any) -> None:
-    p = which.add_parser("engines", help="issue 18: the SB3 engine against the batched engine -> results/engines.md",
-                         description="Issue 18's report: convergence of the same configs and seeds on the SB3 and "
+    p = which.add_parser("engines", help="the SB3 engine against the batched engine -> results/engines.md",
+                         description="The engine comparison: convergence of the same configs and seeds on the SB3 "
+                                     "and "
                                      "the batched engine (Kaplan-Meier, log-rank) -> results/engines.md.")
     p.add_argument("pairs", nargs="+", metavar="LABEL=SB3_DIR,BATCHED_DIR",
                    help="a label and the two sweep folders of one config")
@@ -225,8 +230,9 @@ def _engines(args: argparse.Namespace) -> int:
 
 
 def _dynamic_parser(which: Any) -> None:
-    p = which.add_parser("dynamic", help="issue 21: moving obstacles and unseen maps -> results/dynamic.md",
-                         description="Issue 21's report: the comparison's learners on the dynamic maps and on "
+    p = which.add_parser("dynamic", help="moving obstacles and unseen maps -> results/dynamic.md",
+                         description="The dynamic report: the comparison's learners on the dynamic maps and "
+                                     "on "
                                      "held-out maps -> results/dynamic.md, its figures and GIFs.")
     p.add_argument("sweeps", nargs="+", type=Path, help="sweep folders of sweeps/dynamic-m*.yaml")
     p.add_argument("--generalise", type=Path, default=None, help="sweep folder of sweeps/dynamic-generalise.yaml")

@@ -1,4 +1,4 @@
-"""The cross-check (issue 17): each of the paper's learners beside an implementation that shares none of its code.
+"""The cross-check: each of the paper's learners beside an implementation that shares none of its code.
 
 For a learner and a map, the harness runs it as a sweep (``sweeps/crosscheck-<map>-<learner>.yaml``, seeds
 0 .. n-1) and the reference script (``tests/reference/<learner>.py``, written from Eq. 1 / Algorithm 1, importing
@@ -297,7 +297,7 @@ def report(pairs: Sequence[Pair], out: Path, figure: Path, command: str, note: s
                 for c, table in zip(checks, tables, strict=True)]
     draw(checks, figure)
     text = "\n".join([
-        "# Cross-check: the harness's learners against independent references (issue 17)", "",
+        "# Cross-check: the harness's learners against independent references", "",
         f"Command: `{command}`.", "",
         "Each learner runs in the harness (a sweep) and in a reference implementation that imports nothing from "
         "`harness` (`tests/reference/`), on the same seeds. Both are judged by the same convergence definitions. "

@@ -1,4 +1,5 @@
-"""Issue 21's report: the comparison's learners with moving obstacles, and on maps never trained on ->
+"""The dynamic report: the comparison's learners with moving obstacles, and on maps never trained
+on ->
 results/dynamic.md.
 
 Usage (``make dynamic`` runs it after the three sweeps)::
@@ -169,7 +170,7 @@ def write_dynamic(out: Path, sweeps: Sequence[Path], generalise: Path | None, de
     profile = out.with_name(f"{out.stem}-profiles.png")
     sota.profile_figure(maps, profile)
     wall = f" Wall time {wall_seconds / 60:.0f} min ({wall_seconds:.0f} s)." if wall_seconds else ""
-    text = ["# Moving obstacles and unseen maps (issue 21)", "",
+    text = ["# Moving obstacles and unseen maps", "",
             f"Command: `{command}`.{wall}", "", *([note, ""] if note else []),
             "Every learner of a dynamic map trains under the same budget of environment steps; convergence is "
             f"`{definition}` (README, \"The measures, defined once\"), recomputed from each run's episodes.csv, on "

@@ -1,4 +1,4 @@
-"""The engines report (issue 18): ``results/engines.md``, the SB3 engine against the batched engine on the same
+"""The engines report: ``results/engines.md``, the SB3 engine against the batched engine on the same
 configs and seeds.
 
 For each pair of sweep folders (the same sweep spec run with ``--engine sb3`` and ``--engine batched``, `make
@@ -39,7 +39,7 @@ from harness.sweep import sweep_folder as folder
 from harness.sweep.attrs import trial_summary
 from harness.sweep.storage import Timing, open_storage
 
-#: The convergence definitions the report compares (issue 18).
+#: The convergence definitions the report compares.
 DEFINITIONS = ("first_success", "greedy_window")
 #: Significance level of the verdict column.
 ALPHA = 0.05
@@ -173,7 +173,7 @@ def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = ""
         timing += t
         same.append(m)
     text = "\n".join([
-        "# The SB3 engine against the batched engine (issue 18)", "",
+        "# The SB3 engine against the batched engine", "",
         *([note, ""] if note else []),
         "Each config ran on the same seeds once per engine (`harness sweep --engine sb3` / `--engine batched`). "
         "Convergence episodes by each definition (`harness/core/metrics.py`), runs that never converged censored at "

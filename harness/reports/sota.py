@@ -1,4 +1,5 @@
-"""Issue 12's comparison report: the paper's learner against SB3 and sb3-contrib baselines -> results/sota.md.
+"""The state-of-the-art comparison's report: the paper's learner against SB3 and sb3-contrib baselines ->
+results/sota.md.
 
 Usage (``make sota`` runs it after the two sweeps)::
 
@@ -415,7 +416,7 @@ def write_sota(out: Path, sweeps: Sequence[Path], tuned: Sequence[Path] = (), tu
         sections += map_section(sweep_dir, learners, grid_map, timing, baseline, out)
     profile = out.with_name(f"{out.stem}-profiles.png")
     profile_figure(maps, profile)
-    text = ["# The paper's learner against the state of the art (issue 12)", "",
+    text = ["# The paper's learner against the state of the art", "",
             f"Every learner trains under the same budget of environment steps; convergence is `{definition}` "
             "(README, \"The measures, defined once\"), recomputed from each run's episodes.csv. Steps to converge "
             "are a share of the budget (1.00: never converged). Intervals: 95% percentile bootstrap (scipy; "

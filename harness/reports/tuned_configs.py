@@ -1,4 +1,4 @@
-"""Issue 12: the tuned learners' experiment configs, from each learner's ``harness tune`` search.
+"""The state-of-the-art comparison: the tuned learners' experiment configs, from each learner's ``harness tune`` search.
 
 Usage (``make tune-sota`` runs it after the searches)::
 

@@ -1,4 +1,4 @@
-"""The final policy of a run on held-out maps (issue 21): the ``evaluation:`` section's episodes.
+"""The final policy of a run on held-out maps: the ``evaluation:`` section's episodes.
 
 For each map of ``evaluation.maps`` (`harness.config.heldout`) the run's saved model plays
 ``evaluation.episodes`` greedy episodes (`harness.run.play.greedy_episode`, episode k reset with seed run seed + k) in

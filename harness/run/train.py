@@ -340,7 +340,7 @@ def _train_in(config: ExperimentConfig, run_dir: Path, source: str, *, start: Pa
         (recorder,) = recorders
         summary = {**recorder.summary(env_optimum(env.unwrapped), params), "interrupted": interrupted,
                    "continued_from": continued_from, "started_from": str(start_from) if start_from else None}
-        if config.evaluation is not None and not interrupted:  # issue 21: the final policy on held-out maps
+        if config.evaluation is not None and not interrupted:  # the final policy on held-out maps
             summary["evaluation"] = evaluate_run(run_dir, config.evaluation)
         recorder.close(summary)
     if not interrupted:  # a run that ended needs no checkpoint; a stopped one keeps it, to be continued

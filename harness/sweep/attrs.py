@@ -4,7 +4,7 @@ A run's ``summary.json`` content is stored flat, one attribute per leaf under ``
 convergence_episode``, ``summary.final_greedy.path_length``...), so that ``optuna trials`` and optuna-dashboard
 show one short column each; a list (the final greedy path) is stored as its JSON text, under its key with the
 suffix ``:json``. The curves (steps, success, greedy success of every episode) are not stored: they are the run
-folder's ``episodes.csv``. Studies written before this (issue 20) hold the summary as one mapping under
+folder's ``episodes.csv``. Studies written before this hold the summary as one mapping under
 ``summary`` and the curves under ``curves``; `trial_summary` and `trial_curves` read both forms.
 """
 

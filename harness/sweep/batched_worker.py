@@ -29,6 +29,7 @@ from harness.sweep.spec import Sweep
 from harness.sweep.storage import DiskFullError, SweepError, is_disk_full
 from harness.sweep.sweep_folder import seed_dir
 from harness.sweep.trial import drop_lost, record_failure, run_trial, store_result
+from harness.sweep.trial_state import Claim, ClaimLostError
 from harness.sweep.workers import SweepRun, stop_signum
 
 #: Seconds between two looks for trials to claim while the batch has free slots.
@@ -52,7 +53,7 @@ def plan(run: SweepRun, sweep: Sweep, workers: int) -> SweepRun:
     return dataclasses.replace(run, batch_runs=max(1, min(run.batch_runs or fits, share)))
 
 
-def _open(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim) -> RunState | None:
+def _open(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: Claim) -> RunState | None:
     """Open the claim's run folder and model; None when that failed (recorded on its trial)."""
     from harness.run.train import resolve
 
@@ -61,7 +62,7 @@ def _open(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim) ->
 
     def still_ours(row: dict) -> None:
         if claim.lost.is_set():  # checked after every episode: no file of the run is written after this
-            raise st.ClaimLostError(f"trial {claim.number}")
+            raise ClaimLostError(f"trial {claim.number}")
 
     try:
         config, _ = resolve(cell.config, claim.seed)
@@ -80,10 +81,10 @@ def _open(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim) ->
 
 def _left(run: SweepRun, sweep: Sweep, study: st.SweepStudy, state: RunState) -> None:
     """Deal with a run that left the batch: store its result, or its failure, or drop it."""
-    claim: st.Claim = state.tag
+    claim: Claim = state.tag
     if state.error is None:
         store_result(run, sweep, study, claim, state.result, engine="batched")
-    elif isinstance(state.error, st.ClaimLostError):
+    elif isinstance(state.error, ClaimLostError):
         drop_lost(claim)
     elif isinstance(state.error, OSError) and is_disk_full(state.error):
         with contextlib.suppress(SweepError, OSError):

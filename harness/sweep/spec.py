@@ -40,6 +40,7 @@ from harness.config.schema import (
     resolved_map,
     validate,
 )
+from harness.engines import ENGINES
 from harness.run.preflight import check_env_config
 
 #: The dotted key of a map; a relative file path under it in a spec is relative to the spec file.
@@ -49,10 +50,13 @@ MAP_KEY = "env.kwargs.map"
 class Range(BaseModel):
     """A search range for ``harness tune``: a float in [low, high], sampled on a log scale when ``log``."""
 
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, use_attribute_docstrings=True)
     low: float
+    """The range's lower end."""
     high: float
+    """The range's upper end (above low)."""
     log: bool = False
+    """Sample on a log scale (low must be > 0)."""
 
     @model_validator(mode="after")
     def _ordered(self) -> Range:
@@ -66,31 +70,48 @@ class Range(BaseModel):
 class PaperRow(BaseModel):
     """What the paper reports for one cell (its "No convergence" as null)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True)
     convergence_episode: int | None = Field(None, ge=1)
+    """The paper's convergence episode; null for 'No convergence'."""
     max_steps: int | None = Field(None, ge=0)
+    """The paper's Maximum Steps."""
     min_steps: int | None = Field(None, ge=0)
+    """The paper's Minimum Steps."""
     turns: int | None = Field(None, ge=0)
+    """The paper's turns on its final path."""
 
 
 class SweepSpec(BaseModel):
     """A validated sweep spec (see the module docstring and the README, "Sweep spec")."""
 
     # strict: ``seeds: '5'`` or ``true`` is not a number
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, use_attribute_docstrings=True)
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    """The sweep's name: its default folder is runs/<name>/ and its study's name."""
     base: str | None = None
+    """The experiment config every cell starts from, relative to the spec file."""
     mode: Literal["zip", "grid", "configs", "cells"] = "zip"
+    """How cells are made: zip (row i takes the i-th value of every list), grid (the Cartesian product), configs
+    (one cell per file) or cells (one cell per mapping of overrides)."""
     params: dict[str, list[Any] | Range] = Field(default_factory=dict)
+    """Dotted config keys and their values per cell (zip, grid); for harness tune, ranges {low, high, log} or lists
+    of choices."""
     configs: list[str] = Field(default_factory=list)
+    """Experiment config files, one cell each (mode: configs), relative to the spec file."""
     cells: list[dict[str, Any]] = Field(default_factory=list)
+    """One mapping of dotted overrides per cell (mode: cells); {} is the base itself."""
     seeds: int = Field(5, ge=1, le=limits.MAX_SEEDS)
+    """Seeds per cell: runs seed first_seed .. first_seed + seeds - 1."""
     first_seed: int = Field(0, ge=0, le=2**31 - 1)
+    """The first seed of every cell."""
     set: dict[str, Any] = Field(default_factory=dict)
+    """Dotted overrides for every cell, as --set (which wins)."""
     labels: list[str] | None = None
+    """One name per cell for tables and figures."""
     paper: list[PaperRow | None] | None = None
-    #: the training engine (`harness.engines.ENGINES`); ``harness sweep --engine`` wins over it
-    engine: Literal["sb3", "batched"] = "sb3"
+    """The paper's result for each cell, printed beside ours; a null convergence_episode is its 'No convergence'."""
+    engine: Literal[ENGINES] = "sb3"
+    """the training engine (`harness.engines.ENGINES`); ``harness sweep --engine`` wins over it"""
 
     @model_validator(mode="after")
     def _consistent(self) -> SweepSpec:

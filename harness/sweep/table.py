@@ -104,7 +104,7 @@ def budget_text(sweep: Sweep) -> str:
 
 def _held_out(runs: list[dict[str, Any]]) -> dict[str, float]:
     """``held_out_success_rate``: the mean over seeds of the final policy's success rate on the held-out maps of
-    ``evaluation:`` (issue 21, `harness.run.evaluation`); nothing when the runs were not evaluated (the tables of
+    ``evaluation:`` (`harness.run.evaluation`); nothing when the runs were not evaluated (the tables of
     other sweeps keep their columns)."""
     rates = [s["evaluation"]["success_rate"] for s in runs if s.get("evaluation")]
     return {"held_out_success_rate": float(np.mean(rates))} if rates else {}

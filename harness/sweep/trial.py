@@ -16,12 +16,13 @@ from harness.sweep.attrs import trial_attrs
 from harness.sweep.spec import Sweep
 from harness.sweep.storage import DiskFullError, SweepError, is_disk_full
 from harness.sweep.sweep_folder import seed_dir
+from harness.sweep.trial_state import Claim, ClaimLostError, search_space
 from harness.sweep.workers import SweepRun, stop_signum
 
 
 def space_of(sweep: Sweep) -> dict[str, Any]:
     """The sweep's search space as Optuna distributions (one categorical per swept key)."""
-    return st.search_space([cell.values for cell in sweep.cells])
+    return search_space([cell.values for cell in sweep.cells])
 
 
 def objective_value(summary: dict[str, Any], episode_budget: int | None) -> float:
@@ -31,7 +32,7 @@ def objective_value(summary: dict[str, Any], episode_budget: int | None) -> floa
     return 2.0 * float(episode_budget or summary["episodes"])
 
 
-def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim) -> None:
+def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: Claim) -> None:
     """Train the claim's (cell, seed) into ``cell-<i>/seed-<s>/`` and store its results on the trial."""
     from harness.run.train import train
 
@@ -40,13 +41,13 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
 
     def still_ours(row: dict[str, Any]) -> None:
         if claim.lost.is_set():  # checked after every episode: no file of the run is written after this
-            raise st.ClaimLostError(f"trial {claim.number}")
+            raise ClaimLostError(f"trial {claim.number}")
 
     with study.heartbeat(claim):
         try:
             result = train(cell.config, seed=claim.seed, out=out, progress=False, on_episode=still_ours,
                            **sweep.outputs(run.sweep_dir, cell, claim.seed))
-        except st.ClaimLostError:
+        except ClaimLostError:
             drop_lost(claim)
             return
         except KeyboardInterrupt:  # harness.run.train.TrainingInterrupted included: the run folder holds what ran
@@ -68,7 +69,7 @@ def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim
     store_result(run, sweep, study, claim, result, engine="sb3")
 
 
-def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Claim, result: Any, *,
+def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: Claim, result: Any, *,
                  engine: str) -> None:
     """Store a finished run's `harness.run.train.RunResult` on the claim's trial (unless the claim was lost), with
     the cell and the ``engine`` that trained it (`harness.engines.ENGINES`: a batched sweep trains the cells it
@@ -89,13 +90,13 @@ def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: st.Cl
                  params=cell.values, distributions=space_of(sweep))
 
 
-def drop_lost(claim: st.Claim) -> None:
+def drop_lost(claim: Claim) -> None:
     print(f"warning: run cell {claim.cell} seed {claim.seed}: its trial {claim.number} was failed by another "
           "process (its heartbeats stopped past the grace) and runs again there; this worker drops its work",
           file=sys.stderr)
 
 
-def record_failure(study: st.SweepStudy, claim: st.Claim, exc: Exception) -> None:
+def record_failure(study: st.SweepStudy, claim: Claim, exc: Exception) -> None:
     """Fail the claim's trial with ``exc`` as its ``error``, and say why on stderr: one line for what a user or
     the system can cause (a folder in the way, a bad value, a file the system refused), a traceback for a bug."""
     from harness.run.train import RunFolderRefusedError

@@ -1,4 +1,4 @@
-# Issue 12: dqn_sb3 from its comparison config (experiments/sota/m2-dqn-sb3.yaml) tuned for the state-of-the-art
+# The state-of-the-art comparison: dqn_sb3 from its comparison config (experiments/sota/m2-dqn-sb3.yaml) tuned for the state-of-the-art
 # comparison, under the same search as every other learner (sweeps/tune-sota/*.yaml: 4 keys, `harness tune SPEC
 # --trials 16 --workers 2`, 2 seeds, the comparison's budget of 15,000 environment steps on M2; `make tune-sota`
 # runs them all). The score is the median environment step at which the greedy policy converged (greedy_window),

@@ -1,4 +1,4 @@
-# Issue 12: the paper's DQN (its Table 2 setting, experiments/m2.yaml), over its own three trend-table knobs and
+# The state-of-the-art comparison: the paper's DQN (its Table 2 setting, experiments/m2.yaml), over its own three trend-table knobs and
 # the target-network period it does not state, tuned for the state-of-the-art comparison, under the same search as
 # every other learner (sweeps/tune-sota/*.yaml: 4 keys, `harness tune SPEC --trials 16 --workers 2`, 2 seeds, the
 # comparison's budget of 15,000 environment steps on M2; `make tune-sota` runs them all). The score is the median

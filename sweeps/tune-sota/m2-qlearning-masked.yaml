@@ -1,4 +1,4 @@
-# Issue 12: tabular Q-learning (../../experiments/sota/m2-qlearning-masked.yaml) tuned for the state-of-the-art
+# The state-of-the-art comparison: tabular Q-learning (../../experiments/sota/m2-qlearning-masked.yaml) tuned for the state-of-the-art
 # comparison, under the same search as every other learner (sweeps/tune-sota/*.yaml: 4 keys, `harness tune SPEC
 # --trials 16 --workers 2`, 2 seeds, the comparison's budget of 15,000 environment steps on M2; `make tune-sota`
 # runs them all). The score is the median environment step at which the greedy policy converged (greedy_window),

@@ -276,7 +276,7 @@ def test_load_config_leaves_builtin_names_and_map_text_alone(tmp_path):
         assert load_config(path).env.kwargs["map"] == spec
 
 
-# --- validated once (issue 19) -------------------------------------------------------------------------------
+# --- validated once -------------------------------------------------------------------------------
 
 
 def test_a_config_object_cannot_break_a_cross_field_rule() -> None:

@@ -1,4 +1,4 @@
-"""Two rules of config keys (issue 20, part 3): an unknown key names the close known ones, in experiment configs
+"""Two rules of config keys (part 3): an unknown key names the close known ones, in experiment configs
 and sweep specs alike; and the time limit is one key, ``env.max_episode_steps``, however a config writes it,
 with run folders written before the fold still read."""
 

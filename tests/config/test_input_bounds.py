@@ -1,6 +1,6 @@
 """Bad input is refused before anything runs: values, limits, environment ids, and the messages that say so.
 
-Issue 10, items 9, 11, 12 and 13. Every refusal is one ``error:`` line, exit code 2, and no run or sweep folder.
+The input limits, items 9, 11, 12 and 13. Every refusal is one ``error:`` line, exit code 2, and no run or sweep folder.
 """
 
 from __future__ import annotations

@@ -212,7 +212,7 @@ def test_a_deep_zoo_expression_is_one_line_of_import_zoo(expression, tmp_path, c
     assert main(["import-zoo", str(path), "--env-id", "GridNav-M1-v0", "--algo", "ppo", "--out", str(out)]) == 2
     line = _one_error_line(capsys)
     assert line.startswith(f"error: {path}: GridNav-M1-v0.policy_kwargs: cannot read '-----")
-    assert len(line) - len(str(path)) < 300  # the expression is not echoed whole (the path's length varies)
+    assert len(line) - len(str(path)) < 400  # the expression (3,000 characters or more) is not echoed whole
     assert not out.exists()
 
 

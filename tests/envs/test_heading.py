@@ -1,4 +1,4 @@
-"""Turn-aware learning (issue 5): the env's turn and step penalties, the heading channel of the observation, and
+"""Turn-aware learning: the env's turn and step penalties, the heading channel of the observation, and
 the greedy evaluator and Q-network over (cell, heading) states."""
 
 from __future__ import annotations

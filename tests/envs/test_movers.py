@@ -1,4 +1,5 @@
-"""Issue 21: the moving obstacles' rules, their collisions, masks, seeding, and the checkers on the new ids."""
+"""Moving obstacles and unseen maps: the moving obstacles' rules, their collisions, masks, seeding, and the checkers on
+the new ids."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Issue 21: the egocentric window (``view={"radius": r}``) at the map's corners and edges, and the goal offset."""
+"""Moving obstacles and unseen maps: the egocentric window (``view={"radius": r}``) at the map's corners and edges, and
+the goal offset."""
 
 from __future__ import annotations
 

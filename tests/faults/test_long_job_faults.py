@@ -1,4 +1,5 @@
-"""Issue 22: sweeps and searches under the faults a long job meets; each test pins one bullet of the issue."""
+"""The long-job faults: sweeps and searches under the faults a long job meets; each test pins one bullet of the
+issue."""
 
 from __future__ import annotations
 
@@ -456,9 +457,8 @@ def test_a_stopped_process_group_whose_parent_is_killed_leaves_no_worker_holding
         resumed = run_sweep_cli(spec, out, *args, timeout=300)
         assert resumed.returncode == 0, resumed.stderr[-2000:]
         assert complete_pairs(journal_trials(out, "ctrlz")) == all_pairs(cells=2, seeds=2)
-        for pid in workers:  # killed by the resume, not left stopped
-            stat = Path(f"/proc/{pid}/stat")
-            assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"
+        for pid in workers:  # killed by the resume, not left stopped: gone, or a zombie waiting for its reaper
+            assert process_state(pid) in (None, "Z"), (pid, process_state(pid))
     finally:
         for pid in workers:
             with __import__("contextlib").suppress(ProcessLookupError):
@@ -482,3 +482,12 @@ def test_too_few_file_descriptors_is_one_line_naming_the_limit(tmp_path: Path) -
     assert done.stderr.strip().splitlines() == [
         "error: harness sweep: Too many open files (too many open files; raise the limit (ulimit -n) and run the "
         "same command again)."], done.stderr
+
+
+def process_state(pid: int) -> str | None:
+    """The state letter of process ``pid`` from ``/proc`` (``T`` stopped, ``Z`` zombie ...), or None when no such
+    process is left."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return None

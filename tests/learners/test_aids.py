@@ -1,4 +1,4 @@
-"""The learning aids of issue 5: action masking, the masked TD target, potential-based shaping, random maps, and
+"""The learning aids of action masking, the masked TD target, potential-based shaping, random maps, and
 the configs and sweeps that use them.
 
 Every training run here is tiny (a few episodes, a short time limit) so that the file runs in seconds; the

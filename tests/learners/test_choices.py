@@ -1,4 +1,4 @@
-"""The choices the paper leaves unstated (issue 9, section 2): each config option's effect on the environment or
+"""The choices the paper leaves unstated (section 2): each config option's effect on the environment or
 the learner, with real values. See README, "The paper's unstated choices"."""
 
 from __future__ import annotations

@@ -40,7 +40,9 @@ def test_the_report_compares_the_engines_statistics_and_run_by_run(tmp_path: Pat
     assert len(rows) == 7, text
     first = rows[0].split(" | ")
     assert first[1:3] == ["all finished", "`first_success`"]
-    assert first[3].startswith("2/2") or first[3].startswith("1/2") or first[3].startswith("0/2")
+    succeeded = sum(json.loads(path.read_text(encoding="utf-8"))["convergence"]["episodes"]["first_success"]
+                    is not None for path in dirs["sb3"].glob(f"cell-0/seed-*/{SUMMARY}"))
+    assert first[3].startswith(f"{succeeded}/2"), (first, succeeded)  # the SB3 side's count, read off its runs
     # the same runs throughout, or not, depending on the CPU (tests/engines/test_batched_engine.py): the row adds up
     label, on_both, same, parted, where = (cell.strip() for cell in rows[4].strip("|").split("|"))
     assert (label, on_both, int(same) + int(parted)) == ("m1", "2", 2), rows[4]

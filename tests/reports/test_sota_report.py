@@ -1,4 +1,4 @@
-"""``harness analyze sota`` (issue 12, `harness.reports.sota`): the statistics on known values, and the report
+"""``harness analyze sota`` (`harness.reports.sota`): the statistics on known values, and the report
 from real (tiny) sweeps, with the tuned learners beside the untuned ones."""
 
 from __future__ import annotations

@@ -241,3 +241,20 @@ def test_from_alone_trains_that_runs_config_again_and_a_bare_train_is_one_line(t
     assert main(["train"]) == 2
     assert capsys.readouterr().err.splitlines() == [
         "error: harness train: give a CONFIG, or --from RUN_DIR to train that run's config again from its weights."]
+
+
+def test_a_checkpoint_continues_in_a_process_where_rl_zoo_patched_the_time_limit(tmp_path, capsys):
+    """Importing rl-baselines3-zoo replaces Gymnasium's ``TimeLimit`` with its ``PatchedTimeLimit`` subclass for
+    the whole process: a checkpoint written without the zoo still continues in a process that imported it."""
+    import gymnasium.wrappers
+    import rl_zoo3.gym_patches  # noqa: F401 - patches gymnasium.wrappers.TimeLimit for this process
+
+    assert gymnasium.wrappers.TimeLimit.__name__ == "PatchedTimeLimit"
+    config = write(tmp_path / "dqn.yaml", {**DQN, "budget": {"episodes": 30, "timesteps": None}})
+    out = tmp_path / "killed"
+    kill_after_checkpoint(config, out, after=10)  # a fresh process: no zoo, Gymnasium's own TimeLimit
+    code = main(["train", str(config), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "continuing from its checkpoint after episode" in err
+    assert read_summary(out)["episodes"] == 30

@@ -1,4 +1,5 @@
-"""Issue 21: the space-time planner, the greedy evaluation with movers, and the evaluation on held-out maps."""
+"""Moving obstacles and unseen maps: the space-time planner, the greedy evaluation with movers, and the evaluation on
+held-out maps."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """`harness train`'s run folder: it never deletes what is not its own run, and Ctrl-C leaves a readable run.
 
-Issue 10, items 5 and 8.
+The input limits, items 5 and 8.
 """
 
 from __future__ import annotations

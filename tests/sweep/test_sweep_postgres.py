@@ -264,6 +264,15 @@ def away_until_it_ends(proc: subprocess.Popen, server: dict[str, str], check, wh
     return found, stderr
 
 
+def _read_whole(path: Path) -> dict | None:
+    """A kept result as JSON, or None while it is not there or not yet whole (it is written by a rename, so a
+    reader sees all of it or none; a stored result's file is removed)."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
 def test_an_outage_mid_sweep_is_retried_and_a_result_finished_meanwhile_is_kept_and_stored(
         tmp_path: Path, own_server: dict[str, str]) -> None:
     url = own_server["url"]
@@ -283,6 +292,7 @@ def test_an_outage_mid_sweep_is_retried_and_a_result_finished_meanwhile_is_kept_
             # The run finishes while the server is away: its result is kept on disk, not lost.
             pending = wait_for(proc, lambda: list((out / "pending-results").glob("trial-*.json")),
                                "the finished run's result was kept", timeout=60)
+            kept = wait_for(proc, lambda: _read_whole(pending[0]), "the kept result was readable", timeout=30)
         finally:
             pg_ctl(own_server, "start")
         stdout, stderr = proc.communicate(timeout=180)
@@ -292,13 +302,12 @@ def test_an_outage_mid_sweep_is_retried_and_a_result_finished_meanwhile_is_kept_
     assert proc.returncode == 0, stderr
     assert summary_line(stdout, out).startswith(f"{out}: 4 runs complete, 0 failed;")
     assert "Traceback" not in stderr, stderr
-    kept = json.loads(pending[0].read_text(encoding="utf-8")) if pending[0].exists() else None
     assert not list((out / "pending-results").glob("trial-*.json"))  # stored once the server was back
     trials = {t.number: t for t in pg_trials(url, name)}
     assert complete_pairs(list(trials.values())) == all_pairs(cells=2, seeds=2)
     assert len(trials) == 4  # nothing ran twice
     assert trials[running[0].number].state == TrialState.COMPLETE
-    assert kept is None or kept["number"] == running[0].number
+    assert kept["number"] == running[0].number  # the result kept during the outage was the run in flight's
 
 
 def test_an_outage_past_the_retry_bound_is_one_error_line_and_the_resume_stores_the_kept_result(

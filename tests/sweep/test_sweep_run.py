@@ -77,7 +77,7 @@ def test_each_trial_stores_its_runs_summary_and_folder(three_seeds: tuple[Path, 
         assert trial_summary(trial.user_attrs) == {**summary, "cell": cell, "engine": "sb3"}
         assert summary["seed"] == seed
         assert summary["episodes"] == 3
-        # Scalars only (issue 20): the curves stay in the run folder, read from there.
+        # Scalars only: the curves stay in the run folder, read from there.
         assert all(v is None or isinstance(v, bool | int | float | str) for v in trial.user_attrs.values())
         assert trial.user_attrs["summary.final_greedy.success"] is summary["final_greedy"]["success"]
         assert "curves" not in trial.user_attrs

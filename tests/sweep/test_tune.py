@@ -126,7 +126,7 @@ def test_a_sweep_refuses_first_seed(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("spec", sorted(p.name for p in (REPO / "sweeps" / "tune-sota").glob("*.yaml")))
 def test_every_shipped_tuning_spec_builds_at_both_ends_of_its_space(spec: str) -> None:
-    """Each learner's search (issue 12) is 4 keys on the comparison's step budget, on seeds away from it; the
+    """Each learner's search is 4 keys on the comparison's step budget, on seeds away from it; the
     config at the low end and at the high end of every key (a list's first and last value) validates and builds
     its model."""
     from harness.run.preflight import check_env_config

@@ -76,8 +76,8 @@ def test_default_policy_is_the_one_the_library_builds(algo):
     model = cls("MlpPolicy", gym.make("GridNav-M1-v0"), device="cpu")
     net_arch, activation = DEFAULT_POLICY[algo]
     built = model.policy.net_arch
-    assert (built["pi"] if isinstance(built, dict) else built) == net_arch
-    assert built == {"pi": net_arch, "vf": net_arch} or built == net_arch
+    # actor-critic learners build one network per head, the Q-networks one list
+    assert built == ({"pi": net_arch, "vf": net_arch} if isinstance(built, dict) else net_arch)
     assert model.policy.activation_fn is ACTIVATIONS[activation]
 
 
