@@ -39,7 +39,7 @@ from pathlib import Path
 import torch
 torch.set_num_threads(1)
 sys.path.insert(0, {repo!r})
-from harness.config.schema import load_config
+from harness.config.loader import load_config
 from harness.engines.run_state import open_run
 from harness.engines.trainer import BatchTrainer
 from harness.run.train import train

@@ -62,7 +62,7 @@ def time_greedy(run_dir: Path, evals: int) -> dict[str, Any]:
     """Time the recorder's greedy evaluation of the run's trained network ``evals`` times (milliseconds)."""
     import torch
 
-    from harness.config.schema import load_config
+    from harness.config.loader import load_config
     from harness.core.environment import make_env
     from harness.core.greedy import GreedyEvaluator
     from harness.core.recorder import EpisodeRecorder, FunctionLearner

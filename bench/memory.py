@@ -168,7 +168,7 @@ def replay_buffer(config_path: Path) -> tuple[int, int]:
     import gymnasium as gym
     import numpy as np
 
-    from harness.config.schema import load_config
+    from harness.config.loader import load_config
 
     config = load_config(config_path)
     env = gym.make(config.env.id, **config.env.kwargs)

@@ -16,7 +16,7 @@ import torch
 from benchlib import arg_parser
 
 import envs  # noqa: F401 - registers the environments
-from harness.config.schema import load_config
+from harness.config.loader import load_config
 from harness.core.schedules import EpisodeSchedule
 from harness.learners.dqn import build_model
 

@@ -100,8 +100,8 @@ def run_bare(config_path: Path, timesteps: int, variant: str, exploration: str) 
     from stable_baselines3.common.logger import Logger
 
     import envs  # noqa: F401 - registers the GridNav environments
+    from harness.config.loader import load_config
     from harness.config.registry import ACTIVATIONS
-    from harness.config.schema import load_config
     from harness.core.schedules import EpisodeSchedule
     from harness.learners.dqn import build_model
 

@@ -21,7 +21,7 @@ except PackageNotFoundError:  # a source tree on sys.path without an install
 
 #: Each public name and the module that defines it.
 _WHERE = {"ConfigError": "harness.config.errors", "ExperimentConfig": "harness.config.schema",
-          "load_config": "harness.config.schema", "LoadedRun": "harness.run.play", "load_run": "harness.run.play",
+          "load_config": "harness.config.loader", "LoadedRun": "harness.run.play", "load_run": "harness.run.play",
           "RunResult": "harness.run.train", "train": "harness.run.train"}
 
 __all__ = ["ConfigError", "ExperimentConfig", "LoadedRun", "RunResult", "load_config", "load_run", "train"]

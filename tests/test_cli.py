@@ -13,7 +13,7 @@ import yaml
 from conftest import REPO, tiny_dqn
 
 from harness.cli import main
-from harness.config.schema import load_config, validate
+from harness.config.loader import load_config, validate
 
 EXPERIMENTS = sorted((REPO / "experiments").glob("*.yaml"))
 #: A DQN run on M1 of 5 episodes with a small replay buffer.

@@ -17,7 +17,7 @@ from conftest import REPO, tiny_dqn
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from harness.cli import main
-from harness.config.schema import validate
+from harness.config.loader import validate
 from harness.run.train import train
 from harness.sweep import load_sweep
 from harness.sweep.table import budget_text, trend_table, verdict

@@ -8,7 +8,6 @@ Its keys are a public contract addressed by dotted path
 from __future__ import annotations
 
 from collections.abc import Collection
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
@@ -25,12 +24,10 @@ from pydantic import (
     model_validator,
 )
 
-from envs.gridmap import BUILTIN_MAPS
 from harness.config import limits, sections
 from harness.config.errors import ConfigError, close_keys, model_keys
-from harness.config.heldout import EvaluationConfig, resolve_evaluation_maps
+from harness.config.heldout import EvaluationConfig
 from harness.config.learner_table import ALGORITHMS, SB3_ALGORITHMS
-from harness.config.loader import apply_overrides, read_yaml
 from harness.config.registry import ACTIVATIONS, CONVERGENCE_NAMES, DECIDED_AT_END, LOSSES
 
 
@@ -376,14 +373,6 @@ def first_error(exc: ValidationError, model: type[BaseModel] | None = None) -> t
     return key, message
 
 
-def validate(data: dict[str, Any], source: str) -> ExperimentConfig:
-    """Validate a config mapping; the first problem is raised as a `ConfigError` naming ``source`` and the key."""
-    try:
-        config = ExperimentConfig.model_validate(data)
-    except ValidationError as exc:
-        key, message = first_error(exc, ExperimentConfig)
-        raise ConfigError(source, key, message) from None
-    return config
 
 
 #: What each learning aid and option is for, where an SB3 learner refuses it.
@@ -432,58 +421,13 @@ def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
     return None
 
 
-def resolved_map(spec: str, base_dir: Path) -> str:
-    """A map file path made absolute against ``base_dir`` when the file exists there; other specs unchanged."""
-    if "\n" in spec or spec in BUILTIN_MAPS or spec.startswith("random:") or Path(spec).is_absolute():
-        return spec
-    candidate = base_dir / spec
-    return str(candidate.resolve()) if candidate.exists() else spec
 
 
-def _resolve_map_path(data: dict[str, Any], base_dir: Path) -> None:
-    """Make a relative ``env.kwargs.map`` file path absolute, relative to the config file when it exists there."""
-    kwargs = (data.get("env") or {}).get("kwargs") if isinstance(data.get("env"), dict) else None
-    if not isinstance(kwargs, dict) or not isinstance(kwargs.get("map"), str):
-        return
-    kwargs["map"] = resolved_map(kwargs["map"], base_dir)
 
 
-def names_override(key: str, overrides: Collection[str]) -> bool:
-    """True when the problem at dotted ``key`` comes from an override: the key one sets, lies under or above."""
-    return any(key == k or key.startswith(f"{k}.") or k.startswith(f"{key}.") for k in overrides)
 
 
-def validate_overridden(data: dict[str, Any], overrides: Collection[str], source: str,
-                        override_source: str = "--set") -> ExperimentConfig:
-    """Validate ``data`` (with ``overrides`` already applied); a problem at an overridden key names
-    ``override_source``: ``--set a.b.c.d=1`` is the command line's mistake, not the file's."""
-    try:
-        return validate(data, source)
-    except ConfigError as exc:
-        if exc.key and names_override(exc.key, overrides):
-            raise ConfigError(override_source, exc.key, exc.problem) from None
-        raise
 
 
-def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
-    """Read, override and validate an experiment config file."""
-    data = apply_overrides(read_yaml(path), overrides or {})
-    _resolve_map_path(data, Path(path).parent)
-    resolve_evaluation_maps(data, lambda spec: resolved_map(spec, Path(path).parent))
-    return validate_overridden(data, list(overrides or {}), str(path))
 
 
-def flat_config(config: ExperimentConfig) -> dict[str, Any]:
-    """Every leaf of a config by its dotted key (``dqn.learning_rate``, ``env.kwargs.map``...), in JSON types;
-    a list (``policy.net_arch``) is one leaf."""
-    flat: dict[str, Any] = {}
-
-    def walk(node: dict[str, Any], prefix: str) -> None:
-        for key, value in node.items():
-            if isinstance(value, dict) and value:
-                walk(value, f"{prefix}{key}.")
-            else:
-                flat[f"{prefix}{key}"] = value
-
-    walk(config.model_dump(mode="json"), "")
-    return flat

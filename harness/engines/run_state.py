@@ -20,7 +20,6 @@ Random draws, and what they share with the SB3 engine's run of the same seed (``
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,14 +32,13 @@ import torch
 from envs.planning import env_optimum
 from harness.config.schema import ExperimentConfig
 from harness.core.environment import make_env
-from harness.core.files import atomic_write
 from harness.core.greedy import GreedyEvaluator
 from harness.core.recorder import EpisodeRecorder, Learner, Row
 from harness.core.schedules import EpisodeSchedule
 from harness.engines.replay import RunReplay
 from harness.learners.dqn import PaperDQN, build_model, param_count
-from harness.run.run_folder import CONFIG, EPISODES, MODEL, SUMMARY, TB, RunFolderLock
-from harness.run.writers import EpisodesCsv, SummaryJson, TensorBoardEvents
+from harness.run.lifecycle import RunFolder
+from harness.run.run_folder import MODEL, RunFolderLock
 
 
 @dataclass(eq=False)
@@ -162,14 +160,11 @@ def open_run(config: ExperimentConfig, run_dir: Path, *, hparam_keys: Sequence[s
     """Prepare ``run_dir`` as `harness.run.train.train` does (a folder of another config or seed is refused, and
     so is one that another run holds: the run holds the folder's lock until `close_run` or `abandon_run`) and
     build the run's environment, SB3 model (initial weights) and generators. ``config`` carries its seed."""
-    from harness.run.train import RunFolderRefusedError, foreign_content
-
-    problem = foreign_content(run_dir, config)
-    if problem is not None:
-        raise RunFolderRefusedError("--out", run_dir, problem, "")
-    lock = RunFolderLock(run_dir).acquire()
+    folder = RunFolder(run_dir, config, tb_dir)
+    folder.refuse_foreign()
+    lock = folder.lock().acquire()
     try:
-        run = _open_run(config, run_dir, hparam_keys=hparam_keys, tb_dir=tb_dir, on_episode=on_episode)
+        run = _open_run(folder, hparam_keys=hparam_keys, on_episode=on_episode)
     except BaseException:
         lock.release()
         raise
@@ -177,26 +172,17 @@ def open_run(config: ExperimentConfig, run_dir: Path, *, hparam_keys: Sequence[s
     return run
 
 
-def _open_run(config: ExperimentConfig, run_dir: Path, *, hparam_keys: Sequence[str] | None,
-              tb_dir: Path | None, on_episode: Callable[[Row], None] | None) -> RunState:
-    """`open_run` in ``run_dir``, whose lock the caller holds."""
-    from harness.run.train import RunFolderRefusedError, _prepare_run_dir, foreign_content, run_hparams
-
-    problem = foreign_content(run_dir, config)
-    if problem is not None:
-        raise RunFolderRefusedError("--out", run_dir, problem, "")
-    _prepare_run_dir(run_dir)  # an SB3-engine checkpoint there is not continued: the run starts over
-    tb_path = tb_dir if tb_dir is not None else run_dir / TB
-    shutil.rmtree(tb_path, ignore_errors=True)
-    atomic_write(run_dir / CONFIG, config.to_yaml())
+def _open_run(folder: RunFolder, *, hparam_keys: Sequence[str] | None,
+              on_episode: Callable[[Row], None] | None) -> RunState:
+    """`open_run` in ``folder``, whose lock the caller holds."""
+    config, run_dir = folder.config, folder.path
+    folder.refuse_foreign()  # again, under the lock
+    folder.prepare()  # an SB3-engine checkpoint there is not continued: the run starts over
     env = make_env(config)
     schedule = EpisodeSchedule(config.exploration)
     model = build_model(config, env, schedule)  # seeds numpy's and torch's global generators and the action space
     model.replay_buffer = None  # the run's memory is its RunReplay; SB3's would double it
-    writers = [EpisodesCsv(run_dir / EPISODES), SummaryJson(run_dir / SUMMARY),
-               TensorBoardEvents(tb_path, run_hparams(config, hparam_keys),
-                                 time_limit=env.spec.max_episode_steps if env.spec is not None else None,
-                                 collision_ends=env.unwrapped.on_collision == "terminate")]
+    writers = folder.writers(env, hparam_keys)
     run = RunState(config=config, run_dir=run_dir, env=env, evaluator=GreedyEvaluator(env.unwrapped), model=model,
                    schedule=schedule, replay=RunReplay(model.buffer_size, tuple(env.observation_space.shape)),
                    rng=np.random.RandomState(config.seed), writers=writers, on_episode=on_episode)

@@ -31,7 +31,7 @@ import numpy as np
 from envs.gridnav import GridNavEnv
 from envs.planning import env_optimum
 from harness.config.errors import ConfigError
-from harness.config.schema import validate
+from harness.config.loader import validate
 from harness.core.environment import make_env
 from harness.reports import sota
 from harness.run import run_folder

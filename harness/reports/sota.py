@@ -50,7 +50,8 @@ import scipy.stats
 
 from envs.planning import optimum
 from harness.config.errors import ConfigError
-from harness.config.schema import ConvergenceConfig, validate
+from harness.config.loader import validate
+from harness.config.schema import ConvergenceConfig
 from harness.core.metrics import convergence_episodes
 from harness.core.survival import censoring_point, km_median, logrank
 from harness.reports.report import plot_paths

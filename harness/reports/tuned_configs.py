@@ -25,8 +25,7 @@ from typing import Any
 import yaml
 
 from harness.config.errors import ConfigError
-from harness.config.loader import apply_overrides, read_yaml
-from harness.config.schema import validate
+from harness.config.loader import apply_overrides, read_yaml, validate
 from harness.sweep.spec import SweepSpec, load_sweep
 from harness.sweep.tune_trials import STOPPED_ATTR
 

@@ -2,7 +2,7 @@
 
 `harness.train` writes a run folder; ``harness play``, ``harness report``, `harness.load_run`, the sweep folder's
 reader and train's own resume check read it through the functions here, so that each file is parsed in one
-place and a config read back is validated as every other config is (`harness.config.schema.load_config`).
+place and a config read back is validated as every other config is (`harness.config.loader.load_config`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ import pandas as pd
 
 from harness.config.errors import ConfigError
 from harness.config.limits import NestingError, load_json_text
-from harness.config.schema import ExperimentConfig, load_config
+from harness.config.loader import load_config
+from harness.config.schema import ExperimentConfig
 
 CONFIG = "config.yaml"  #: the resolved config that ran (`ExperimentConfig.to_yaml`)
 EPISODES = "episodes.csv"  #: one row per training episode (`harness.core.recorder.EPISODE_COLUMNS`)

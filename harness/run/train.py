@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import random
-import shutil
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -16,9 +15,8 @@ import torch
 
 from envs.planning import env_optimum
 from harness.config.errors import ConfigError
-from harness.config.learner_table import ALGORITHMS
-from harness.config.loader import apply_overrides
-from harness.config.schema import ExperimentConfig, flat_config, load_config, validate_overridden
+from harness.config.loader import apply_overrides, load_config, validate_overridden
+from harness.config.schema import ExperimentConfig
 from harness.core.checkpoint import (
     FIX,
     Checkpoint,
@@ -28,30 +26,22 @@ from harness.core.checkpoint import (
     write_checkpoint,
 )
 from harness.core.environment import make_env
-from harness.core.files import atomic_write
 from harness.core.greedy import GreedyEvaluator
 from harness.core.interrupt import stop_on_sigint, stop_requested
 from harness.core.progress import progress_bar
 from harness.core.recorder import EpisodeRecorder, EpisodeWriter, Learner
 from harness.learners import RUNNERS
 from harness.run.evaluation import evaluate_run
+from harness.run.lifecycle import RunFolder
 from harness.run.preflight import check_env_config
 from harness.run.run_folder import (
     CHECKPOINT,
     CONFIG,
-    DERIVED_FILES,
-    EPISODES,
-    LOCK,
     MODEL,
     QTABLE,
-    RUN_FILES,
-    SUMMARY,
-    TB,
-    RunFolderLock,
-    is_complete,
     read_config,
 )
-from harness.run.writers import EpisodesCsv, LogLines, ProgressBar, SummaryJson, TensorBoardEvents
+from harness.run.writers import LogLines, ProgressBar
 
 
 @dataclass(frozen=True)
@@ -62,14 +52,6 @@ class RunResult:
     run_dir: Path
     summary: dict[str, Any]
     episodes: pd.DataFrame
-
-
-class RunFolderRefusedError(ConfigError):
-    """A run folder that holds something other than a run of this config and seed: ``reason`` says what."""
-
-    def __init__(self, source: str, run_dir: Path, reason: str, hint: str) -> None:
-        super().__init__(source, str(run_dir), reason + hint)
-        self.run_dir, self.reason = run_dir, reason
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -115,65 +97,16 @@ def resolve(config: ExperimentConfig | str | Path, seed: int | None = None,
     return config, source
 
 
-def foreign_content(run_dir: Path, config: ExperimentConfig) -> str | None:
-    """Why ``run_dir`` is not a folder that ``config`` (with its seed) may write into, or None when it is: a
-    missing or empty folder, or one holding only the files of a run of this same config and seed."""
-    if not run_dir.exists():
-        return None
-    if not run_dir.is_dir():
-        return "is not a folder."
-    names = {p.name for p in run_dir.iterdir()} - {LOCK}  # a lock (or a killed run's file) is no content
-    if not names:
-        return None
-    unknown = sorted(names - set(RUN_FILES) - set(DERIVED_FILES))
-    if unknown:
-        return f"holds {len(unknown)} file(s) that no run writes (such as {unknown[0]!r})."
-    try:
-        saved = read_config(run_dir)
-    except (OSError, UnicodeDecodeError, ValueError):  # ConfigError and YAMLError are ValueErrors
-        # A run that stopped before its config was whole (a full disk, a kill) left only run files and no
-        # summary: its folder is re-run, as a sweep's resume needs. A finished run's damaged config is not.
-        return None if not is_complete(run_dir) else f"holds run files without a valid {CONFIG}."
-    if saved == config:
-        return None
-    if saved.model_copy(update={"seed": config.seed}) == config:
-        return f"holds the run of seed {saved.seed}, not of seed {config.seed}."
-    return "holds the run of a different config (its config.yaml differs)."
-
-
-def _refuse_foreign(run_dir: Path, config: ExperimentConfig, overwrite: bool, source: str) -> str | None:
-    """Refuse a folder that holds anything but a run of this config and seed (unless ``overwrite``); what it
-    holds else (`foreign_content`), which ``overwrite`` lets the run replace."""
-    problem = foreign_content(run_dir, config)
-    if problem is not None and not (overwrite and run_dir.is_dir()):
-        hint = " Pass --overwrite to replace its run files." if run_dir.is_dir() else ""
-        raise RunFolderRefusedError(source, run_dir, problem, hint)
-    return problem
-
-
-def _checkpoint_to_continue(run_dir: Path, config: ExperimentConfig, overwrite: bool, source: str,
+def _checkpoint_to_continue(folder: RunFolder, overwrite: bool, source: str,
                             trust: bool = False) -> Checkpoint | None:
-    """The checkpoint a run of ``config`` in ``run_dir`` continues from (`harness.core.checkpoint`), or None: none
-    there, or ``overwrite`` (a run from the start). Refuses, before anything is written, a folder that holds
-    anything but a run of this config and seed (unless ``overwrite``) and a damaged checkpoint; one of an older
-    harness (a pickle) is read only with ``trust``."""
-    problem = _refuse_foreign(run_dir, config, overwrite, source)
-    if overwrite or problem is not None or not (run_dir / CHECKPOINT).is_file():
+    """The checkpoint a run continues from in ``folder`` (`harness.core.checkpoint`), or None: none there, or
+    ``overwrite`` (a run from the start). Refuses, before anything is written, a folder that holds anything but
+    a run of this config and seed (unless ``overwrite``) and a damaged checkpoint; one of an older harness (a
+    pickle) is read only with ``trust``."""
+    problem = folder.refuse_foreign(source, overwrite)
+    if overwrite or problem is not None or not (folder.path / CHECKPOINT).is_file():
         return None
-    return read_checkpoint(run_dir / CHECKPOINT, config.to_yaml(), trust=trust)
-
-
-def _prepare_run_dir(run_dir: Path, keep: Sequence[str] = ()) -> None:
-    """Create ``run_dir`` and remove an earlier run's files but ``keep`` (never files that no run writes)."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    for name in (*RUN_FILES, *DERIVED_FILES):
-        if name in keep:
-            continue
-        target = run_dir / name
-        if target.is_dir() and not target.is_symlink():
-            shutil.rmtree(target)
-        elif target.exists() or target.is_symlink():
-            target.unlink()
+    return read_checkpoint(folder.path / CHECKPOINT, folder.config.to_yaml(), trust=trust)
 
 
 def start_from_run(config: ExperimentConfig, source_dir: Path, run_dir: Path) -> Path:
@@ -212,21 +145,6 @@ def start_from_run(config: ExperimentConfig, source_dir: Path, run_dir: Path) ->
     return model
 
 
-def run_hparams(config: ExperimentConfig, keys: Sequence[str] | None = None) -> dict[str, Any]:
-    """The hyper-parameters a run shows in TensorBoard's HPARAMS tab, by dotted config key (`flat_config`).
-
-    ``keys`` None (a single run): every key of the config, less the other algorithms' sections (and
-    ``policy.*`` for Q-learning). Given (a sweep, `Sweep.hparam_keys`): those keys and ``seed``, so that every
-    run of a sweep has the same columns there.
-    """
-    flat = flat_config(config)
-    if keys is None:
-        others = [name for name in ALGORITHMS if name != config.algo]
-        others += ["policy"] if config.algo == "qlearning" else []
-        return {k: v for k, v in flat.items() if k.split(".")[0] not in others}
-    return {k: flat[k] for k in ("seed", *keys) if k in flat}
-
-
 def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out: str | Path | None = None,
           overrides: dict[str, Any] | None = None, progress: bool | None = None,
           on_episode: Callable[[dict[str, Any]], None] | None = None, log_every: int | None = None,
@@ -243,7 +161,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
         progress: show a progress bar (default: when stderr is a terminal and ``CI`` is unset).
         on_episode: called with each ``episodes.csv`` row as training goes (see `EpisodeRecorder`).
         log_every: print a line every this many episodes to ``log_stream`` (default stdout); None: no lines.
-        hparam_keys: the dotted config keys TensorBoard's HPARAMS tab shows (see `run_hparams`).
+        hparam_keys: the dotted config keys TensorBoard's HPARAMS tab shows (see `harness.run.lifecycle.run_hparams`).
         tb_dir: the folder of the TensorBoard event file (default ``<run folder>/tb``; a sweep names it by cell).
         overwrite: write into a folder that holds something other than a run of this config and seed
             (its run files are replaced; files no run writes are left alone), or start again a run that holds
@@ -267,37 +185,31 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     run_dir = Path(out) if out is not None else default_run_dir(config)
     start = start_from_run(config, Path(start_from), run_dir) if start_from is not None else None
     source = "--out" if out is not None else "run folder"
-    _refuse_foreign(run_dir, config, overwrite, source)  # before the lock creates the folder
-    with RunFolderLock(run_dir):
-        return _train_in(config, run_dir, source, start=start, start_from=start_from, progress=progress,
+    folder = RunFolder(run_dir, config, Path(tb_dir) if tb_dir is not None else None)
+    folder.refuse_foreign(source, overwrite)  # before the lock creates the folder
+    with folder.lock():
+        return _train_in(config, folder, source, start=start, start_from=start_from, progress=progress,
                          on_episode=on_episode, log_every=log_every, log_stream=log_stream, hparam_keys=hparam_keys,
-                         tb_dir=tb_dir, overwrite=overwrite, trust_run_folder=trust_run_folder)
+                         overwrite=overwrite, trust_run_folder=trust_run_folder)
 
 
-def _train_in(config: ExperimentConfig, run_dir: Path, source: str, *, start: Path | None,
+def _train_in(config: ExperimentConfig, folder: RunFolder, source: str, *, start: Path | None,
               start_from: str | Path | None, progress: bool | None,
               on_episode: Callable[[dict[str, Any]], None] | None, log_every: int | None,
-              log_stream: TextIO | None, hparam_keys: Sequence[str] | None, tb_dir: str | Path | None,
+              log_stream: TextIO | None, hparam_keys: Sequence[str] | None,
               overwrite: bool, trust_run_folder: bool) -> RunResult:
-    """`train` in ``run_dir``, whose lock the caller holds."""
-    resumed = _checkpoint_to_continue(run_dir, config, overwrite, source, trust_run_folder)
-    _prepare_run_dir(run_dir, keep=(CHECKPOINT, TB) if resumed is not None else ())
-    tb_path = Path(tb_dir) if tb_dir is not None else run_dir / TB
-    if resumed is None:
-        shutil.rmtree(tb_path, ignore_errors=True)  # a rerun's events replace the earlier run's
-    else:
+    """`train` in ``folder``, whose lock the caller holds."""
+    run_dir = folder.path
+    resumed = _checkpoint_to_continue(folder, overwrite, source, trust_run_folder)
+    folder.prepare(continuing=resumed is not None)
+    if resumed is not None:
         print(f"{run_dir}: continuing from its checkpoint after episode {len(resumed.rows)} "
               f"({resumed.rows[-1]['timesteps'] if resumed.rows else 0} timesteps)", file=sys.stderr)
-    atomic_write(run_dir / CONFIG, config.to_yaml())
     torch.set_num_threads(config.torch_threads)
     seed_everything(config.seed)
     env = make_env(config)
     evaluator = GreedyEvaluator(env.unwrapped)
-    writers: list[EpisodeWriter] = [
-        EpisodesCsv(run_dir / EPISODES), SummaryJson(run_dir / SUMMARY),
-        TensorBoardEvents(tb_path, run_hparams(config, hparam_keys), time_limit=env.spec.max_episode_steps
-                          if env.spec is not None else None,
-                          collision_ends=env.unwrapped.on_collision == "terminate")]
+    writers: list[EpisodeWriter] = folder.writers(env, hparam_keys)
     bar = progress_bar(progress, total=config.budget.episodes, desc=f"{config.name} seed {config.seed}", unit="ep",
                        leave=False)
     if bar is not None:

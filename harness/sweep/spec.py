@@ -30,16 +30,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from harness.config import limits
 from harness.config.errors import ConfigError
-from harness.config.loader import apply_overrides, read_yaml
-from harness.config.schema import (
-    ExperimentConfig,
-    first_error,
+from harness.config.loader import (
+    apply_overrides,
     flat_config,
     load_config,
     names_override,
+    read_yaml,
     resolved_map,
     validate,
 )
+from harness.config.schema import ExperimentConfig, first_error
 from harness.engines import ENGINES
 from harness.run.preflight import check_env_config
 

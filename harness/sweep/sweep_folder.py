@@ -27,8 +27,8 @@ from pydantic import ValidationError
 from envs.gridmap import GridMap
 from harness.config.errors import ConfigError
 from harness.config.limits import NestingError, load_json_text
-from harness.config.loader import load_yaml_text
-from harness.config.schema import ExperimentConfig, first_error, validate
+from harness.config.loader import load_yaml_text, validate
+from harness.config.schema import ExperimentConfig, first_error
 from harness.core.environment import make_env
 from harness.run.run_folder import is_complete
 from harness.sweep.spec import Cell, Sweep, SweepSpec, load_sweep

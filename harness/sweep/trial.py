@@ -99,7 +99,7 @@ def drop_lost(claim: Claim) -> None:
 def record_failure(study: st.SweepStudy, claim: Claim, exc: Exception) -> None:
     """Fail the claim's trial with ``exc`` as its ``error``, and say why on stderr: one line for what a user or
     the system can cause (a folder in the way, a bad value, a file the system refused), a traceback for a bug."""
-    from harness.run.train import RunFolderRefusedError
+    from harness.run.lifecycle import RunFolderRefusedError
 
     study.fail(claim, error=f"{exc.__class__.__name__}: {exc}")
     where = f"run cell {claim.cell} seed {claim.seed} failed"

@@ -33,8 +33,8 @@ from typing import Any
 import yaml
 
 from harness.config.errors import ConfigError
-from harness.config.loader import read_yaml
-from harness.config.schema import ExperimentConfig, load_config, validate
+from harness.config.loader import load_config, read_yaml, validate
+from harness.config.schema import ExperimentConfig
 from harness.run.run_folder import read_config
 from harness.zoo.syntax import (
     ExpressionError,

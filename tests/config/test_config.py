@@ -16,8 +16,8 @@ from stable_baselines3 import DQN
 
 from harness.config.errors import ConfigError
 from harness.config.learner_table import ALGORITHMS, SB3_ALGORITHMS
-from harness.config.loader import apply_overrides, parse_override, read_yaml, set_dotted
-from harness.config.schema import ExperimentConfig, load_config, validate
+from harness.config.loader import apply_overrides, load_config, parse_override, read_yaml, set_dotted, validate
+from harness.config.schema import ExperimentConfig
 from harness.config.sections import algorithm_class
 from harness.learners import RUNNER_KINDS, RUNNERS
 
@@ -333,7 +333,7 @@ def test_the_sb3_sections_follow_the_paper_s_learners_in_the_table_s_order():
 
 
 def test_reading_a_config_does_not_import_sb3_contrib():
-    code = ("import sys; from harness.config.schema import load_config; "
+    code = ("import sys; from harness.config.loader import load_config; "
             "load_config('experiments/m1-qlearning.yaml'); load_config('experiments/sota/m1-ppo.yaml'); "
             "print('sb3_contrib' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], cwd=EXPERIMENTS.parent, capture_output=True, text=True,

@@ -12,8 +12,9 @@ import yaml
 from conftest import tiny_dqn
 
 from harness.cli import main
+from harness.run.lifecycle import foreign_content
 from harness.run.run_folder import read_config
-from harness.run.train import foreign_content, train
+from harness.run.train import train
 
 
 def _write(path: Path, data: dict) -> Path:

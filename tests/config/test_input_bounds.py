@@ -238,7 +238,7 @@ def test_more_torch_threads_than_cores_are_refused(tmp_path, capsys):
 
 def test_a_saved_config_with_more_threads_than_cores_still_loads(tmp_path):
     # A run folder made on a larger machine: `harness report` reads its config.yaml here.
-    from harness.config.schema import load_config
+    from harness.config.loader import load_config
 
     config = _write(tmp_path / "exp.yaml", _with(torch_threads=100_000))
     assert load_config(config).torch_threads == 100_000

@@ -26,8 +26,7 @@ from harness.cli import main
 from harness.config import limits
 from harness.config.errors import ConfigError
 from harness.config.heldout import MAX_EVALUATION_MAPS, expand_maps
-from harness.config.loader import NestingError, load_yaml_text, parse_override
-from harness.config.schema import load_config
+from harness.config.loader import NestingError, load_config, load_yaml_text, parse_override
 from harness.run.map_checks import check_random_draw, solvable_draws
 from harness.run.preflight import check_env_config
 from harness.zoo.convert import default_name

@@ -36,7 +36,8 @@ from conftest import EXPERIMENTS
 from stable_baselines3 import DQN
 from stable_baselines3.common.logger import Logger
 
-from harness.config.schema import ExperimentConfig, load_config
+from harness.config.loader import load_config
+from harness.config.schema import ExperimentConfig
 from harness.core.environment import make_env
 from harness.core.greedy import GreedyEvaluator
 from harness.core.schedules import EpisodeSchedule

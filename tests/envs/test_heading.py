@@ -11,7 +11,7 @@ from torch import nn
 import envs  # noqa: F401 - registers the GridNav environments
 from envs import GridNavEnv
 from envs.gridnav import NO_HEADING
-from harness.config.schema import validate
+from harness.config.loader import validate
 from harness.core.environment import make_env
 from harness.core.greedy import GreedyEvaluator
 from harness.core.schedules import EpisodeSchedule

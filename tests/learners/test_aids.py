@@ -23,8 +23,8 @@ from envs import GridNavEnv, MapError, load_map, random_map
 from envs.planning import shortest_path
 from envs.wrappers import PotentialShaping
 from harness.config.errors import ConfigError
-from harness.config.loader import apply_overrides
-from harness.config.schema import AidsConfig, ExperimentConfig, load_config, validate
+from harness.config.loader import apply_overrides, load_config, validate
+from harness.config.schema import AidsConfig, ExperimentConfig
 from harness.core.environment import make_env
 from harness.core.greedy import GreedyEvaluator
 from harness.core.schedules import EpisodeSchedule

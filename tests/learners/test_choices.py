@@ -16,8 +16,8 @@ from torch import nn
 
 import envs  # noqa: F401 - registers the GridNav ids
 from envs.gridnav import ENCODINGS
-from harness.config.loader import apply_overrides
-from harness.config.schema import ExperimentConfig, validate
+from harness.config.loader import apply_overrides, validate
+from harness.config.schema import ExperimentConfig
 from harness.core.environment import make_env
 from harness.core.greedy import GreedyEvaluator
 from harness.core.schedules import EpisodeSchedule, epsilon_after

@@ -14,13 +14,13 @@ import yaml
 from harness.cli import main
 from harness.config.errors import ConfigError
 from harness.config.learner_table import SB3_ALGORITHMS
-from harness.config.schema import validate
+from harness.config.loader import validate
 from harness.config.sections import algorithm_class
 from harness.core.greedy import GreedyEvaluator
 from harness.core.metrics import CONVERGENCE_DEFINITIONS
 from harness.core.recorder import EPISODE_COLUMNS
+from harness.run.lifecycle import run_hparams
 from harness.run.play import load_run
-from harness.run.train import run_hparams
 
 #: Small rollouts and an early start for the learners whose defaults need thousands of steps before learning.
 FAST = {

@@ -21,8 +21,8 @@ from conftest import REPO
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from harness.config.loader import read_yaml
-from harness.config.schema import ConvergenceConfig, validate
+from harness.config.loader import read_yaml, validate
+from harness.config.schema import ConvergenceConfig
 from harness.core.environment import make_env
 from harness.core.recorder import argmax_actions
 from harness.core.schedules import EpisodeSchedule, epsilon_after

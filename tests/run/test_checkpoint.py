@@ -19,7 +19,7 @@ import yaml
 from conftest import REPO, tiny_dqn
 
 from harness.cli import main
-from harness.config.schema import load_config, validate
+from harness.config.loader import load_config, validate
 from harness.core.checkpoint import read_checkpoint
 from harness.run.run_folder import CHECKPOINT, read_episodes, read_summary
 from harness.run.train import train

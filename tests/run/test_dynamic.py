@@ -17,7 +17,7 @@ from envs.gridmap import MOVES
 from envs.planning import dynamic_optimum, env_optimum, path_actions, space_time_path
 from harness.config.errors import ConfigError
 from harness.config.heldout import expand_maps
-from harness.config.schema import load_config
+from harness.config.loader import load_config
 from harness.core.greedy import GreedyEvaluator
 from harness.run.evaluation import evaluate_map
 from harness.run.preflight import check_env_config

@@ -18,7 +18,7 @@ from PIL import Image
 import harness
 from harness.cli import main
 from harness.config.errors import ConfigError
-from harness.config.schema import validate
+from harness.config.loader import validate
 from harness.run.train import RunResult, train
 
 #: Runs in ``python -I`` (no script folder, no PYTHONPATH, no user site) with ``harness`` made unimportable by a

@@ -26,7 +26,7 @@ from conftest import REPO, tiny_dqn
 
 from harness.cli import main
 from harness.config.errors import ConfigError
-from harness.config.schema import validate
+from harness.config.loader import validate
 from harness.core.checkpoint import MAGIC, read_checkpoint
 from harness.run.play import load_run
 from harness.run.run_folder import CHECKPOINT, LOCK, RunFolderLock, read_episodes, read_summary

@@ -14,9 +14,9 @@ from tensorboard.backend.event_processing.plugin_event_multiplexer import EventM
 from tensorboard.plugins.hparams import plugin_data_pb2
 
 from harness.config.learner_table import ALGORITHMS
-from harness.config.loader import apply_overrides
-from harness.config.schema import flat_config, validate
-from harness.run.train import RunResult, run_hparams, train
+from harness.config.loader import apply_overrides, flat_config, validate
+from harness.run.lifecycle import run_hparams
+from harness.run.train import RunResult, train
 from harness.sweep import run_sweep
 
 SB3_TAGS = ("rollout/ep_len_mean", "rollout/ep_rew_mean", "rollout/success_rate", "rollout/exploration_rate",

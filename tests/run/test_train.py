@@ -28,9 +28,9 @@ from torch import nn
 
 import harness
 from harness.config.errors import ConfigError
-from harness.config.loader import apply_overrides
+from harness.config.loader import apply_overrides, validate
 from harness.config.registry import LOSSES
-from harness.config.schema import ExperimentConfig, validate
+from harness.config.schema import ExperimentConfig
 from harness.core.environment import make_env
 from harness.core.greedy import GreedyEvaluator
 from harness.core.metrics import CONVERGENCE_DEFINITIONS, convergence_episode, convergence_episodes

@@ -16,7 +16,7 @@ from optuna.distributions import CategoricalDistribution
 from optuna.trial import TrialState
 from sweep_helpers import all_pairs, run_sweep_cli, summary_line, write_spec
 
-from harness.config.schema import validate
+from harness.config.loader import validate
 from harness.run import run_folder
 from harness.sweep import sweep_folder as folder
 from harness.sweep.dashboard import storage_of

@@ -20,8 +20,8 @@ from conftest import REPO
 import envs  # noqa: F401 - registers GridNav
 from harness.cli import main
 from harness.config.learner_table import ALGORITHMS
+from harness.config.loader import load_config, validate
 from harness.config.registry import ACTIVATIONS
-from harness.config.schema import load_config, validate
 from harness.config.sections import algorithm_class
 from harness.zoo.convert import DEFAULT_POLICY, HARNESS_TO_ZOO, ZOO_ALGOS
 from harness.zoo.syntax import ZooLoader, parse_expression, parse_schedule
