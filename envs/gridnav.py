@@ -114,7 +114,8 @@ class GridNavEnv(gym.Env):
         turn_penalty: reward subtracted on every change of direction (>= 0).
         observe_heading: add the heading channel to the observation.
         encoding: the observation encoding, one of `ENCODINGS`.
-        render_mode: ``"ansi"``, ``"rgb_array"``, ``"human"`` or None.
+        render_mode: ``"ansi"``, ``"rgb_array"``, ``"human"`` (a matplotlib window, drawn again after every
+            `reset` and `step`) or None.
         cell_pixels: side of one cell in ``rgb_array`` images, in pixels.
         n_movers: number of moving obstacles (0: the static map).
         mover_rule: ``"patrol"`` or ``"random"`` (`envs.movers.MOVER_RULES`).
@@ -271,9 +272,22 @@ class GridNavEnv(gym.Env):
         self.heading = None
         self.steps = 0
         self.turns = 0
+        if self.render_mode == "human":  # Gymnasium's convention: a human-mode env draws itself at each change
+            self.render()
         return self._observe(), self._info()
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """One move: `_move`'s (observation, reward, terminated, truncated, info); in ``human`` mode the new
+        state is then drawn (`render`), as Gymnasium expects of that mode."""
+        result = self._move(action)
+        if self.render_mode == "human":
+            self.render()
+        return result
+
+    def _move(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """The move ``action`` from the current cell: a collision (reward -1 - step_penalty; the episode ends
+        when ``on_collision`` is ``terminate``), or the new cell (reward 1 at the goal, else -step_penalty, less
+        turn_penalty for a change of heading)."""
         action = int(action)
         d_row, d_col = MOVES[action]
         row, col = self.position[0] + d_row, self.position[1] + d_col

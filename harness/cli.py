@@ -8,9 +8,13 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from harness.config.errors import ConfigError, os_error_line
 from harness.engines import ENGINES
+
+if TYPE_CHECKING:
+    from harness.config.schema import ExperimentConfig
 
 
 def _overrides(pairs: Sequence[str] | None) -> dict:
@@ -76,8 +80,21 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
     _import_gym_packages(args)
     config, _ = resolve(args.config, args.seed, _overrides(args.set))
-    sys.stdout.write(config.to_yaml())
+    sys.stdout.write(printed_config(config))
     return 0
+
+
+def printed_config(config: ExperimentConfig) -> str:
+    """The resolved config as ``harness check`` prints it: `ExperimentConfig.to_yaml`'s YAML without the learner
+    sections (``dqn:``, ``qlearning:``, ``ppo:`` ...) of the learners other than ``config.algo``, which its run
+    does not read. Loading it back gives ``config`` with those sections at their defaults."""
+    import yaml
+
+    from harness.config.learner_table import ALGORITHMS
+
+    data = {key: value for key, value in config.model_dump(mode="json").items()
+            if key not in ALGORITHMS or key == config.algo}
+    return yaml.safe_dump(data, sort_keys=False)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -13,7 +13,9 @@ import yaml
 from conftest import REPO, tiny_dqn
 
 from harness.cli import main
+from harness.config.learner_table import ALGORITHMS
 from harness.config.loader import load_config, validate
+from harness.config.schema import ExperimentConfig
 
 EXPERIMENTS = sorted((REPO / "experiments").glob("*.yaml"))
 #: A DQN run on M1 of 5 episodes with a small replay buffer.
@@ -130,6 +132,25 @@ def test_bad_command_line_value_exits_2_with_one_error_line_and_no_run_folder(ca
     assert not out.exists()
 
 
+@pytest.mark.parametrize("command", ["check", "train"])
+def test_bad_env_option_given_by_set_names_set(command, tmp_path, capsys):
+    config = _write(tmp_path / "exp.yaml", TINY)
+    out = tmp_path / "run"
+    argv = [command, str(config), "--set", "env.kwargs.on_collision=bounce"]
+    assert main(argv + (["--out", str(out)] if command == "train" else [])) == 2
+    captured = capsys.readouterr()
+    _assert_one_error_line(captured.err, "error: --set: env.kwargs.on_collision: ", "on_collision must be one of")
+    assert captured.out == ""
+    assert not out.exists()
+
+
+def test_bad_env_option_in_the_file_still_names_the_file_beside_a_set(tmp_path, capsys):
+    config = _write(tmp_path / "exp.yaml", _with(env={"kwargs": {"on_collision": "bounce"}}))
+    assert main(["check", str(config), "--set", "env.kwargs.max_episode_steps=50"]) == 2
+    _assert_one_error_line(capsys.readouterr().err, f"error: {config}: env.kwargs.on_collision: ",
+                           "on_collision must be one of")
+
+
 def test_missing_config_file_exits_2(tmp_path, capsys):
     missing = tmp_path / "nowhere.yaml"
     assert main(["train", str(missing), "--out", str(tmp_path / "run")]) == 2
@@ -140,14 +161,32 @@ def test_missing_config_file_exits_2(tmp_path, capsys):
 # --- harness check --------------------------------------------------------------------------------------
 
 
+def _without_other_learners(config: ExperimentConfig) -> dict:
+    """The config's content less the sections of the learners it does not train."""
+    return {k: v for k, v in config.model_dump().items() if k not in ALGORITHMS or k == config.algo}
+
+
 def test_check_prints_the_resolved_config_as_yaml_that_validates_back(tmp_path, capsys):
     config = _write(tmp_path / "exp.yaml", _with(algo="qlearning"))
     assert main(["check", str(config)]) == 0
     printed = yaml.safe_load(capsys.readouterr().out)
-    assert validate(printed, "stdout") == load_config(config)
+    assert _without_other_learners(validate(printed, "stdout")) == _without_other_learners(load_config(config))
     # Resolved: every key is there, defaults included.
-    assert printed["dqn"]["loss"] == "mse"
+    assert printed["qlearning"] == {"alpha": 0.1, "gamma": 0.95, "initial_q": 0.0, "tie_break": "random"}
     assert printed["convergence"] == {"definition": "greedy_window", "window": 20, "fraction": 0.9, "tolerance": 0.1}
+
+
+@pytest.mark.parametrize(("algo", "printed_section"), [("ppo", {"n_steps": 64}), ("dqn", None),
+                                                        ("qlearning", None)])
+def test_check_prints_only_the_section_of_the_configs_learner(algo, printed_section, tmp_path, capsys):
+    config = _write(tmp_path / "exp.yaml", _with(algo=algo, ppo={"n_steps": 64} if algo == "ppo" else {}))
+    assert main(["check", str(config)]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert [key for key in printed if key in ALGORITHMS] == [algo]
+    if printed_section is not None:
+        assert printed[algo] == printed_section
+    # config.yaml, written by to_yaml, keeps every section
+    assert set(yaml.safe_load(load_config(config).to_yaml())) >= set(ALGORITHMS)
 
 
 def test_check_applies_dotted_set_overrides_as_yaml_scalars_and_the_seed(tmp_path, capsys):
@@ -173,7 +212,8 @@ def test_experiment_files_are_all_there():
 @pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.name)
 def test_every_experiment_file_passes_check(path, capsys):
     assert main(["check", str(path)]) == 0
-    assert validate(yaml.safe_load(capsys.readouterr().out), "stdout") == load_config(path)
+    printed = validate(yaml.safe_load(capsys.readouterr().out), "stdout")
+    assert _without_other_learners(printed) == _without_other_learners(load_config(path))
 
 
 # --- harness train --------------------------------------------------------------------------------------

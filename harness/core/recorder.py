@@ -97,6 +97,11 @@ class EpisodeWriter(Protocol):
         """A finished episode's row and the learner's training scalars at its end."""
         ...
 
+    def flush(self) -> None:
+        """Write what is buffered of the episodes so far to disk: the run is about to write a checkpoint, after
+        which it may be killed and continued from it."""
+        ...
+
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
         """The run is over: every row and the run's summary."""
         ...

@@ -25,6 +25,7 @@ import yaml
 from harness.config.schema import ConvergenceConfig
 from harness.core.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.core.survival import KMMedian, censoring_point, km_median
+from harness.core.survival import km_text as survival_km_text
 from harness.run import run_folder
 from harness.sweep import sweep_folder as folder
 from harness.sweep.spec import cell_label
@@ -110,10 +111,7 @@ def _num(value: float | None) -> str:
 
 def km_text(cell: CellResult, definition: str) -> str:
     """``KM median [lo, hi]`` over every seed ("-" for a bound not reached), or ``KM not reached``."""
-    km = cell.km(definition)
-    if km.median is None:
-        return "KM not reached"
-    return f"KM {_num(km.median)} [{_num(km.low)}, {_num(km.high)}]"
+    return survival_km_text(cell.km(definition), _num, not_reached="KM not reached", prefix="KM ")
 
 
 def cell_text(cell: CellResult, definition: str) -> str:

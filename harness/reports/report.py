@@ -186,18 +186,37 @@ def _cell_figure(sweep: Any, path: Path, draw: Any) -> None:
 
 def km_figure(sweep: Any, summaries: dict[tuple[int, int], dict[str, Any]], path: Path) -> None:
     """``convergence_km.png``: one curve per cell of the fraction of its seeds converged by episode e, by the
-    cell's convergence definition, the runs censored as the tables' KM median censors them."""
+    cell's convergence definition, the runs censored as the tables' KM median censors them. When no run of any
+    cell converged, the curves would all be the flat line at 0, drawn over one another: the figure says so in
+    words instead (`plot_no_convergence`)."""
     from harness.sweep.table import censored_runs
 
-    curves = []
+    curves, converged, runs_in_all = [], 0, 0
     for cell in sweep.cells:
         runs = [summary for (index, _), summary in sorted(summaries.items()) if index == cell.index]
-        curves.append((textwrap.shorten(cell.title, 60), converged_fraction_curve(*censored_runs(cell, runs))))
+        episodes, budgets = censored_runs(cell, runs)
+        converged += sum(e is not None for e in episodes)
+        runs_in_all += len(runs)
+        curves.append((textwrap.shorten(cell.title, 60), converged_fraction_curve(episodes, budgets)))
     names = ", ".join(dict.fromkeys(cell.config.convergence.definition for cell in sweep.cells))
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    plot_converged_fraction(ax, curves, f"{sweep.spec.name}: seeds converged by episode e ({names}; not "
-                            "converged: censored at the budget)")
+    title = f"{sweep.spec.name}: seeds converged by episode e ({names}; not converged: censored at the budget)"
+    if converged:
+        plot_converged_fraction(ax, curves, title)
+    else:
+        plot_no_convergence(ax, runs_in_all, title)
     _save(fig, path)
+
+
+def plot_no_convergence(ax: Any, runs: int, title: str) -> None:
+    """The converged-fraction panel of a sweep of which no run converged: its axes and title, and in their
+    middle the sentence "no run converged within the budget (N runs)"."""
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("fraction of seeds converged (Kaplan-Meier)")
+    ax.set_title(title, fontsize=8)
+    ax.text(0.5, 0.5, f"no run converged within the budget ({runs} run{'s' if runs != 1 else ''})",
+            transform=ax.transAxes, ha="center", va="center", fontsize=11)
 
 
 def sweep_report(sweep_dir: Path, out: Path | None = None, storage: str | None = None) -> Path:

@@ -54,6 +54,7 @@ from harness.config.loader import validate
 from harness.config.schema import ConvergenceConfig
 from harness.core.metrics import convergence_episodes
 from harness.core.survival import censoring_point, km_median, logrank
+from harness.core.survival import km_text as survival_km_text
 from harness.reports.report import plot_paths
 from harness.run import run_folder
 from harness.sweep import sweep_folder as folder
@@ -232,10 +233,7 @@ def fmt(value: float | None, digits: int = 2) -> str:
 def km_text(learner: Learner) -> str:
     """The Kaplan-Meier median convergence episode ``median [low, high]`` ("-": a bound not reached), or "not
     reached"."""
-    km = km_median(learner.episodes, learner.censored_at)
-    if km.median is None:
-        return "not reached"
-    return f"{km.median:.0f} [{fmt(km.low, 0)}, {fmt(km.high, 0)}]"
+    return survival_km_text(km_median(learner.episodes, learner.censored_at), lambda value: fmt(value, 0))
 
 
 def logrank_text(learner: Learner, baseline: Learner | None) -> str:

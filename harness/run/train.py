@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import random
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -76,24 +76,33 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def resolve(config: ExperimentConfig | str | Path, seed: int | None = None,
+def resolve(config: ExperimentConfig | Mapping[str, Any] | str | Path, seed: int | None = None,
             overrides: dict[str, Any] | None = None) -> tuple[ExperimentConfig, str]:
     """The effective config and the name of its source; ``seed`` (if given) wins over the config's.
 
-    A config object was validated when it was made: with no ``overrides`` it is not validated again, and a
-    seed is set on it by `ExperimentConfig.with_seed`, which checks the seed alone.
+    ``config`` is a config object, a mapping of the YAML file's content (validated here; its source is
+    ``config``) or the path of a YAML file. A config object was validated when it was made: with no
+    ``overrides`` it is not validated again, and a seed is set on it by `ExperimentConfig.with_seed`, which
+    checks the seed alone. A pre-flight problem (`check_env_config`) at a key that an override sets, or lies
+    under, names ``--set``, as a schema problem there does (`validate_overridden`).
     """
-    if isinstance(config, ExperimentConfig):
+    overrides = overrides or {}
+    if isinstance(config, ExperimentConfig | Mapping):
         source = "config"
-        data = config.model_dump()
-        if overrides:
+        data = config.model_dump() if isinstance(config, ExperimentConfig) else dict(config)
+        if overrides or not isinstance(config, ExperimentConfig):
             config = validate_overridden(apply_overrides(data, overrides), list(overrides), source)
     else:
         source = str(config)
         config = load_config(config, overrides)
     if seed is not None:
         config = config.with_seed(seed)
-    check_env_config(config, source)
+    try:
+        check_env_config(config, source)
+    except ConfigError as exc:
+        if exc.key and any(exc.key == k or exc.key.startswith(f"{k}.") for k in overrides):
+            raise ConfigError("--set", exc.key, exc.problem) from None
+        raise
     return config, source
 
 
@@ -145,8 +154,8 @@ def start_from_run(config: ExperimentConfig, source_dir: Path, run_dir: Path) ->
     return model
 
 
-def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out: str | Path | None = None,
-          overrides: dict[str, Any] | None = None, progress: bool | None = None,
+def train(config: ExperimentConfig | Mapping[str, Any] | str | Path, *, seed: int | None = None,
+          out: str | Path | None = None, overrides: dict[str, Any] | None = None, progress: bool | None = None,
           on_episode: Callable[[dict[str, Any]], None] | None = None, log_every: int | None = None,
           log_stream: TextIO | None = None, hparam_keys: Sequence[str] | None = None,
           tb_dir: str | Path | None = None, overwrite: bool = False,
@@ -154,7 +163,7 @@ def train(config: ExperimentConfig | str | Path, *, seed: int | None = None, out
     """Train one run and write its folder (see the README, "What a run writes").
 
     Args:
-        config: a config object or the path of a YAML config.
+        config: a config object, a mapping of a YAML config's content, or the path of a YAML config.
         seed: overrides ``config.seed``.
         out: the run folder (default ``runs/<name>/seed-<N>/``).
         overrides: dotted-key overrides, as ``--set`` gives them.
@@ -224,6 +233,8 @@ def _train_in(config: ExperimentConfig, folder: RunFolder, source: str, *, start
     config_yaml = config.to_yaml()
 
     def save_checkpoint(recorder: EpisodeRecorder, state: dict[str, Any]) -> None:
+        for writer in writers:  # the outputs hold every episode up to the checkpoint before it exists
+            writer.flush()
         write_checkpoint(run_dir / CHECKPOINT, Checkpoint(
             config_yaml, list(recorder.rows), recorder.last_greedy, recorder.wall_seconds,
             {**state, "rng": capture_rng()}, continued_from))

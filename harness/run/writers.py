@@ -6,9 +6,10 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import time
 from collections import deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -30,6 +31,10 @@ SB3_WINDOW = 100
 TB_BATCH_EPISODES = 50
 TB_FLUSH_SECONDS = 5.0
 
+#: Tags written only where their value is finite: a learner that does not explore by epsilon (PPO, A2C, ARS)
+#: records a NaN epsilon, and TensorBoard would draw an all-NaN series of it.
+TB_FINITE_ONLY = frozenset({"episode/epsilon", "rollout/exploration_rate"})
+
 #: A hyper-parameter value as TensorBoard's HPARAMS tab takes it.
 HParam = float | int | str
 
@@ -45,6 +50,9 @@ class EpisodesCsv:
         pass
 
     def episode(self, row: Row, stats: dict[str, float]) -> None:
+        pass
+
+    def flush(self) -> None:
         pass
 
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
@@ -67,6 +75,9 @@ class SummaryJson:
     def episode(self, row: Row, stats: dict[str, float]) -> None:
         pass
 
+    def flush(self) -> None:
+        pass
+
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
         atomic_write(self.path, json.dumps(summary, indent=2) + "\n")
 
@@ -80,6 +91,18 @@ def hparam_value(value: Any) -> HParam:
     if isinstance(value, bool | list | dict):
         return json.dumps(value)
     return value
+
+
+def _scalars(values: Iterable[tuple[str, Any]]) -> list[Summary.Value]:
+    """TensorBoard values of ``(tag, value)`` pairs, as floats; a tag of `TB_FINITE_ONLY` is left out where its
+    value is not finite."""
+    out = []
+    for tag, value in values:
+        number = float(value)
+        if tag in TB_FINITE_ONLY and not math.isfinite(number):
+            continue
+        out.append(Summary.Value(tag=tag, simple_value=number))
+    return out
 
 
 def _mean(values: deque[float]) -> float:
@@ -101,7 +124,8 @@ def greedy_episode_length(row: Row, time_limit: int | None, collision_ends: bool
 class TensorBoardEvents:
     """TensorBoard event files in ``log_dir``; every event carries the wall time of the episode it describes.
 
-    - per-episode series (step: the episode number): `TB_SCALARS`;
+    - per-episode series (step: the episode number): `TB_SCALARS` (``episode/epsilon`` and
+      ``rollout/exploration_rate`` only for a learner that explores by epsilon, `TB_FINITE_ONLY`);
     - SB3's and rl-zoo's series (step: environment timesteps), so a zoo run overlays: ``rollout/ep_len_mean``,
       ``rollout/ep_rew_mean``, ``rollout/success_rate`` (means over the last `SB3_WINDOW` episodes, as SB3
       takes them), ``rollout/exploration_rate`` (the episode's epsilon), ``time/fps`` (environment steps a
@@ -160,30 +184,38 @@ class TensorBoardEvents:
         self._lengths.append(row["steps"])
         self._rewards.append(row["reward"])
         self._successes.append(float(row["success"]))
-        per_episode = [Summary.Value(tag=tag, simple_value=float(row[key])) for tag, key in TB_SCALARS]
+        per_episode = _scalars((tag, row[key]) for tag, key in TB_SCALARS)
         elapsed = max(time.monotonic() - self._started, 1e-9)
         sb3 = {"rollout/ep_len_mean": _mean(self._lengths), "rollout/ep_rew_mean": _mean(self._rewards),
                "rollout/success_rate": _mean(self._successes), "rollout/exploration_rate": row["epsilon"],
                "time/fps": int((row["timesteps"] - self._timesteps_at_start) / elapsed),
                "time/episodes": row["episode"], "eval/success_rate": float(row["greedy_success"]),
                "eval/mean_ep_length": greedy_episode_length(row, self.time_limit, self.collision_ends), **stats}
-        by_timesteps = [Summary.Value(tag=tag, simple_value=float(value)) for tag, value in sb3.items()]
+        by_timesteps = _scalars(sb3.items())
         self._pending.append((Summary(value=per_episode), row["episode"], wall_time))
         self._pending.append((Summary(value=by_timesteps), row["timesteps"], wall_time))
         if len(self._pending) >= 2 * TB_BATCH_EPISODES or time.monotonic() - self._flushed >= TB_FLUSH_SECONDS:
-            self.flush()
+            self._hand_over()
 
-    def flush(self) -> None:
-        """Hand the buffered events, each with its own wall time, to the event file writer."""
+    def _hand_over(self) -> None:
+        """Hand the buffered events, each with its own wall time, to the event file writer (its thread writes
+        them to the file)."""
         for summary, step, wall_time in self._pending:
             self.writer.file_writer.add_summary(summary, step, wall_time)
         self._pending.clear()
         self._flushed = time.monotonic()
 
+    def flush(self) -> None:
+        """Write every event recorded so far to the event file, waiting for the writer's thread: called before
+        each checkpoint, so that a run killed after it holds the events of every episode up to it, which a
+        continue keeps (`resume`)."""
+        self._hand_over()
+        self.writer.flush()
+
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
         from torch.utils.tensorboard.summary import hparams
 
-        self.flush()
+        self._hand_over()
         conv = summary["convergence_episode"]
         metrics = {"hparam/convergence_episode": float(conv) if conv else float("nan"),
                    "hparam/final_greedy_success": float(summary["final_greedy"]["success"]),
@@ -235,6 +267,9 @@ class ProgressBar:
         self.bar.update(1)
         self.bar.set_postfix(eps=f"{row['epsilon']:.3f}", greedy="ok" if row["greedy_success"] else "-")
 
+    def flush(self) -> None:
+        pass
+
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
         self.bar.close()
 
@@ -265,6 +300,9 @@ class LogLines:
         print(f"{self.prefix}: episode {row['episode']}{of} timesteps {row['timesteps']} "
               f"epsilon {row['epsilon']:.3f} success_rate({SB3_WINDOW}) {_mean(self._successes):.2f} "
               f"greedy {greedy} {row['wall_seconds']:.1f} s", file=self.stream, flush=True)
+
+    def flush(self) -> None:
+        pass
 
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
         pass

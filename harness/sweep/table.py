@@ -12,6 +12,7 @@ import scipy.stats
 
 from harness.core.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes, describe
 from harness.core.survival import KMMedian, censoring_point, km_median, logrank
+from harness.core.survival import km_text as survival_km_text
 from harness.sweep.spec import Cell, Sweep
 
 #: Columns after the swept keys; the ``paper_*`` columns hold the paper's row (empty where it has none).
@@ -202,9 +203,8 @@ def km_text(row: pd.Series) -> str:
     reached" for a median not reached (or "-" for a row without runs, such as the planner's)."""
     if not _present(row.get("seeds")) or not row["seeds"]:
         return "-"
-    if not _present(row["km_median_episode"]):
-        return f"not reached [{_fmt(row['km_ci_low'])}, -]" if _present(row["km_ci_low"]) else "not reached"
-    return f"{_fmt(row['km_median_episode'])} [{_fmt(row['km_ci_low'])}, {_fmt(row['km_ci_high'])}]"
+    km = KMMedian(*(row[k] if _present(row[k]) else None for k in ("km_median_episode", "km_ci_low", "km_ci_high")))
+    return survival_km_text(km, _fmt, low_when_not_reached=True)
 
 
 def _present(value: Any) -> bool:

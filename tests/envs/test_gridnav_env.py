@@ -385,6 +385,25 @@ def test_render_rgb_array_is_uint8_image_of_cells(name, cell_pixels):
     assert len(colours) == 4, "agent, goal, obstacle and free cells are drawn in distinct colours"
 
 
+def test_render_human_draws_each_reset_and_step_without_a_display(monkeypatch):
+    plt = pytest.importorskip("matplotlib.pyplot")
+    plt.switch_backend("agg")  # no display: the window is an off-screen figure
+    env = GridNavEnv(map="m1", render_mode="human")
+    frames = []  # the window's image at each redraw (plt.pause is the redraw's last call)
+    monkeypatch.setattr(plt, "pause", lambda interval: frames.append(env._window.get_array().copy()))
+    expected = GridNavEnv(map="m1", render_mode="rgb_array")
+    env.reset(seed=0)
+    expected.reset(seed=0)
+    assert len(frames) == 1
+    np.testing.assert_array_equal(frames[0], expected.render())
+    env.step(RIGHT)
+    expected.step(RIGHT)
+    assert len(frames) == 2
+    np.testing.assert_array_equal(frames[1], expected.render())
+    assert not np.array_equal(frames[0], frames[1])  # the agent moved on screen
+    env.close()
+
+
 def test_render_without_mode_returns_none():
     env = GridNavEnv(map="m1")
     env.reset(seed=0)

@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import matplotlib.image
 import pandas as pd
@@ -15,7 +17,9 @@ from sweep_helpers import REPO, write_converging_spec, write_spec
 
 from harness.cli import main
 from harness.config.errors import ConfigError
-from harness.reports.report import write_report
+from harness.config.schema import ExperimentConfig
+from harness.reports import report
+from harness.reports.report import km_figure, write_report
 from harness.run.train import train
 from harness.sweep import run_sweep
 
@@ -122,6 +126,45 @@ def test_sweep_report_draws_the_seeds_converged_by_episode_and_the_km_columns(tm
     assert "![seeds converged by episode](convergence_km.png)" in text
     assert "| budget.episodes | seeds | converged | convergence episode (95% CI) | KM median (95% CI) |" in text
     assert "| 2 | 3 | 0/3 | No convergence | not reached |" in text
+
+
+def _km_sweep(budgets: tuple[int, ...]) -> SimpleNamespace:
+    """A sweep as `km_figure` reads it: a spec name and cells with an index, a title and a config."""
+    cells = [SimpleNamespace(index=i, title=f"budget.episodes={budget}",
+                             config=ExperimentConfig.model_validate({"name": "km", "budget": {"episodes": budget}}))
+             for i, budget in enumerate(budgets)]
+    return SimpleNamespace(spec=SimpleNamespace(name="km"), cells=cells)
+
+
+def _drawn_km_figure(monkeypatch: pytest.MonkeyPatch, summaries: dict, path: Path) -> Any:
+    """`km_figure` of two cells (budgets 5 and 8) with ``summaries``; the figure, as it was when saved."""
+    figures = []
+    save = report._save
+    monkeypatch.setattr(report, "_save", lambda fig, out: (figures.append(fig), save(fig, out)))
+    km_figure(_km_sweep((5, 8)), summaries, path)
+    (fig,) = figures
+    return fig
+
+
+def test_km_figure_says_so_when_no_run_converged(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    summaries = {(cell, seed): {"convergence_episode": None, "episodes": budget}
+                 for cell, budget in enumerate((5, 8)) for seed in range(3)}
+    fig = _drawn_km_figure(monkeypatch, summaries, tmp_path / "convergence_km.png")
+    (ax,) = fig.axes
+    assert [t.get_text() for t in ax.texts] == ["no run converged within the budget (6 runs)"]
+    assert len(ax.get_lines()) == 0  # no flat curves drawn over one another
+    assert_png(tmp_path / "convergence_km.png", min_width=600)
+
+
+def test_km_figure_draws_the_curves_when_a_run_converged(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    summaries = {(0, 0): {"convergence_episode": 3, "episodes": 5},
+                 (0, 1): {"convergence_episode": None, "episodes": 5},
+                 (1, 0): {"convergence_episode": None, "episodes": 8}}
+    fig = _drawn_km_figure(monkeypatch, summaries, tmp_path / "convergence_km.png")
+    (ax,) = fig.axes
+    assert len(ax.texts) == 0
+    assert len(ax.get_lines()) == 2  # one step line per cell
+    assert_png(tmp_path / "convergence_km.png", min_width=600)
 
 
 def test_run_report_lists_every_definition_and_recomputes_an_old_summary(tmp_path: Path) -> None:

@@ -258,3 +258,22 @@ def test_a_checkpoint_continues_in_a_process_where_rl_zoo_patched_the_time_limit
     assert code == 0, err
     assert "continuing from its checkpoint after episode" in err
     assert read_summary(out)["episodes"] == 30
+
+
+def test_tensorboard_of_a_run_killed_after_a_checkpoint_holds_every_episode_once(tmp_path, capsys):
+    # The events of the episodes before a checkpoint are on disk when it is written: a SIGKILL right after it
+    # loses none of them, and the continue writes the rest once.
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    config = write(tmp_path / "dqn.yaml", {**DQN, "budget": {"episodes": 30}})
+    out = tmp_path / "killed"
+    kill_after_checkpoint(config, out, after=10)
+    code = main(["train", str(config), "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    episodes = read_episodes(out)
+    events = EventAccumulator(str(out / "tb"))
+    events.Reload()
+    lengths = events.Scalars("episode/length")
+    assert [s.step for s in lengths] == list(range(1, 31))
+    assert [s.value for s in lengths] == episodes["steps"].tolist()
+    assert [s.step for s in events.Scalars("rollout/ep_len_mean")] == episodes["timesteps"].tolist()

@@ -145,3 +145,17 @@ seeds: 2
     # The run folders stay where report and resume read them.
     assert sorted(p.name for p in (Path(run.sweep_dir) / "cell-1" / "seed-1").iterdir()) == [
         "config.yaml", "episodes.csv", "model.zip", "summary.json"]
+
+
+def test_a_learner_without_epsilon_writes_no_exploration_series(tmp_path: Path, dqn_run: RunResult) -> None:
+    data = {"name": "tb-ppo", "algo": "ppo", "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 2},
+            "budget": {"episodes": 6, "timesteps": 5000}}
+    result = train(validate(data, "test"), out=tmp_path / "run", progress=False)
+    assert result.episodes["epsilon"].isna().all()  # PPO does not explore by epsilon
+    tags = set(accumulator(result.run_dir / "tb").Tags()["scalars"])
+    assert {"rollout/ep_len_mean", "rollout/success_rate", "episode/length"} <= tags
+    assert not tags & {"rollout/exploration_rate", "episode/epsilon"}
+    # A DQN run keeps both, epsilon by epsilon.
+    dqn = accumulator(dqn_run.run_dir / "tb")
+    assert [s.value for s in dqn.Scalars("episode/epsilon")] == pytest.approx(dqn_run.episodes["epsilon"].tolist())
+    assert "rollout/exploration_rate" in dqn.Tags()["scalars"]

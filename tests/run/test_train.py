@@ -342,6 +342,23 @@ def test_public_api_is_harness_train(tmp_path):
     assert result.summary["episodes"] == 2
 
 
+def test_harness_train_takes_a_config_mapping(tmp_path):
+    data = {"name": "mapping", "algo": "qlearning", "env": {"id": "GridNav-v0", "kwargs": {"map": LINE_MAP}},
+            "budget": {"episodes": 2, "timesteps": 5000}, "convergence": {"window": 3}}
+    result = harness.train(data, seed=3, out=tmp_path / "run")
+    assert result.summary["episodes"] == 2
+    written = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())
+    assert (written["name"], written["seed"], written["env"]["kwargs"]["map"]) == ("mapping", 3, LINE_MAP)
+
+
+def test_a_bad_config_mapping_is_one_config_error_naming_the_key(tmp_path):
+    with pytest.raises(ConfigError) as info:
+        harness.train({"name": "mapping", "algo": "qlearning", "budget": {"episodes": 0}}, out=tmp_path / "run")
+    assert info.value.source == "config"
+    assert info.value.key == "budget.episodes"
+    assert not (tmp_path / "run").exists()
+
+
 def test_torch_runs_on_one_thread_unless_configured(tmp_path):
     torch.set_num_threads(2)
     train(line_qlearning({"budget.episodes": 1}), out=tmp_path / "one")
