@@ -146,7 +146,7 @@ class ResultStore:
     def _mark_completing(self, trial_id: int, attrs: dict[str, Any], params: dict[str, Any],
                          distributions: dict[str, optuna.distributions.BaseDistribution]) -> bool:
         """Put a result on its RUNNING trial, then mark it `COMPLETING_ATTR`; False when the trial is finished."""
-        storage = self._storage
+        storage = self.backend
         try:
             for key, val in attrs.items():
                 storage.set_trial_user_attr(trial_id, key, val)
@@ -166,23 +166,23 @@ class ResultStore:
         for trial in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             a = trial.user_attrs
             if a.get("stored_late_for") == number and all(a.get(k) == v for k, v in mine.items()):
-                return trial._trial_id
+                return self.trial_id_of(trial)
         template = optuna.trial.create_trial(
             state=TrialState.RUNNING, params=params, distributions={key: distributions[key] for key in params},
             user_attrs={"cell": pair[0], "seed": pair[1], **attrs, "stored_late_for": number, **mine,
                         "ppid": os.getppid(), COMPLETING_ATTR: True})
-        trial_id = self._storage.create_new_trial(self.study._study_id, template_trial=template)
+        trial_id = self.backend.create_new_trial(self.study_id, template_trial=template)
         self._beat(trial_id)
         return trial_id
 
     def _settle(self, trial_id: int, value: float) -> Generator[str | None, None, Settled | None]:
         """Complete a trial marked `COMPLETING_ATTR`, or withdraw it, as `settle_verdict` says (a step at a time, as
         `_storing`). Returns how it settled; None when the trial was failed under it."""
-        storage = self._storage
+        storage = self.backend
         deadline = time.monotonic() + 2 * self.timing.grace_seconds + self.timing.retry_seconds
         while True:
             trials = self.study.get_trials(deepcopy=False)
-            own = next((t for t in trials if t._trial_id == trial_id), None)
+            own = next((t for t in trials if self.trial_id_of(t) == trial_id), None)
             if own is None or own.state != TrialState.RUNNING:
                 return Settled(True, own.number) if own is not None and own.state == TrialState.COMPLETE else None
             verdict, other = settle_verdict(own, trials)
@@ -235,7 +235,8 @@ class ResultStore:
             trial = by_number.get(int(record["number"]))
             if pair in wanted and trial is not None and pair_of(trial) == pair:
                 settled = self._call(lambda r=record, t=trial, p=pair: self._store(
-                    r["number"], t._trial_id, p, r["value"], r["attrs"], r.get("params", {}), distributions or {}),
+                    r["number"], self.trial_id_of(t), p, r["value"], r["attrs"], r.get("params", {}),
+                    distributions or {}),
                     "storing a kept result")
                 stored += _warn_dropped(int(record["number"]), pair, settled).stored
             path.unlink()

@@ -58,7 +58,6 @@ from harness.sweep.trial_state import (
     Pair,
     Progress,
     claimed_long_ago,
-    fail_trial,
     pair_of,
     parent_of,
     process_start,
@@ -112,6 +111,21 @@ METRIC_NAME = "convergence_episode"
 
 
 
+def fail_trial(storage: BaseStorage, trial: FrozenTrial, attrs: dict[str, Any]) -> bool:
+    """Mark ``trial`` FAIL, with the user attributes ``attrs`` saying why; False when it had finished meanwhile
+    (it is then left as it is). One call to the storage, not retried: callers that retry wrap it."""
+    with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
+        for key, value in attrs.items():
+            storage.set_trial_user_attr(trial._trial_id, key, value)
+        return storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+    return False
+
+
+def trial_id_of(trial: FrozenTrial) -> int:
+    """The storage's id of ``trial`` (Optuna keeps it private; this module is the one that reads it)."""
+    return trial._trial_id
+
+
 class SweepStudy(ResultStore):
     """The sweep's Optuna study and every access to its storage (see the module docstring)."""
 
@@ -151,8 +165,19 @@ class SweepStudy(ResultStore):
         return storage_call(call, url=self.url, sweep_dir=self.sweep_dir, timing=self.timing, what=what)
 
     @property
-    def _storage(self) -> BaseStorage:
+    def backend(self) -> BaseStorage:
+        """The study's storage (Optuna's, behind its cache)."""
         return self.study._storage
+
+    @property
+    def study_id(self) -> int:
+        """The storage's id of the study."""
+        return self.study._study_id
+
+    @staticmethod
+    def trial_id_of(trial: FrozenTrial) -> int:
+        """`trial_id_of`, for the methods this class inherits."""
+        return trial_id_of(trial)
 
     def trials(self, states: tuple[TrialState, ...] | None = None) -> list[FrozenTrial]:
         return self._call(lambda: self.study.get_trials(deepcopy=False, states=states), "reading the trials")
@@ -196,7 +221,7 @@ class SweepStudy(ResultStore):
 
     def _fail(self, trial: FrozenTrial, attrs: dict[str, Any]) -> bool:
         """`fail_trial`, retried while the server is away."""
-        return self._call(lambda: fail_trial(self._storage, trial, attrs), "failing a trial")
+        return self._call(lambda: fail_trial(self.backend, trial, attrs), "failing a trial")
 
     def fail_stale(self) -> None:
         """Fail RUNNING trials whose worker is dead (this host: by pid; any host: by heartbeat, RDB storage)."""
@@ -255,7 +280,7 @@ class SweepStudy(ResultStore):
         return None
 
     def _try_claim(self, trial: FrozenTrial) -> Claim | None:
-        storage, trial_id = self._storage, trial._trial_id
+        storage, trial_id = self.backend, trial._trial_id
         try:
             if not storage.set_trial_state_values(trial_id, state=TrialState.RUNNING):
                 return None
@@ -278,7 +303,7 @@ class SweepStudy(ResultStore):
         # Only RDB storages keep heartbeats. ``study._storage`` is Optuna's caching wrapper around the RDBStorage,
         # not the RDBStorage itself, so ask by the URL rather than by the storage's class.
         if self.url is not None:
-            self._storage.record_heartbeat(trial_id)
+            self.backend.record_heartbeat(trial_id)
 
     @contextlib.contextmanager
     def heartbeat(self, claim: Claim) -> Iterator[None]:
@@ -293,7 +318,7 @@ class SweepStudy(ResultStore):
         def beat() -> None:
             while not stop.wait(self.timing.heartbeat_seconds):
                 with contextlib.suppress(Exception):
-                    if self._storage.get_trial(claim.trial_id).state != TrialState.RUNNING:
+                    if self.backend.get_trial(claim.trial_id).state != TrialState.RUNNING:
                         claim.lost.set()  # failed by another process: no beat for a trial not ours
                         return
                     self._beat(claim.trial_id)
@@ -318,5 +343,5 @@ class SweepStudy(ResultStore):
     def fail(self, claim: Claim, **attrs: Any) -> None:
         """Mark the claim's trial FAIL with ``attrs`` saying why: ``error`` for a run that raised (it counts as
         failed), ``interrupted`` or ``died`` for a run that was stopped (its pair runs again)."""
-        self._fail(self._call(lambda: self._storage.get_trial(claim.trial_id), "reading a trial"), attrs)
+        self._fail(self._call(lambda: self.backend.get_trial(claim.trial_id), "reading a trial"), attrs)
 

@@ -5,7 +5,6 @@ trials storing one pair's result gives way (`settle_verdict`), and the trial's p
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import json
 import threading
@@ -14,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import optuna
-from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
 from harness.sweep.attrs import trial_summary
@@ -167,15 +165,6 @@ def progress_of(trials: list[FrozenTrial], targets: list[Pair]) -> Progress:
         counts[status] += 1
     return Progress(**counts)
 
-
-def fail_trial(storage: BaseStorage, trial: FrozenTrial, attrs: dict[str, Any]) -> bool:
-    """Mark ``trial`` FAIL, with the user attributes ``attrs`` saying why; False when it had finished meanwhile
-    (it is then left as it is). One call to the storage, not retried: callers that retry wrap it."""
-    with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
-        for key, value in attrs.items():
-            storage.set_trial_user_attr(trial._trial_id, key, value)
-        return storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
-    return False
 
 
 @dataclass(frozen=True)

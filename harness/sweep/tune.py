@@ -53,7 +53,7 @@ from harness.sweep.out_folder import check_out_folder, write_file
 from harness.sweep.retrying import RetryingStorage, unavailable_in
 from harness.sweep.spec import Range, Sweep, cell_config, check_seeds, load_sweep
 from harness.sweep.storage import StorageUnavailableError, Timing, name_metric, open_storage, repair_and_warn
-from harness.sweep.trial_state import fail_trial
+from harness.sweep.study import fail_trial
 from harness.sweep.tune_trials import (
     POLL_SECONDS,
     STOPPED_ATTR,

@@ -20,7 +20,8 @@ from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
 from harness.sweep.storage import Timing
-from harness.sweep.trial_state import claimed_long_ago, fail_trial, process_start
+from harness.sweep.study import fail_trial
+from harness.sweep.trial_state import claimed_long_ago, process_start
 
 #: Seconds the parent waits for a worker to end before it looks for frozen ones again.
 POLL_SECONDS = 0.5

@@ -22,7 +22,7 @@ from envs.gridmap import MAX_MAP_BYTES, MAX_MAP_CELLS
 from harness.cli import main
 from harness.config import limits
 from harness.config.errors import ConfigError
-from harness.config.loader import read_yaml
+from harness.config.loader import load_config, read_yaml
 from harness.core.greedy import GreedyEvaluator
 from harness.sweep.spec import load_sweep
 
@@ -104,7 +104,8 @@ def test_yaml_12_exponent_floats_are_numbers(tmp_path, capsys):
     config = _write(tmp_path / "exp.yaml", "name: x\ndqn: {learning_rate: 1e-3}\nqlearning: {alpha: 5E-1}\n")
     assert main(["check", str(config), "--set", "aids.shaping_scale=2e+0"]) == 0
     printed = yaml.safe_load(capsys.readouterr().out)
-    assert (printed["dqn"]["learning_rate"], printed["qlearning"]["alpha"]) == (0.001, 0.5)
+    assert printed["dqn"]["learning_rate"] == 0.001  # check prints the learner's own section only
+    assert load_config(config).qlearning.alpha == 0.5
     assert printed["aids"]["shaping_scale"] == 2.0
 
 

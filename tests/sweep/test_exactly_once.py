@@ -29,8 +29,8 @@ from optuna.trial import FrozenTrial, TrialState
 
 from harness.sweep.result_store import Settled
 from harness.sweep.storage import Timing, open_storage
-from harness.sweep.study import SweepStudy
-from harness.sweep.trial_state import BLOCKED, COMPLETING_ATTR, fail_trial, pair_of
+from harness.sweep.study import SweepStudy, fail_trial
+from harness.sweep.trial_state import BLOCKED, COMPLETING_ATTR, pair_of
 
 PAIR = (0, 0)
 TIMING = Timing(heartbeat_seconds=1, grace_seconds=60, retry_seconds=5)
