@@ -425,7 +425,7 @@ def test_a_worker_whose_trial_another_process_failed_drops_its_work(tmp_path: Pa
     host, which runs the pair again; after SIGCONT it trained on, rewrote that run folder and stored a second
     COMPLETE trial for the pair. Its heartbeat now sees the trial is no longer its own: it stops at the end of the
     episode (writing no run file), stores nothing, and the pair has one COMPLETE trial, the re-run's."""
-    from harness.sweep.trial_state import fail_trial
+    from harness.sweep.study import fail_trial
 
     spec, out = write_spec(tmp_path, study_name), tmp_path / "out"
     env = {**os.environ, "GRIDNAV_HEARTBEAT_SECONDS": "1", "GRIDNAV_HEARTBEAT_GRACE_SECONDS": "60"}
