@@ -39,9 +39,9 @@ TB_FINITE_ONLY = frozenset({"episode/epsilon", "rollout/exploration_rate"})
 HParam = float | int | str
 
 
-class EpisodesCsv:
-    """``episodes.csv``: one row per training episode, columns `harness.core.recorder.EPISODE_COLUMNS`, written at
-    the end of the run."""
+class _WrittenAtEnd:
+    """A run file written whole when the run ends (`close`), from the rows and summary it is handed then: it
+    keeps nothing per episode, so resuming, recording an episode and flushing do nothing."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -54,6 +54,11 @@ class EpisodesCsv:
 
     def flush(self) -> None:
         pass
+
+
+class EpisodesCsv(_WrittenAtEnd):
+    """``episodes.csv``: one row per training episode, columns `harness.core.recorder.EPISODE_COLUMNS`, written at
+    the end of the run."""
 
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
         buffer = io.StringIO()
@@ -63,20 +68,8 @@ class EpisodesCsv:
         atomic_write(self.path, buffer.getvalue())
 
 
-class SummaryJson:
-    """``summary.json``: the run's summary (`harness.core.recorder.run_summary`)."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def resume(self, rows: Sequence[Row]) -> None:
-        pass
-
-    def episode(self, row: Row, stats: dict[str, float]) -> None:
-        pass
-
-    def flush(self) -> None:
-        pass
+class SummaryJson(_WrittenAtEnd):
+    """``summary.json``: the run's summary (`harness.core.recorder.run_summary`), written last."""
 
     def close(self, rows: Sequence[Row], summary: dict[str, Any]) -> None:
         atomic_write(self.path, json.dumps(summary, indent=2) + "\n")

@@ -64,6 +64,14 @@ def kill_after_checkpoint(config: Path, out: Path, after: int) -> subprocess.Pop
     return proc
 
 
+def continue_run(config: Path, out: Path, capsys: pytest.CaptureFixture[str]) -> str:
+    """Run ``harness train CONFIG --out OUT`` in process (the continue of a killed run); its stderr."""
+    code = main(["train", str(config), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    return err
+
+
 def same_rows(a: pd.DataFrame, b: pd.DataFrame) -> None:
     pd.testing.assert_frame_equal(a.drop(columns="wall_seconds"), b.drop(columns="wall_seconds"))
 
@@ -80,9 +88,7 @@ def test_dqn_killed_and_continued_writes_the_episodes_of_a_run_that_never_stoppe
     kept = read_checkpoint(out / CHECKPOINT, validate(DQN, "x").to_yaml())
     # Killed at its second checkpoint, or a later one on a machine so busy that the poll missed it.
     assert len(kept.rows) % 10 == 0 and 20 <= len(kept.rows) < 80
-    code = main(["train", str(config), "--out", str(out)])
-    err = capsys.readouterr().err
-    assert code == 0, err
+    err = continue_run(config, out, capsys)
     assert f"continuing from its checkpoint after episode {len(kept.rows)}" in err
     same_rows(read_episodes(out), never.episodes)
     assert not (out / CHECKPOINT).exists()  # a run that ended keeps no checkpoint
@@ -104,8 +110,7 @@ def test_ppo_killed_and_continued_writes_the_episodes_of_a_run_that_never_stoppe
                   progress=False)
     out = tmp_path / "killed"
     kill_after_checkpoint(config, out, after=10)
-    code = main(["train", str(config), "--out", str(out)])
-    assert code == 0, capsys.readouterr().err
+    continue_run(config, out, capsys)
     same_rows(read_episodes(out), never.episodes)
     continued, plain = SB3PPO.load(out / "model.zip"), SB3PPO.load(never.run_dir / "model.zip")
     for a, b in zip(continued.policy.parameters(), plain.policy.parameters(), strict=True):
@@ -253,9 +258,7 @@ def test_a_checkpoint_continues_in_a_process_where_rl_zoo_patched_the_time_limit
     config = write(tmp_path / "dqn.yaml", {**DQN, "budget": {"episodes": 30, "timesteps": None}})
     out = tmp_path / "killed"
     kill_after_checkpoint(config, out, after=10)  # a fresh process: no zoo, Gymnasium's own TimeLimit
-    code = main(["train", str(config), "--out", str(out)])
-    err = capsys.readouterr().err
-    assert code == 0, err
+    err = continue_run(config, out, capsys)
     assert "continuing from its checkpoint after episode" in err
     assert read_summary(out)["episodes"] == 30
 
@@ -268,8 +271,7 @@ def test_tensorboard_of_a_run_killed_after_a_checkpoint_holds_every_episode_once
     config = write(tmp_path / "dqn.yaml", {**DQN, "budget": {"episodes": 30}})
     out = tmp_path / "killed"
     kill_after_checkpoint(config, out, after=10)
-    code = main(["train", str(config), "--out", str(out)])
-    assert code == 0, capsys.readouterr().err
+    continue_run(config, out, capsys)
     episodes = read_episodes(out)
     events = EventAccumulator(str(out / "tb"))
     events.Reload()
