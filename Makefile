@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 # The CPU wheel of torch lies on disk; a bare 'torch' requirement would pull a CUDA build of several GB.
 TORCH   ?= torch==2.13.0
 
-.PHONY: install test lint docs smoke engines sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota dynamic clean
+.PHONY: install test lint docs smoke engines sweep-m1 sweep-m2 compare-m1 compare-m2 report tensorboard dashboard bench ablation audit audit-m1 audit-m2 audit-grid audit-tables audit-report crosscheck sota sota-m1 sota-m2 sota-tuned-m1 sota-tuned-m2 sota-qlearning tune-sota dynamic world3d clean
 
 install: $(STAMP)
 
@@ -175,6 +175,19 @@ dynamic: install  ## the comparison's learners with moving obstacles and on unse
 	  --command-line "make dynamic$(if $(filter-out 10,$(DYNAMIC_SEEDS)), DYNAMIC_SEEDS=$(DYNAMIC_SEEDS))$(if $(filter-out 15000,$(DYNAMIC_STEPS)), DYNAMIC_STEPS=$(DYNAMIC_STEPS))" \
 	  --wall-seconds $$(( $$(date +%s) - start ))
 
+WORLD3D_SEEDS ?= 10
+WORLD3D_STEPS ?= 15000
+WORLD3D_SWEEPS := world3d-m1 world3d-m2 world3d-m1-dynamic world3d-m2-dynamic
+
+world3d: install  ## the voxel worlds M1-3D and M2-3D with and without movers, 5 learners x 10 seeds x 15,000 steps -> results/world3d.md (~2 h on 2 cores; WORLD3D_SEEDS=N, WORLD3D_STEPS=N for less)
+	start=$$(date +%s); \
+	for sweep in $(WORLD3D_SWEEPS); do \
+	  $(SWEEP_CMD) sweeps/$$sweep.yaml --seeds $(WORLD3D_SEEDS) --set budget.timesteps=$(WORLD3D_STEPS); done; \
+	$(HARNESS) analyze dynamic $(foreach s,$(WORLD3D_SWEEPS),runs/$(s)) --out results/world3d.md \
+	  --command-line "make world3d$(if $(filter-out 10,$(WORLD3D_SEEDS)), WORLD3D_SEEDS=$(WORLD3D_SEEDS))$(if $(filter-out 15000,$(WORLD3D_STEPS)), WORLD3D_STEPS=$(WORLD3D_STEPS))" \
+	  --note "The voxel worlds of docs/world3d.md: M1-3D and M2-3D (envs/maps/m1-3d.txt, m2-3d.txt), without movers and with the two patrols of their map files; the report is the dynamic maps' one (harness analyze dynamic), so its headings say 'dynamic' for all four sweeps, the static ones included (their space-time optimum is then the static planner's), and the pooled table names each learner by its M1-3D config (paper, best, qlearning, ppo, maskable-ppo: the same learner on all four sweeps)." \
+	  --wall-seconds $$(( $$(date +%s) - start ))
+
 TUNE_SOTA := paper dqn-sb3 qrdqn ppo maskable-ppo a2c qlearning qlearning-masked
 TUNE_DIRS := $(foreach l,$(TUNE_SOTA),runs/tune-sota-m2-$(l)-tune)
 
@@ -187,5 +200,5 @@ tune-sota: install  ## one equal TPE search (16 trials x 2 seeds on M2) per lear
 	  $(HARNESS) tune sweeps/tune-sota/m2-$$learner.yaml --trials 16 --workers 2 || exit $$?; done
 	$(HARNESS) analyze tuned-configs $(foreach l,$(TUNE_SOTA),sweeps/tune-sota/m2-$(l).yaml)
 
-bench: install  ## every benchmark (bench/); rewrites BENCHMARKS.md and bench/growth.png (~21 min on 2 cores, bench/batched.py ~9 of them)
+bench: install  ## every benchmark (bench/); rewrites BENCHMARKS.md and bench/growth.png (~22 min on 2 cores, bench/batched.py ~9 of them)
 	$(PY) bench/run_all.py

@@ -43,6 +43,8 @@ nav:
   - Getting started: getting-started.md
   - Guide:
       - Environments and maps: environments.md
+      - Three dimensions and coverage: world3d.md
+      - Continuous actions and RRT*: continuous.md
       - The experiment config: config.md
       - Learners: learners.md
       - Runs, play, TensorBoard, checkpoints: runs.md
@@ -60,6 +62,7 @@ nav:
       - State of the art: repo/results/sota.md
       - State of the art, tabular re-run: repo/results/sota-qlearning.md
       - Moving obstacles and unseen maps: repo/results/dynamic.md
+      - Voxel worlds: repo/results/world3d.md
       - Learning aids (ablation): repo/results/ablation.md
       - The two engines: repo/results/engines.md
       - BENCHMARKS.md: repo/BENCHMARKS.md

@@ -11,7 +11,8 @@ Each measurement steps ``--steps`` random actions, pre-drawn from ``numpy.random
 and resets on ``terminated`` or ``truncated``; the resets are inside the timed loop. Repeats are
 interleaved across environments so that drift in the machine's speed spreads over all of them. The
 table gives the median over repeats, the spread (min-max), and each rate divided by Minigrid's median
-rate for the same way of stepping.
+rate for the same way of stepping. The continuous world's cases (``GridNav-Continuous-M2-v0``, random ``Box``
+actions) step `CONTINUOUS_SHARE` of ``--steps``, as they are some 100 times slower.
 
 Usage::
 
@@ -37,6 +38,8 @@ from envs import random_map
 
 BASELINE = "MiniGrid-Empty-8x8-v0"
 MODES = ("raw", "make")
+#: Share of ``--steps`` a continuous-world case steps, so that it takes about as long as a grid case.
+CONTINUOUS_SHARE = 0.02
 
 
 @dataclass
@@ -49,6 +52,8 @@ class Case:
     rates: dict[str, list[float]] = field(default_factory=lambda: {mode: [] for mode in MODES})
     episodes: dict[str, list[int]] = field(default_factory=lambda: {mode: [] for mode in MODES})
     grid: str = ""
+    #: Share of ``--steps`` this case steps (the continuous world is some 100x slower than the grid's).
+    share: float = 1.0
 
 
 def build_cases() -> tuple[list[Case], str | None]:
@@ -61,6 +66,14 @@ def build_cases() -> tuple[list[Case], str | None]:
         Case("GridNav-M2-v0 stay", "GridNav-M2-v0", lambda: gym.make("GridNav-M2-v0", on_collision="stay")),
         Case("GridNav-v0 random 21x21", "GridNav-v0", lambda: gym.make("GridNav-v0", map=maps[21])),
         Case("GridNav-v0 random 41x41", "GridNav-v0", lambda: gym.make("GridNav-v0", map=maps[41])),
+        # The continuous-action world (envs.continuous): a disc with exact swept collision tests, both observations.
+        Case("GridNav-Continuous-M2-v0 grid", "GridNav-Continuous-M2-v0", lambda: gym.make("GridNav-Continuous-M2-v0"),
+             share=CONTINUOUS_SHARE),
+        Case("GridNav-Continuous-M2-v0 lidar", "GridNav-Continuous-M2-v0",
+             lambda: gym.make("GridNav-Continuous-M2-v0", observation="lidar"), share=CONTINUOUS_SHARE),
+        Case("GridNav-Continuous-M2-v0 lidar stay", "GridNav-Continuous-M2-v0",
+             lambda: gym.make("GridNav-Continuous-M2-v0", observation="lidar", on_collision="stay"),
+             share=CONTINUOUS_SHARE),
     ]
     try:
         import minigrid  # noqa: F401 - registers the MiniGrid environments
@@ -75,6 +88,15 @@ def grid_size(env: gym.Env) -> str:
     if hasattr(inner, "grid") and hasattr(inner.grid, "height"):
         return f"{inner.grid.height}x{inner.grid.width}"
     return "?"
+
+
+def random_actions(space: gym.Space, steps: int, seed: int) -> list:
+    """``steps`` random actions of ``space`` from ``numpy.random.default_rng(seed)``: moves of a ``Discrete``
+    space, uniform float32 vectors in a ``Box``."""
+    rng = np.random.default_rng(seed)
+    if isinstance(space, gym.spaces.Box):
+        return list(rng.uniform(space.low, space.high, size=(steps, *space.shape)).astype(np.float32))
+    return rng.integers(0, space.n, size=steps).tolist()
 
 
 def steps_per_second(env: gym.Env, actions: Sequence[int], seed: int) -> tuple[float, int]:
@@ -97,7 +119,7 @@ def run(cases: list[Case], steps: int, repeats: int, seed: int, warmup: int) -> 
     for case in cases:
         env = case.make()
         case.grid = grid_size(env)
-        actions[case.name] = np.random.default_rng(seed).integers(0, env.action_space.n, size=steps).tolist()
+        actions[case.name] = random_actions(env.action_space, max(1, int(steps * case.share)), seed)
         for mode in MODES:
             steps_per_second(env.unwrapped if mode == "raw" else env, actions[case.name][:warmup], seed)
         env.close()
@@ -130,7 +152,9 @@ def summarise(cases: list[Case], steps: int) -> list[dict]:
                 "episodes": case.episodes[mode][0],
                 # the action sequence is the same in every repeat, and so is the episode count;
                 # None when no episode ended (no time limit in raw mode)
-                "mean_episode_steps": steps / case.episodes[mode][0] if case.episodes[mode][0] else None,
+                "steps": max(1, int(steps * case.share)),
+                "mean_episode_steps": max(1, int(steps * case.share)) / case.episodes[mode][0]
+                if case.episodes[mode][0] else None,
                 "ratio_to_baseline": median / baseline[mode] if mode in baseline else None,
             })
     return records

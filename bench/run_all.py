@@ -2,7 +2,7 @@
 
 Runs, each as ``python bench/NAME.py ... --json PATH`` in its own process, one after the other: ``env_speed``
 (item 1), ``train_overhead`` (2), ``sweep_scaling`` (3), ``end_to_end`` (4), ``growth`` (5), ``memory`` (6),
-``batched``. Then
+``batched`` (7), ``tensorboard_writer`` (8). Then
 writes ``--out`` (default ``BENCHMARKS.md``): date, machine (cores, CPU model, memory, load, library versions, git
 commit), the exact command of every figure, a table per item with the median and the spread, and the issue's goals
 with pass / fail. The section ``## Where the time goes`` (written by hand from a profile) is kept from the existing
@@ -67,6 +67,8 @@ BENCHES = (
           ("--timesteps", "200", "--sweep-episodes", "5", "--sweep-cells", "1")),
     Bench("batched", "7. Batched engine", (),
           ("--timesteps", "200", "--batch-sizes", "1", "5", "--sb3-runs", "1")),
+    Bench("tensorboard_writer", "8. TensorBoard writer: the harness's against SB3's logger", (),
+          ("--episodes", "200", "--repeats", "1", "--train-timesteps", "500")),
 )
 
 
@@ -212,10 +214,22 @@ def section_memory(data: dict[str, Any]) -> list[str]:
             f"{sweep['max_sampled_total_rss_mb']:.1f} MB."]
 
 
+def section_tensorboard_writer(data: dict[str, Any]) -> list[str]:
+    from tensorboard_writer import table
+
+    cfg, train = data["config"], data["results"]["training_episode"]
+    return [f"{cfg['episodes']:,} made-up episodes x {cfg['repeats']} rounds per writer, each in a fresh folder, "
+            "closed as a run closes (HPARAMS); microseconds per episode written, median (min-max); CPU: the "
+            f"process's, the event writer's thread included. A training episode of `{cfg['config']}` "
+            f"({cfg['train_timesteps']:,} timesteps, the mean of {train['episodes']} episodes after the first "
+            f"{cfg['skip']}, {train['steps']:.1f} steps each): {train['seconds'] * 1e3:.2f} ms wall, "
+            f"{train['cpu_seconds'] * 1e3:.2f} ms CPU.", "", table(data["results"])]
+
+
 SECTIONS: dict[str, Callable[..., list[str]]] = {
     "env_speed": section_env_speed, "train_overhead": section_train_overhead,
     "sweep_scaling": section_sweep_scaling, "end_to_end": section_end_to_end, "growth": section_growth,
-    "memory": section_memory, "batched": section_batched,
+    "memory": section_memory, "batched": section_batched, "tensorboard_writer": section_tensorboard_writer,
 }
 
 

@@ -7,6 +7,10 @@ Map text format, one row per line, top row first:
 - every row has the same width; exactly one ``S`` and one ``G``; G reachable from S.
 
 Coordinates are ``(row, col)`` with ``(0, 0)`` the top-left cell.
+
+Voxel maps (`envs.world3d`) stack such layers, floors 0, 1, ... in one file, separated by a line of dashes
+(`FLOOR_SEPARATOR`); their cells are ``(floor, row, col)`` and `GridMap` holds them alike (``obstacles`` of shape
+(floors, height, width)). `parse_map` and `load_map` read both.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 Cell = tuple[int, int]
+#: A cell of a voxel map: (floor, row, col).
+Voxel = tuple[int, int, int]
 
 OBSTACLE_CHAR = "#"
 FREE_CHAR = "."
@@ -32,10 +38,18 @@ _CHARS = {OBSTACLE_CHAR, FREE_CHAR, START_CHAR, GOAL_CHAR}
 
 #: Moves in action order: 0 up, 1 down, 2 left, 3 right, as (d_row, d_col).
 MOVES: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
+#: Moves of a voxel map in action order: 0 up, 1 down, 2 left, 3 right on the floor, 4 a floor up (floor + 1),
+#: 5 a floor down, as (d_floor, d_row, d_col).
+MOVES_3D: tuple[Voxel, ...] = ((0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1), (1, 0, 0), (-1, 0, 0))
+#: A line of three or more dashes separates the floors of a voxel map.
+FLOOR_SEPARATOR = re.compile(r"^-{3,}$")
 
 #: Names of the maps shipped in ``envs/maps/`` (`builtin_map_path`): the paper's M1 and M2, and the same maps with
 #: the patrol lines of their moving obstacles (``envs.movers``).
 BUILTIN_MAPS = ("m1", "m2", "m1-dynamic", "m2-dynamic")
+#: Names of the voxel maps shipped in ``envs/maps/`` (`envs.world3d`): the M1-like block layout over floors and
+#: the M2-like narrow 3-D corridor, each with the patrol lines of its movers.
+BUILTIN_VOXEL_MAPS = ("m1-3d", "m2-3d")
 
 #: Most cells a map may have (about 316x316); the paper's maps have 81 and 121. A run holds several arrays of
 #: one value per cell and state, so an unbounded map ends in an out-of-memory kill instead of an error.
@@ -47,18 +61,24 @@ MAX_MAP_BYTES = 1 << 20
 _MAP_LIKE = 0.5
 
 
+def moves_for(ndim: int) -> tuple[tuple[int, ...], ...]:
+    """The moves of a map with ``ndim`` axes: `MOVES` (2) or `MOVES_3D` (3)."""
+    return MOVES if ndim == 2 else MOVES_3D
+
+
 class MapError(ValueError):
     """A map that cannot be used; the message names the file and the line/column."""
 
 
 @dataclass(frozen=True, eq=False)
 class GridMap:
-    """A static grid world.
+    """A static grid world, flat or (a voxel map) of several floors.
 
     Attributes:
-        obstacles: bool array of shape (height, width), True where a cell is an obstacle.
-        start: the start cell (row, col).
-        goal: the goal cell (row, col).
+        obstacles: bool array of shape (height, width), or (floors, height, width) for a voxel map, True where a
+            cell is an obstacle.
+        start: the start cell (row, col), or (floor, row, col).
+        goal: the goal cell, as ``start``.
         source: where the map came from (a file path or ``"<text>"``), used in messages.
     """
 
@@ -69,39 +89,60 @@ class GridMap:
 
     @property
     def height(self) -> int:
-        return int(self.obstacles.shape[0])
+        return int(self.obstacles.shape[-2])
 
     @property
     def width(self) -> int:
-        return int(self.obstacles.shape[1])
+        return int(self.obstacles.shape[-1])
 
     @property
-    def shape(self) -> tuple[int, int]:
-        return self.height, self.width
+    def floors(self) -> int:
+        """Number of floors: 1 for a flat map."""
+        return int(self.obstacles.shape[0]) if self.obstacles.ndim == 3 else 1
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """(height, width), or (floors, height, width) for a voxel map."""
+        return tuple(int(n) for n in self.obstacles.shape)
+
+    @property
+    def moves(self) -> tuple[tuple[int, ...], ...]:
+        """The moves in action order (`MOVES` or `MOVES_3D`)."""
+        return moves_for(self.obstacles.ndim)
 
     def in_bounds(self, cell: Cell) -> bool:
-        return 0 <= cell[0] < self.height and 0 <= cell[1] < self.width
+        if len(cell) == 2:
+            return 0 <= cell[0] < self.obstacles.shape[0] and 0 <= cell[1] < self.obstacles.shape[1]
+        return all(0 <= c < n for c, n in zip(cell, self.obstacles.shape, strict=True))
 
     def is_free(self, cell: Cell) -> bool:
         """True when ``cell`` is inside the grid and not an obstacle."""
         return self.in_bounds(cell) and not self.obstacles[cell]
 
     def free_cells(self) -> list[Cell]:
-        """All free cells in row-major order."""
-        rows, cols = np.nonzero(~self.obstacles)
-        return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True)]
+        """All free cells in row-major order (floor by floor for a voxel map)."""
+        return [tuple(int(i) for i in cell) for cell in np.argwhere(~self.obstacles)]
 
     def neighbours(self, cell: Cell) -> list[tuple[int, Cell]]:
         """``(action, next_cell)`` for every move from ``cell`` into a free cell."""
         out = []
-        for action, (dr, dc) in enumerate(MOVES):
-            nxt = (cell[0] + dr, cell[1] + dc)
+        if len(cell) == 2:
+            for action, (dr, dc) in enumerate(MOVES):
+                nxt = (cell[0] + dr, cell[1] + dc)
+                if self.is_free(nxt):
+                    out.append((action, nxt))
+            return out
+        for action, move in enumerate(self.moves):
+            nxt = tuple(c + d for c, d in zip(cell, move, strict=True))
             if self.is_free(nxt):
                 out.append((action, nxt))
         return out
 
     def to_text(self) -> str:
-        """The map in the text format (no comments), newline-terminated."""
+        """The map in the text format (no comments), newline-terminated; floors of a voxel map separated by
+        ``---`` lines."""
+        if self.obstacles.ndim == 3:
+            return "---\n".join(self._floor(f).to_text() for f in range(self.floors))
         rows = []
         for r in range(self.height):
             row = []
@@ -116,8 +157,18 @@ class GridMap:
         return "\n".join(rows) + "\n"
 
 
+    def _floor(self, floor: int) -> GridMap:
+        """Floor ``floor`` of a voxel map as a flat map; S and G only where they lie on it (for `to_text`)."""
+        start = self.start[1:] if self.start[0] == floor else (-1, -1)
+        goal = self.goal[1:] if self.goal[0] == floor else (-1, -1)
+        return GridMap(self.obstacles[floor], start, goal, self.source)
+
+
 def reachable(obstacles: np.ndarray, start: Cell, goal: Cell) -> bool:
-    """True when ``goal`` can be reached from ``start`` by 4-connected moves over free cells."""
+    """True when ``goal`` can be reached from ``start`` by 4-connected moves over free cells (6-connected on a
+    voxel map)."""
+    if obstacles.ndim == 3:
+        return _reachable_nd(obstacles, start, goal)
     height, width = obstacles.shape
     seen = np.zeros_like(obstacles, dtype=bool)
     seen[start] = True
@@ -134,8 +185,29 @@ def reachable(obstacles: np.ndarray, start: Cell, goal: Cell) -> bool:
     return False
 
 
+def _reachable_nd(obstacles: np.ndarray, start: tuple[int, ...], goal: tuple[int, ...]) -> bool:
+    """`reachable` on a voxel map: breadth-first search over the 6-connected free cells."""
+    grid = GridMap(obstacles, start, goal)
+    seen = {start}
+    queue = deque([start])
+    while queue:
+        cell = queue.popleft()
+        if cell == goal:
+            return True
+        for _, nxt in grid.neighbours(cell):
+            if nxt not in seen:
+                seen.add(nxt)
+                queue.append(nxt)
+    return False
+
+
 def parse_map(text: str, source: str = "<text>") -> GridMap:
-    """Parse and validate map text; raise `MapError` naming ``source`` and the line/column."""
+    """Parse and validate map text, flat or (with `FLOOR_SEPARATOR` lines) a voxel map; raise `MapError` naming
+    ``source`` and the line/column."""
+    if any(FLOOR_SEPARATOR.match(line.strip()) for line in text.splitlines()):
+        from envs.world3d.voxels import parse_voxels  # the voxel format builds on this module
+
+        return parse_voxels(text, source)
     rows: list[tuple[int, str]] = []  # (1-based line number, row text)
     for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.rstrip()
@@ -213,7 +285,7 @@ def random_map(height: int, width: int, density: float = 0.25, seed: int | None 
 
 
 def builtin_map_path(name: str) -> Path:
-    """Path of a map shipped with the package (``"m1"`` or ``"m2"``)."""
+    """Path of a map shipped with the package (a name of `BUILTIN_MAPS` or `BUILTIN_VOXEL_MAPS`)."""
     return Path(str(resources.files("envs") / "maps" / f"{name}.txt"))
 
 
@@ -237,8 +309,12 @@ def load_map(spec: GridMap | str | Path | None) -> GridMap:
     if isinstance(spec, GridMap):
         return spec
     if isinstance(spec, str) and spec.startswith("random:"):
+        if spec.count("x") == 2:
+            from envs.world3d.voxels import random_voxels_from_spec  # the voxel format builds on this module
+
+            return random_voxels_from_spec(spec)
         return _random_from_spec(spec)
-    if isinstance(spec, str) and spec in BUILTIN_MAPS:
+    if isinstance(spec, str) and (spec in BUILTIN_MAPS or spec in BUILTIN_VOXEL_MAPS):
         spec = builtin_map_path(spec)
     if isinstance(spec, str) and ("\n" in spec or (spec and set(spec) <= _CHARS)):
         return parse_map(spec)

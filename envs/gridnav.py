@@ -12,7 +12,7 @@ from gymnasium import spaces
 
 from envs.gridmap import MOVES, RANDOM_DRAW, Cell, GridMap, MapError, load_map, random_map
 from envs.movers import MAX_MOVERS, MOVER_RULES, Movers, file_patrols, map_text
-from envs.view import egocentric, parse_view
+from envs.view import egocentric, egocentric_nd, parse_view
 
 #: Cell codes of the observation grid (the default ``encoding="codes"``).
 FREE = 0.0
@@ -123,6 +123,8 @@ class GridNavEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array", "human"], "render_fps": 8}
+    #: The ``map=`` form of a map drawn afresh at each reset (its groups: the sizes, then the density).
+    _RANDOM_DRAW = RANDOM_DRAW
 
     def __init__(
         self,
@@ -151,11 +153,12 @@ class GridNavEnv(gym.Env):
         if mover_rule not in MOVER_RULES:
             raise ValueError(f"mover_rule must be one of {MOVER_RULES}, got {mover_rule!r}")
         self.radius = parse_view(view)
-        draw = RANDOM_DRAW.match(map) if isinstance(map, str) else None
-        #: (height, width, density) of a map drawn afresh at each reset, or None for one fixed map.
-        self.map_draw = (int(draw[1]), int(draw[2]), float(draw[3])) if draw else None
+        draw = self._RANDOM_DRAW.match(map) if isinstance(map, str) else None
+        #: (height, width, density) of a map drawn afresh at each reset (the sizes, then the density), or None for
+        #: one fixed map.
+        self.map_draw = (*(int(n) for n in draw.groups()[:-1]), float(draw.groups()[-1])) if draw else None
         try:
-            grid = random_map(*self.map_draw, seed=0) if self.map_draw else load_map(map)
+            grid = self._random_map(0) if self.map_draw else load_map(map)
         except MapError:
             raise
         except ValueError as exc:  # random_map's own checks (size, density): a bad map option
@@ -170,13 +173,14 @@ class GridNavEnv(gym.Env):
         self.encoding = encoding
         self.render_mode = render_mode
         self.cell_pixels = int(cell_pixels)
-        self.action_space = spaces.Discrete(4)
+        self.action_space = spaces.Discrete(len(grid.moves))
         self._use_map(grid)
-        planes = (self._base.shape[0] if self._base.ndim == 3 else 1) + self.observe_heading
+        planes = (self._base.shape[0] if self._base.ndim > grid.obstacles.ndim else 1) + self.observe_heading
         if self.radius is None:
             shape = (planes, *self.grid.shape) if planes > 1 else self.grid.shape
         else:
-            shape = (planes + 2, 2 * self.radius + 1, 2 * self.radius + 1)
+            axes = grid.obstacles.ndim
+            shape = (planes + axes, *(2 * self.radius + 1,) * axes)
         low = -1.0 if encoding == "codes" or self.radius is not None else 0.0
         self.observation_space = spaces.Box(low, 1.0, shape=shape, dtype=np.float32)
         self.position: Cell = self.grid.start
@@ -185,13 +189,17 @@ class GridNavEnv(gym.Env):
         self.turns = 0
         self._window: Any = None
 
+    def _random_map(self, seed: int) -> GridMap:
+        """The map of ``map_draw`` drawn with ``seed`` (`random_map`)."""
+        return random_map(*self.map_draw, seed=seed)
+
     def _use_map(self, grid: GridMap) -> None:
         """Make ``grid`` the map of the episodes to come (its observation background, free cells, movers)."""
         self.grid = grid
         self.movers.grid = grid
         self._base = self._background(grid, self.encoding, self.n_movers > 0)
         self._free = ~grid.obstacles
-        n_planes = (self._base.shape[0] if self._base.ndim == 3 else 1) + self.observe_heading
+        n_planes = (self._base.shape[0] if self._base.ndim > grid.obstacles.ndim else 1) + self.observe_heading
         self._pad = np.zeros(n_planes, dtype=np.float32)  # what a cell outside the map reads as in a window
         self._pad[0] = 1.0 if self.encoding == "onehot" else PLANE_VALUES[self.encoding][1]
 
@@ -221,11 +229,12 @@ class GridNavEnv(gym.Env):
                        movers: Sequence[Cell] | np.ndarray = ()) -> np.ndarray:
         """The observation with the agent at ``cell`` heading ``heading`` and movers on the cells ``movers``
         (a fresh array)."""
-        if not self.observe_heading and self._base.ndim == 2 and self.radius is None and not len(movers):
+        axes = self.grid.obstacles.ndim
+        if not self.observe_heading and self._base.ndim == axes and self.radius is None and not len(movers):
             obs = self._base.copy()  # the common case, kept to one copy per step
             obs[cell] = PLANE_VALUES[self.encoding][3]
             return obs
-        planes = self._base if self._base.ndim == 3 else self._base[None]
+        planes = self._base if self._base.ndim > axes else self._base[None]
         obs = np.zeros((len(planes) + self.observe_heading, *self.grid.shape), dtype=np.float32)
         obs[: len(planes)] = planes
         for mover in movers:
@@ -238,9 +247,11 @@ class GridNavEnv(gym.Env):
         else:
             obs[0][cell] = PLANE_VALUES[self.encoding][3]
         if self.observe_heading:
-            obs[-1][cell] = 0.0 if heading is None or heading == NO_HEADING else (heading + 1) / 4.0
-        if self.radius is not None:
+            obs[-1][cell] = 0.0 if heading is None or heading == NO_HEADING else (heading + 1) / len(self.grid.moves)
+        if self.radius is not None and axes == 2:
             return egocentric(obs, self._pad, cell, self.grid.goal, self.radius)
+        if self.radius is not None:
+            return egocentric_nd(obs, self._pad, cell, self.grid.goal, self.radius)
         return obs if len(obs) > 1 else obs[0]
 
     def _observe(self) -> np.ndarray:
@@ -261,10 +272,10 @@ class GridNavEnv(gym.Env):
         super().reset(seed=seed)
         if self.map_draw is not None:
             try:
-                grid = random_map(*self.map_draw, seed=int(self.np_random.integers(2**63 - 1)))
+                grid = self._random_map(int(self.np_random.integers(2**63 - 1)))
             except ValueError as exc:  # no solvable draw in random_map's tries: a density too high for this size
-                height, width, density = self.map_draw
-                raise MapError(f"random:{height}x{width}:{density}: {exc} at this reset; lower the density.") from None
+                sizes = "x".join(str(n) for n in self.map_draw[:-1])
+                raise MapError(f"random:{sizes}:{self.map_draw[-1]}: {exc} at this reset; lower the density.") from None
             self._use_map(grid)
         if self.n_movers:
             self.movers.reset(self.np_random)

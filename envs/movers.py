@@ -6,11 +6,13 @@ A mover occupies one free cell and moves once per robot step, after the robot, b
   each end. Segments come from the map file (a comment line ``; patrol: R0,C0 R1,C1`` per mover; those movers
   start at the first end, so every episode is the same) or, for movers the file does not give, are chosen at
   reset from the episode's generator (with a random starting point on the segment).
-- ``random``: a uniformly random move to a free 4-neighbour that is not a wall, not the goal, not the robot's
-  cell and not another mover's cell; a mover with no such neighbour stays.
+- ``random``: a uniformly random move to a free 4-neighbour (6-neighbour on a voxel map) that is not a wall, not
+  the goal, not the robot's cell and not another mover's cell; a mover with no such neighbour stays.
 
 Patrol segments never hold the start or the goal cell, and no two movers' segments share a cell, so movers never
-meet each other. Coordinates are ``(row, col)``; time ``t`` counts robot steps since reset (0 at reset).
+meet each other. Coordinates are ``(row, col)``, on a voxel map ``(floor, row, col)`` and its patrol lines
+``; patrol: F0,R0,C0 F1,R1,C1`` (a straight run along a row, a column, or up through the floors); time ``t``
+counts robot steps since reset (0 at reset).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from envs.gridmap import BUILTIN_MAPS, MOVES, Cell, GridMap, MapError, builtin_map_path
+from envs.gridmap import BUILTIN_MAPS, BUILTIN_VOXEL_MAPS, MOVES, Cell, GridMap, MapError, builtin_map_path
 
 MOVER_RULES = ("patrol", "random")
 #: Most movers an env may have (each one adds a check per step; a map rarely has room for more).
@@ -38,6 +40,8 @@ MAX_PATROL_CELLS = 5
 MAX_SCHEDULE_PERIOD = 10_000
 #: A map file's patrol line: ``; patrol: R0,C0 R1,C1`` (0-based row and column of the two ends).
 PATROL_LINE = re.compile(r"^\s*;\s*patrol:\s*(\d+)\s*,\s*(\d+)\s+(\d+)\s*,\s*(\d+)\s*$")
+#: A voxel map's patrol line: ``; patrol: F0,R0,C0 F1,R1,C1``.
+PATROL_LINE_3D = re.compile(r"^\s*;\s*patrol:\s*(\d+)\s*,\s*(\d+)\s*,\s*(\d+)\s+(\d+)\s*,\s*(\d+)\s*,\s*(\d+)\s*$")
 _PATROL_WORD = re.compile(r"^\s*;\s*patrol:", re.IGNORECASE)
 
 
@@ -66,12 +70,12 @@ class Patrol:
 def segment(grid: GridMap, a: Cell, b: Cell, where: str = "") -> tuple[Cell, ...]:
     """The cells from ``a`` to ``b`` inclusive: a straight free run of at least 2 cells without S or G."""
     prefix = f"{grid.source}: {where}" if where else f"{grid.source}: "
-    if (a[0] != b[0] and a[1] != b[1]) or a == b:
-        raise MapError(f"{prefix}a patrol runs along one row or one column between two different cells, got "
-                       f"{a} to {b}.")
-    n = max(abs(b[0] - a[0]), abs(b[1] - a[1]))
-    step = ((b[0] - a[0]) // n, (b[1] - a[1]) // n)
-    cells = tuple((a[0] + i * step[0], a[1] + i * step[1]) for i in range(n + 1))
+    if sum(i != j for i, j in zip(a, b, strict=True)) != 1:
+        line = "one row or one column" if len(a) == 2 else "one row, one column or one vertical"
+        raise MapError(f"{prefix}a patrol runs along {line} between two different cells, got {a} to {b}.")
+    n = max(abs(j - i) for i, j in zip(a, b, strict=True))
+    step = tuple((j - i) // n for i, j in zip(a, b, strict=True))
+    cells = tuple(tuple(i + k * d for i, d in zip(a, step, strict=True)) for k in range(n + 1))
     for cell in cells:
         if not grid.is_free(cell) or cell in (grid.start, grid.goal):
             raise MapError(f"{prefix}the patrol {a} to {b} crosses {cell}, which is a wall, outside the map, the "
@@ -84,7 +88,7 @@ def map_text(spec: object) -> str | None:
     None for a `GridMap` or a random map (they carry no comments)."""
     if isinstance(spec, GridMap) or spec is None or (isinstance(spec, str) and spec.startswith("random:")):
         return None
-    if isinstance(spec, str) and spec in BUILTIN_MAPS:
+    if isinstance(spec, str) and (spec in BUILTIN_MAPS or spec in BUILTIN_VOXEL_MAPS):
         spec = builtin_map_path(spec)
     if isinstance(spec, str) and "\n" in spec:
         return spec
@@ -98,10 +102,14 @@ def file_patrols(grid: GridMap, text: str | None) -> list[Patrol]:
     for number, line in enumerate((text or "").splitlines(), start=1):
         if not _PATROL_WORD.match(line):
             continue
-        match = PATROL_LINE.match(line)
+        voxels = grid.obstacles.ndim == 3
+        match = (PATROL_LINE_3D if voxels else PATROL_LINE).match(line)
         if match is None:
-            raise MapError(f"{grid.source}: line {number}: a patrol line reads '; patrol: R0,C0 R1,C1'.")
-        a, b = (int(match[1]), int(match[2])), (int(match[3]), int(match[4]))
+            form = "F0,R0,C0 F1,R1,C1" if voxels else "R0,C0 R1,C1"
+            raise MapError(f"{grid.source}: line {number}: a patrol line reads '; patrol: {form}'.")
+        numbers = [int(match[i]) for i in range(1, len(match.groups()) + 1)]
+        half = len(numbers) // 2
+        a, b = tuple(numbers[:half]), tuple(numbers[half:])
         patrols.append(Patrol(segment(grid, a, b, f"line {number}: ")))
     _check_disjoint(grid, patrols)
     return patrols
@@ -128,11 +136,11 @@ def choose_patrols(grid: GridMap, count: int, taken: set[Cell], rng: np.random.G
         if not free:
             break
         start = free[int(rng.integers(len(free)))]
-        d_row, d_col = MOVES[int(rng.integers(4))]
+        move = grid.moves[int(rng.integers(len(grid.moves)))]
         length = int(rng.integers(2, MAX_PATROL_CELLS + 1))
         cells = [start]
         while len(cells) < length:
-            nxt = (cells[-1][0] + d_row, cells[-1][1] + d_col)
+            nxt = tuple(c + d for c, d in zip(cells[-1], move, strict=True))
             if not grid.is_free(nxt) or nxt in blocked:
                 break
             cells.append(nxt)
@@ -162,9 +170,13 @@ def random_step(grid: GridMap, movers: Sequence[Cell], robot: Cell, rng: np.rand
     """The random movers' next cells, one after the other: each to a uniformly drawn free neighbour that is not
     the goal, the robot's cell, or a cell another mover holds (its new cell if it already moved); else it stays."""
     cells = list(movers)
-    for i, (row, col) in enumerate(cells):
-        options = [n for n in ((row + dr, col + dc) for dr, dc in MOVES)
-                   if grid.is_free(n) and n != grid.goal and n != robot and n not in cells]
+    for i, cell in enumerate(cells):
+        if len(cell) == 2:
+            row, col = cell
+            around = [(row + dr, col + dc) for dr, dc in MOVES]
+        else:
+            around = [tuple(c + d for c, d in zip(cell, move, strict=True)) for move in grid.moves]
+        options = [n for n in around if grid.is_free(n) and n != grid.goal and n != robot and n not in cells]
         if options:
             cells[i] = options[int(rng.integers(len(options)))]
     return cells
@@ -176,9 +188,10 @@ def schedule_period(patrols: Sequence[Patrol]) -> int:
 
 
 def patrol_schedule(patrols: Sequence[Patrol]) -> np.ndarray:
-    """The patrols' cells over one common period: int array (period, movers, 2), [t, i] = (row, col)."""
+    """The patrols' cells over one common period: int array (period, movers, 2), [t, i] = (row, col); on a voxel
+    map (period, movers, 3), [t, i] = (floor, row, col)."""
     period = schedule_period(patrols)
-    schedule = np.empty((period, len(patrols), 2), dtype=np.int64)
+    schedule = np.empty((period, len(patrols), len(patrols[0].cells[0]) if patrols else 2), dtype=np.int64)
     steps = np.arange(period)
     for i, patrol in enumerate(patrols):  # one patrol's cycle of cells, repeated over the common period
         cycle = np.array([patrol.at(t) for t in range(patrol.period)], dtype=np.int64)

@@ -1,7 +1,8 @@
 """Planners on a `GridMap`: the optimum every learned path is reported against.
 
-A path is the list of cells ``(row, col)`` from S to G inclusive; its length is ``len(path) - 1`` steps.
-A turn is a change of direction between two consecutive moves (a reversal counts as a turn).
+A path is the list of cells ``(row, col)`` (``(floor, row, col)`` on a voxel map) from S to G inclusive; its length
+is ``len(path) - 1`` steps. A turn is a change of direction between two consecutive moves (a reversal counts as a
+turn; in 3-D, from a move along a floor to one between floors and back too).
 """
 
 from __future__ import annotations
@@ -14,21 +15,21 @@ from pathlib import Path
 
 import numpy as np
 
-from envs.gridmap import MOVES, Cell, GridMap, load_map
+from envs.gridmap import Cell, GridMap, load_map, moves_for
 
 MapLike = GridMap | str | Path
 
 
 def count_turns(path: Sequence[Cell]) -> int:
-    """Number of changes of direction along ``path`` (a list of 4-adjacent cells).
+    """Number of changes of direction along ``path`` (a list of 4-adjacent cells, or 6-adjacent voxels).
 
     Repeated consecutive cells (a blocked move that left the agent in place) are ignored.
     """
     turns = 0
-    heading: Cell | None = None
-    for (r0, c0), (r1, c1) in itertools.pairwise(path):
-        move = (r1 - r0, c1 - c0)
-        if move == (0, 0):
+    heading: tuple[int, ...] | None = None
+    for a, b in itertools.pairwise(path):
+        move = tuple(j - i for i, j in zip(a, b, strict=True))
+        if not any(move):
             continue
         if heading is not None and move != heading:
             turns += 1
@@ -110,8 +111,12 @@ def optimum(spec: MapLike) -> dict[str, int]:
 
 
 def path_actions(path: Sequence[Cell]) -> list[int]:
-    """The actions (0 up, 1 down, 2 left, 3 right) that follow ``path``."""
-    return [MOVES.index((r1 - r0, c1 - c0)) for (r0, c0), (r1, c1) in itertools.pairwise(path)]
+    """The actions (0 up, 1 down, 2 left, 3 right; 4 a floor up, 5 a floor down on a voxel map) that follow
+    ``path``."""
+    if not path:
+        return []
+    moves = moves_for(len(path[0]))
+    return [moves.index(tuple(j - i for i, j in zip(a, b, strict=True))) for a, b in itertools.pairwise(path)]
 
 
 def space_time_path(spec: MapLike, schedule: np.ndarray) -> list[Cell] | None:
@@ -170,7 +175,10 @@ def dynamic_optimum(spec: MapLike, schedule: np.ndarray | None) -> dict[str, int
 
 def env_optimum(env: object) -> dict[str, int | bool]:
     """The optimum a learned path on a GridNav environment (unwrapped) is reported against: `optimum` of its map
-    without movers (today's ``path_length`` and ``turns``), else `dynamic_optimum` with its `mover_schedule`."""
+    without movers (today's ``path_length`` and ``turns``), else `dynamic_optimum` with its `mover_schedule`; an
+    environment with an ``optimum`` method of its own (the continuous world) reports that."""
+    if callable(getattr(env, "optimum", None)):
+        return env.optimum()  # type: ignore[attr-defined]
     if not getattr(env, "n_movers", 0):
         return optimum(env.grid)  # type: ignore[attr-defined]
     return dynamic_optimum(env.grid, env.mover_schedule)  # type: ignore[attr-defined]

@@ -3,7 +3,8 @@
 The window is the (2r+1)x(2r+1) square of the full observation centred on the robot, every plane cropped alike;
 cells outside the map read as obstacles (each plane's obstacle value, `pad_values`). Two planes follow, constant
 over the window: the goal's row and column offset from the robot, (goal - robot) / `OFFSET_SCALE`, clipped to
-[-1, 1]. A fixed scale (not the map's size) keeps one offset meaning one distance on every map, so a policy
+[-1, 1]. On a voxel map the window is the (2r+1)^3 cube around the robot and three offset planes follow (floor,
+row, column). A fixed scale (not the map's size) keeps one offset meaning one distance on every map, so a policy
 trained on some maps reads others the same way.
 """
 
@@ -48,4 +49,23 @@ def egocentric(planes: np.ndarray, pad: np.ndarray, cell: Cell, goal: Cell, radi
     out[:n_planes, r0 - top:r1 - top, c0 - left:c1 - left] = planes[:, r0:r1, c0:c1]
     out[n_planes] = np.clip((goal[0] - row) / OFFSET_SCALE, -1.0, 1.0)
     out[n_planes + 1] = np.clip((goal[1] - col) / OFFSET_SCALE, -1.0, 1.0)
+    return out
+
+
+def egocentric_nd(planes: np.ndarray, pad: np.ndarray, cell: tuple[int, ...], goal: tuple[int, ...],
+                  radius: int) -> np.ndarray:
+    """`egocentric` on any number of axes: the window of ``planes`` (P, *shape) around ``cell``, padded per plane
+    with ``pad`` (P,), followed by one offset plane per axis: float32 (P + axes, 2r + 1, ...)."""
+    side = 2 * radius + 1
+    n_planes, shape = planes.shape[0], planes.shape[1:]
+    out = np.empty((n_planes + len(shape), *(side,) * len(shape)), dtype=np.float32)
+    out[:n_planes] = pad.reshape((-1,) + (1,) * len(shape))
+    source, target = [slice(None)], [slice(0, n_planes)]
+    for centre, size in zip(cell, shape, strict=True):
+        low, high = max(centre - radius, 0), min(centre + radius + 1, size)
+        source.append(slice(low, high))
+        target.append(slice(low - centre + radius, high - centre + radius))
+    out[tuple(target)] = planes[tuple(source)]
+    for axis, (g, c) in enumerate(zip(goal, cell, strict=True)):
+        out[n_planes + axis] = np.clip((g - c) / OFFSET_SCALE, -1.0, 1.0)
     return out

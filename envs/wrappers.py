@@ -15,6 +15,8 @@ class PotentialShaping(gym.Wrapper):
 
     The agent receives ``r + F`` with ``F = gamma * phi(s') - phi(s)``, ``phi(s') = 0`` after a terminal step, and
     ``phi(s) = -scale * manhattan(s, goal) / (height + width - 2)``: 0 at the goal, ``-scale`` at the far corner.
+    On an environment with a ``goal_distance`` of its own (the continuous world: the straight-line distance to
+    G's centre over the map's diagonal), ``phi(s) = -scale * goal_distance(position)``.
     Such an F leaves the optimal policy unchanged for discount ``gamma``. The paper's assumptions allow it: the
     target location is an input of Algorithm 1 and localization is perfect. The unshaped reward stays in
     ``info["paper_reward"]``, which is what the harness reports.
@@ -31,10 +33,15 @@ class PotentialShaping(gym.Wrapper):
         self.gamma = float(gamma)
         self.goal: Cell = grid.goal
         self.norm = float(scale) / max(1, grid.height + grid.width - 2)
+        self.scale = float(scale)
+        self._distance = getattr(env.unwrapped, "goal_distance", None)
         self._phi = 0.0
 
     def potential(self, cell: Cell) -> float:
-        """phi(cell) = -scale * manhattan(cell, goal) / (height + width - 2)."""
+        """phi(cell) = -scale * manhattan(cell, goal) / (height + width - 2) (or the environment's
+        ``goal_distance`` of a continuous position, times -scale)."""
+        if self._distance is not None:
+            return -self.scale * self._distance(cell)
         return -self.norm * (abs(cell[0] - self.goal[0]) + abs(cell[1] - self.goal[1]))
 
     def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:

@@ -1,5 +1,5 @@
 """The ``harness`` command line: ``train``, ``check``, ``sweep``, ``tune``, ``play``, ``report``, ``analyze``,
-``import-zoo``, ``export-zoo``."""
+``import-zoo``, ``export-zoo``, ``list``."""
 
 from __future__ import annotations
 
@@ -108,8 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
                            ("check", "validate a config and print the resolved config")):
         p = sub.add_parser(name, help=helptext)
         p.add_argument("config", nargs="?" if name == "train" else None,
-                       help="experiment config (YAML)" + (" (default with --from: that run's config)"
-                                                          if name == "train" else ""))
+                       help="experiment config: a YAML file or a built-in name (harness list)"
+                       + (" (default with --from: that run's config)" if name == "train" else ""))
         p.add_argument("--seed", type=int, default=None, help="seed (overrides the config's seed)")
         p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a dotted key (repeatable)")
         p.add_argument("--gym-packages", nargs="+", metavar="MODULE", default=None,
@@ -127,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="continue from a checkpoint an older harness wrote as a pickle; unpickling runs "
                            "whatever code the file holds: only for folders from a source you trust")
     p = sub.add_parser("sweep", help="run, resume or join a sweep (one Optuna study) and write its trend table")
-    p.add_argument("spec", help="sweep spec (YAML)")
+    p.add_argument("spec", help="sweep spec: a YAML file or a built-in name (harness list)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the spec's)")
     p.add_argument("--workers", type=workers_count, default=1,
                    help="local worker processes, or 'auto' for the usable cores (default 1)")
@@ -143,7 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="batched engine only (with sb3 it is an error): runs per worker (default: as many as fit "
                         "in about 2 GB)")
     p = sub.add_parser("tune", help="Optuna TPE search over a sweep spec's params ranges")
-    p.add_argument("spec", help="sweep spec (YAML) whose params are ranges {low, high, log} or lists")
+    p.add_argument("spec", help="sweep spec (a YAML file or a built-in name) whose params are ranges {low, high, "
+                   "log} or lists")
     p.add_argument("--trials", type=int, required=True, help="finished trials to reach")
     p.add_argument("--seeds", type=int, default=None, help="seeds per trial (default: the spec's)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
@@ -166,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", default=None, help="the sweep's study storage URL, when sweep.json names a server "
                    "(which is opened only when you confirm it: this, or GRIDNAV_STORAGE naming the same server)")
     add_analyze_parser(sub)
+    p = sub.add_parser("list", help="the built-in experiment configs, sweep specs and maps, by name")
+    p.add_argument("section", nargs="?", choices=("experiments", "sweeps", "maps"), default=None,
+                   help="list only these (default: all three)")
     p = sub.add_parser("import-zoo", help="one entry of an rl-baselines3-zoo hyperparams file (or a zoo run's "
                        "config.yml) as an experiment config")
     p.add_argument("hyperparams", help="zoo hyperparams file (hyperparams/ppo.yml) or a zoo run's config.yml")
@@ -179,6 +183,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="an experiment config (YAML) or a run folder")
     p.add_argument("--out", default=None, help="write the hyperparams file here (default: stdout)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    p = sub.add_parser("export-run", help="a finished run folder for rl-baselines3-zoo (its layout) or the Hugging "
+                       "Face Hub (a model card folder to push)")
+    p.add_argument("run_dir", help="a finished run folder (config.yaml, summary.json, model.zip)")
+    target = p.add_mutually_exclusive_group(required=True)
+    target.add_argument("--zoo", metavar="DIR", help="the zoo's log folder (enjoy's -f): writes DIR/<algo>/<env>_<n>/")
+    target.add_argument("--hub", metavar="DIR", help="a new (or empty) folder: the model, the zoo's files, the card "
+                        "README.md, results.json and replay.gif, as a push to the Hub uploads them")
+    p.add_argument("--org", default=None, help="--hub: the Hub user or organization the card's commands name")
+    p.add_argument("--eval-episodes", type=_positive, default=None, metavar="N",
+                   help="--hub: deterministic episodes of the card's mean reward (default 10)")
     return parser
 
 
@@ -293,7 +307,7 @@ def _cmd_play(args: argparse.Namespace) -> int:
     episodes, best = play(args.run_dir, episodes=args.episodes, gif=args.gif, mp4=args.mp4,
                           trust=args.trust_run_folder)
     for number, episode in enumerate(episodes, start=1):
-        path = " ".join(f"({r},{c})" for r, c in episode.path)
+        path = " ".join("(" + ",".join(str(i) for i in cell) + ")" for cell in episode.path)
         print(f"episode {number}: {episode.outcome}, length {episode.steps}, turns {episode.turns}; "
               f"planner optimum: length {best['path_length']}, turns {best['turns']}")
         print(f"  path: {path}")
@@ -307,6 +321,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     path = write_report(args.dir, args.out, args.storage)
     print(f"report: {path}")
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from harness.config.builtins import listing
+
+    sys.stdout.write(listing(args.section))
     return 0
 
 
@@ -332,9 +353,30 @@ def _cmd_export_zoo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export_run(args: argparse.Namespace) -> int:
+    if args.zoo is not None:
+        from harness.zoo.export_run import export_zoo_run, zoo_commands
+
+        for flag, value in (("--org", args.org), ("--eval-episodes", args.eval_episodes)):
+            if value is not None:
+                raise ConfigError(flag, "", "applies to --hub only (a zoo log folder has no card).")
+
+        run, folder = export_zoo_run(args.run_dir, args.zoo)
+        print(f"{folder}: the zoo's layout of {args.run_dir}; replay it with:")
+        print("\n".join(f"  {line}" for line in zoo_commands(run, args.zoo, int(folder.name.rsplit("_", 1)[1]))))
+        return 0
+    from harness.zoo.hub import export_hub_run, push_command
+
+    run, folder, evaluation = export_hub_run(args.run_dir, args.hub, args.org, args.eval_episodes)
+    print(f"{folder}: the Hub folder of {args.run_dir} (mean reward {evaluation.mean_reward:.2f} +/- "
+          f"{evaluation.std_reward:.2f} over {evaluation.n_eval_episodes} episodes); push it with:")
+    print(f"  {push_command(run, args.hub, args.org)}")
+    return 0
+
+
 COMMANDS = {"train": _cmd_train, "check": _cmd_check, "sweep": _cmd_sweep, "tune": _cmd_tune,
             "play": _cmd_play, "report": _cmd_report, "analyze": _cmd_analyze, "import-zoo": _cmd_import_zoo,
-            "export-zoo": _cmd_export_zoo}
+            "export-zoo": _cmd_export_zoo, "list": _cmd_list, "export-run": _cmd_export_run}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -16,6 +16,9 @@ from typing import Literal
 #: `harness.learners.qlearning`), ``sb3`` a Stable-Baselines3 / sb3-contrib class trained as its library trains it
 #: (`harness.learners.sb3`).
 RunnerKind = Literal["dqn", "qlearning", "sb3"]
+#: The action spaces a learner takes: ``discrete`` (the grid's 4 moves), ``box`` (continuous actions, the
+#: GridNav-Continuous-* worlds) or ``both``.
+ActionKind = Literal["discrete", "box", "both"]
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,7 @@ class Algorithm:
         masked: takes the environment's ``action_masks()`` in its greedy choice by itself (MaskablePPO).
         resumable: its training loop has a point between updates where a checkpoint is taken
             (``checkpoint_every``, `harness.core.checkpoint`); ARS evaluates a population inside one update.
+        actions: the action spaces it takes (`ActionKind`), checked against the environment's before a run.
     """
 
     name: str
@@ -48,6 +52,11 @@ class Algorithm:
     on_policy: bool = False
     masked: bool = False
     resumable: bool = True
+    actions: ActionKind = "discrete"
+
+    def takes(self, continuous: bool) -> bool:
+        """True when it learns on an environment with continuous (``Box``) or discrete actions."""
+        return self.actions == "both" or self.actions == ("box" if continuous else "discrete")
 
     def __post_init__(self) -> None:
         if self.sb3 != (self.library is not None and self.class_name is not None):
@@ -63,13 +72,19 @@ _TABLE = (
     Algorithm("dqn", "dqn", value_based=True, replay_buffer=True),  # the paper's
     Algorithm("qlearning", "qlearning", value_based=True),
     # The zoo's names, with dqn_sb3 for plain SB3 DQN (dqn is the paper's).
-    Algorithm("ppo", "sb3", "stable_baselines3", "PPO", on_policy=True),
-    Algorithm("a2c", "sb3", "stable_baselines3", "A2C", on_policy=True),
+    Algorithm("ppo", "sb3", "stable_baselines3", "PPO", on_policy=True, actions="both"),
+    Algorithm("a2c", "sb3", "stable_baselines3", "A2C", on_policy=True, actions="both"),
     Algorithm("dqn_sb3", "sb3", "stable_baselines3", "DQN", value_based=True, replay_buffer=True),
     Algorithm("qrdqn", "sb3", "sb3_contrib", "QRDQN", value_based=True, replay_buffer=True),
     Algorithm("maskable_ppo", "sb3", "sb3_contrib", "MaskablePPO", on_policy=True, masked=True),
-    Algorithm("trpo", "sb3", "sb3_contrib", "TRPO", on_policy=True),
-    Algorithm("ars", "sb3", "sb3_contrib", "ARS", resumable=False),
+    Algorithm("trpo", "sb3", "sb3_contrib", "TRPO", on_policy=True, actions="both"),
+    Algorithm("ars", "sb3", "sb3_contrib", "ARS", resumable=False, actions="both"),
+    # Continuous actions only (``Box``; the GridNav-Continuous-* worlds); ppo and a2c above take both.
+    Algorithm("sac", "sb3", "stable_baselines3", "SAC", replay_buffer=True, actions="box"),
+    Algorithm("td3", "sb3", "stable_baselines3", "TD3", replay_buffer=True, actions="box"),
+    Algorithm("ddpg", "sb3", "stable_baselines3", "DDPG", replay_buffer=True, actions="box"),
+    Algorithm("tqc", "sb3", "sb3_contrib", "TQC", replay_buffer=True, actions="box"),
+    Algorithm("crossq", "sb3", "sb3_contrib", "CrossQ", replay_buffer=True, actions="box"),
 )
 
 #: ``algo`` name -> its learner, in the order a config lists their sections.

@@ -15,6 +15,7 @@ from pydantic import ValidationError
 
 from envs.gridmap import BUILTIN_MAPS
 from harness.config import limits
+from harness.config.builtins import experiment_file
 from harness.config.errors import ConfigError
 from harness.config.heldout import resolve_evaluation_maps
 from harness.config.schema import ExperimentConfig, first_error
@@ -210,7 +211,9 @@ def validate_overridden(data: dict[str, Any], overrides: Collection[str], source
 
 
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
-    """Read, override and validate an experiment config file."""
+    """Read, override and validate an experiment config file, or the built-in config of that name
+    (`harness.config.builtins.experiment_file`: ``m2-best`` where no file ``m2-best`` exists)."""
+    path = experiment_file(path)
     data = apply_overrides(read_yaml(path), overrides or {})
     _resolve_map_path(data, Path(path).parent)
     resolve_evaluation_maps(data, lambda spec: resolved_map(spec, Path(path).parent))

@@ -27,6 +27,7 @@ from pydantic import (
 from harness.config import limits, sections
 from harness.config.errors import ConfigError, close_keys, model_keys
 from harness.config.heldout import EvaluationConfig
+from harness.config.knobs import EvalCallbackConfig, knob_problem
 from harness.config.learner_table import ALGORITHMS, SB3_ALGORITHMS
 from harness.config.registry import ACTIVATIONS, CONVERGENCE_NAMES, DECIDED_AT_END, LOSSES
 
@@ -79,6 +80,9 @@ class EnvConfig(_Strict):
     n_envs: int = Field(1, ge=1, le=limits.MAX_N_ENVS)
     """Environments stepped side by side (SB3's ``n_envs``, a ``DummyVecEnv``) for the SB3 learners; episodes and
     timesteps count across all of them. ``dqn`` and ``qlearning`` step one (Algorithm 1)."""
+    vec: Literal["dummy", "subproc"] = "dummy"
+    """How the SB3 learners step their n_envs environments: ``dummy`` one after another in this process (SB3's
+    DummyVecEnv), ``subproc`` one process each (SubprocVecEnv, forkserver start; no checkpoints)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -313,6 +317,16 @@ class ExperimentConfig(_WithSections):
     """Held-out maps the final policy is judged on after training; null: none."""
     torch_threads: int = Field(1, ge=1)  # at most this machine's cores: `harness.run.preflight.check_threads`
     """torch.set_num_threads of the training process; at most this machine's usable cores."""
+    checkpoint_every_timesteps: int | None = Field(None, ge=1)
+    """Checkpoint every this many environment steps; with checkpoint_every, at whichever comes first, both
+    counted from the last checkpoint; None: none by steps."""
+    eval_callback: EvalCallbackConfig | None = None
+    """Periodic evaluation on an environment of its own, as SB3's EvalCallback (harness.run.periodic_eval)."""
+    device: Literal["auto", "cpu", "cuda"] = "cpu"
+    """The torch device of the network (SB3's device; auto: cuda where available). The batched engine trains
+    on the CPU whatever it says. cpu, the default, is the faster for these small networks."""
+    verbose: int = Field(0, ge=0, le=2)
+    """SB3's verbose: 1 prints its console table (and EvalCallback's lines), 2 its debug messages too."""
 
     @field_validator("early_stop")
     @classmethod
@@ -395,6 +409,9 @@ def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
             except sections.SectionError as exc:
                 return f"{name}.{exc.key}", exc.problem
     algo, algorithm = config.algo, ALGORITHMS[config.algo]
+    knob = knob_problem(config)
+    if knob is not None:
+        return knob
     if config.checkpoint_every is not None and not algorithm.resumable:
         return "checkpoint_every", f"{algo} cannot be checkpointed: its update has no point between two steps " \
             "where a checkpoint could be taken; leave checkpoint_every unset."
@@ -419,15 +436,3 @@ def algorithm_problem(config: ExperimentConfig) -> tuple[str, str] | None:
     if config.budget.timesteps is None:
         return "budget.timesteps", f"{algo} needs a budget in environment steps (its schedules run over it)."
     return None
-
-
-
-
-
-
-
-
-
-
-
-

@@ -1,19 +1,24 @@
-"""Checkpoints of a run in training (``checkpoint_every: N``), and continuing a run from one.
+"""Checkpoints of a run in training (``checkpoint_every: N`` episodes, ``checkpoint_every_timesteps: T`` steps),
+and continuing a run from one.
 
 A checkpoint is one file, ``checkpoint.pt`` in the run folder (`harness.run.run_folder.CHECKPOINT`), replaced
 atomically (written to a temporary file, then renamed over the last one, as `harness.core.files.atomic_write`
-does), so a kill leaves the last whole checkpoint. It is taken at the first point after every N recorded
-episodes where the learner is between two updates: after the episode for tabular Q-learning; at the start of
-SB3's next ``collect_rollouts`` for the paper's DQN and the SB3 learners (for the DQN with ``train_freq: 1``,
-the step after the episode's last; for PPO, the end of the rollout in which the episode ended). It holds all
-that decides what the run does next:
+does), so a kill leaves the last whole checkpoint. It is taken at the first point after N recorded episodes, or
+after T environment steps, since the last checkpoint (whichever comes first when both are set; each count starts
+again at every checkpoint) where the learner is between two updates: after the episode for tabular Q-learning;
+at the start of SB3's next ``collect_rollouts`` for the paper's DQN and the SB3 learners (for the DQN with
+``train_freq: 1``, the step after the episode's last; for PPO, the end of the rollout in which the episode
+ended). It holds all that decides what the run does next:
 
 - the learner (`sb3_state`): the network and optimizer state (SB3's ``get_parameters``); every attribute SB3's
   own ``save`` keeps (timesteps, updates, the exploration rate and schedule, the last observation, the action
   space with its generator...); the replay buffer; the environments themselves, with their generators, time
   limits and the episode in progress. For tabular Q-learning, the table, its generator and the schedule;
 - the global generators of Python, NumPy and torch (`capture_rng`);
-- the ``episodes.csv`` rows so far, the last finite greedy rollout and the training time so far.
+- the ``episodes.csv`` rows so far, the last finite greedy rollout, the training time and environment steps
+  so far;
+- the periodic evaluation's state (``eval_callback``, `harness.learners.periodic_eval`): its evaluations, the best
+  model's bytes, its environment.
 
 ``harness train CONFIG --out RUN`` on a folder that holds one (and the same config) continues the run from it,
 and the rows after it are those of a run that never stopped (tests/run/test_checkpoint.py kills runs with SIGKILL).
@@ -72,6 +77,8 @@ class Checkpoint:
             back, an entry that held objects is a `Snapshot`, which the runner restores into its own objects
             (`restore_sb3`, `restore_into`); the others are their values.
         continued_from: the episodes after which the run was continued before (``summary.json``).
+        timesteps: the environment steps taken when it was written (at least the last row's ``timesteps``: an
+            SB3 learner's episodes in progress count too).
     """
 
     config: str
@@ -80,6 +87,11 @@ class Checkpoint:
     wall_seconds: float
     learner: dict[str, Any]
     continued_from: list[int] = field(default_factory=list)
+    timesteps: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.timesteps is None:  # a checkpoint written before the steps were kept: those of its rows
+            self.timesteps = int(self.rows[-1]["timesteps"]) if self.rows else 0
 
 
 @dataclass(frozen=True)
@@ -106,8 +118,12 @@ def restore_into(snapshot: Snapshot, fresh: Any) -> Any:
 
 
 def capture_rng() -> dict[str, Any]:
-    """The state of Python's, NumPy's global and torch's (CPU) random generators."""
-    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    """The state of Python's, NumPy's global and torch's (CPU) random generators, and of torch's CUDA generators
+    once a model on ``device: cuda`` has used them."""
+    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    if torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
 
 
 def restore_rng(state: dict[str, Any]) -> None:
@@ -116,6 +132,8 @@ def restore_rng(state: dict[str, Any]) -> None:
         random.setstate(state["python"])
         np.random.set_state(state["numpy"])
         torch.set_rng_state(state["torch"])
+        if "cuda" in state:
+            torch.cuda.set_rng_state_all(state["cuda"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointMismatchError(f"the random generators' state is not one ({exc})") from None
 
@@ -130,6 +148,7 @@ def encode_checkpoint(checkpoint: Checkpoint) -> dict[str, Any]:
     return {"format": FORMAT, "config": checkpoint.config, "rows": capture(checkpoint.rows),
             "last_greedy": None if greedy is None else capture({"path": greedy.path, "outcome": greedy.outcome}),
             "wall_seconds": float(checkpoint.wall_seconds), "continued_from": list(checkpoint.continued_from),
+            "timesteps": checkpoint.timesteps,
             "learner": {key: capture(value) for key, value in checkpoint.learner.items()}}
 
 
@@ -147,7 +166,9 @@ def decode_checkpoint(data: Any) -> Checkpoint:
         greedy = GreedyPath([tuple(cell) for cell in greedy["path"]], str(greedy["outcome"]))
     continued = [int(n) for n in data["continued_from"]]
     state = {str(key): Snapshot(value) if holds_objects(value) else restore(value) for key, value in learner.items()}
-    return Checkpoint(config, rows, greedy, float(data["wall_seconds"]), state, continued)
+    timesteps = data.get("timesteps")
+    return Checkpoint(config, rows, greedy, float(data["wall_seconds"]), state, continued,
+                      None if timesteps is None else int(timesteps))
 
 
 def write_checkpoint(path: Path, checkpoint: Checkpoint) -> None:

@@ -19,6 +19,8 @@ from gymnasium.envs.registration import EnvSpec, load_env_creator
 
 import envs  # noqa: F401 - registers the GridNav environments
 from envs import GridNavEnv, MapError
+from envs.continuous import ContinuousNavEnv
+from envs.coverage import CoverageEnv
 from envs.wrappers import PotentialShaping
 from harness.config.errors import ConfigError, close_keys
 from harness.config.schema import ExperimentConfig
@@ -49,7 +51,7 @@ def registered_spec(env_id: str, source: str) -> EnvSpec:
 def check_env_kwargs(config: ExperimentConfig, spec: EnvSpec, source: str) -> None:
     """Check ``env.kwargs`` against the env class's signature and ``gymnasium.make``'s own keywords."""
     creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
-    if not (isinstance(creator, type) and issubclass(creator, GridNavEnv)):
+    if not (isinstance(creator, type) and issubclass(creator, GridNavEnv | ContinuousNavEnv | CoverageEnv)):
         raise ConfigError(source, "env.id", f"{config.env.id!r} is not a GridNav environment.")
     given = config.env.kwargs
     env_kwargs = {k: v for k, v in {**spec.kwargs, **given}.items() if k not in MAKE_KEYWORDS}

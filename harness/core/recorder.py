@@ -21,6 +21,7 @@ import pandas as pd
 from harness.config.schema import ExperimentConfig
 from harness.core.greedy import GreedyEvaluator, GreedyPath
 from harness.core.metrics import ConvergenceWatch, convergence_summary, max_steps, min_steps
+from harness.core.policy_rollout import Policy, PolicyRollout
 
 #: Columns of ``episodes.csv``; ``wall_seconds`` is the only time column (excluded from determinism checks).
 EPISODE_COLUMNS = (
@@ -35,9 +36,10 @@ Row = dict[str, Any]
 class Learner(Protocol):
     """What the recorder reads from an algorithm while it trains."""
 
-    def greedy_actions(self) -> np.ndarray | None:
+    def greedy_actions(self) -> np.ndarray | Policy | None:
         """The greedy (deterministic) action of every state, in `GreedyEvaluator.states` order: the argmax of the
-        Q-values for a value-based learner, the policy's deterministic action for a policy-gradient one; None when
+        Q-values for a value-based learner, the policy's deterministic action for a policy-gradient one (on a
+        continuous world, the deterministic policy itself, which a `PolicyRollout` rolls out); None when
         the learner's values or weights are no longer finite (the run diverged)."""
         ...
 
@@ -124,10 +126,14 @@ class EpisodeRecorder:
             runner restores before training; None for a run from the start.
         start_from: a finished run's model file (``model.zip``, ``qtable.npy``) whose weights the runner loads
             before training (``harness train --from``); None: the learner's own initial weights.
+        timesteps_run: the environment steps the learner took in training, those of episodes unfinished at the
+            end included (SB3's ``num_timesteps``), which its runner sets when training ends; None: those of the
+            recorded episodes. The summary's ``timesteps``.
+        checkpointed_timesteps: the environment steps at the last checkpoint (or the start).
     """
 
     config: ExperimentConfig
-    evaluator: GreedyEvaluator
+    evaluator: GreedyEvaluator | PolicyRollout
     learner: Learner
     writers: Sequence[EpisodeWriter] = ()
     on_episode: Callable[[Row], None] | None = None
@@ -140,12 +146,15 @@ class EpisodeRecorder:
     resumed_state: dict[str, Any] | None = None
     start_from: Path | None = None
     _checkpointed_at: int = 0  # episodes recorded at the last checkpoint
+    timesteps_run: int | None = None
+    checkpointed_timesteps: int = 0
 
     def resume(self, rows: Sequence[Row], last_greedy: GreedyPath | None, wall_seconds: float,
-               learner_state: dict[str, Any]) -> None:
-        """Continue a run from a checkpoint: its rows, last greedy rollout, training time (seconds) and the
-        learner's state (`resumed_state`)."""
+               learner_state: dict[str, Any], timesteps: int | None = None) -> None:
+        """Continue a run from a checkpoint: its rows, last greedy rollout, training time (seconds), the
+        learner's state (`resumed_state`) and the environment steps at the checkpoint (default: the rows')."""
         self.rows = list(rows)
+        self.checkpointed_timesteps = self.timesteps if timesteps is None else timesteps
         self.last_greedy = last_greedy
         self._started = time.perf_counter() - wall_seconds
         self._checkpointed_at = len(self.rows)
@@ -160,15 +169,22 @@ class EpisodeRecorder:
         """Training time so far, seconds (a continued run's includes the time before its checkpoint)."""
         return time.perf_counter() - self._started
 
-    def checkpoint_due(self) -> bool:
-        """Whether ``checkpoint_every`` episodes were recorded since the last checkpoint (or the start)."""
-        every = self.config.checkpoint_every
-        return self.save_checkpoint is not None and every is not None and \
-            self.episodes - self._checkpointed_at >= every
+    def checkpoint_due(self, timesteps: int | None = None) -> bool:
+        """Whether ``checkpoint_every`` episodes were recorded, or ``checkpoint_every_timesteps`` environment
+        steps taken, since the last checkpoint (or the start): whichever comes first. ``timesteps``: the steps
+        taken so far (default: those of the recorded episodes)."""
+        if self.save_checkpoint is None:
+            return False
+        episodes, steps = self.config.checkpoint_every, self.config.checkpoint_every_timesteps
+        taken = (self.timesteps if timesteps is None else timesteps) - self.checkpointed_timesteps
+        return (episodes is not None and self.episodes - self._checkpointed_at >= episodes) or \
+            (steps is not None and taken >= steps)
 
-    def checkpoint(self, learner_state: dict[str, Any]) -> None:
-        """Write a checkpoint now: the learner's runner calls it between two updates when `checkpoint_due`."""
+    def checkpoint(self, learner_state: dict[str, Any], timesteps: int | None = None) -> None:
+        """Write a checkpoint now, after ``timesteps`` environment steps (default: the recorded episodes'): the
+        learner's runner calls it between two updates when `checkpoint_due`."""
         assert self.save_checkpoint is not None
+        self.checkpointed_timesteps = self.timesteps if timesteps is None else timesteps
         self.save_checkpoint(self, learner_state)
         self._checkpointed_at = self.episodes
 
@@ -233,7 +249,7 @@ class EpisodeRecorder:
         """The run's ``summary.json`` content (see `run_summary`)."""
         return run_summary(self.rows, self.config, final_greedy=self.last_greedy, optimal=optimal,
                            param_count=param_count, wall_seconds=self.wall_seconds,
-                           diverged=self.diverged)
+                           diverged=self.diverged, timesteps=self.timesteps_run)
 
     def close(self, summary: dict[str, Any]) -> None:
         """Hand the rows and the summary to every writer (each writes its file)."""
@@ -251,13 +267,17 @@ def episodes_frame(rows: Sequence[Row]) -> pd.DataFrame:
 
 
 def run_summary(rows: Sequence[Row], config: ExperimentConfig, *, final_greedy: GreedyPath | None,
-                optimal: dict[str, int], param_count: int, wall_seconds: float, diverged: bool) -> dict[str, Any]:
+                optimal: dict[str, int], param_count: int, wall_seconds: float, diverged: bool,
+                timesteps: int | None = None) -> dict[str, Any]:
     """The run's ``summary.json`` content from its rows (see the README for each key's definition).
 
-    ``final_greedy`` is the last finite greedy rollout, ``wall_seconds`` the run's training time in seconds.
+    ``final_greedy`` is the last finite greedy rollout, ``wall_seconds`` the run's training time in seconds,
+    ``timesteps`` the environment steps taken in training (SB3's ``num_timesteps``; default: the recorded
+    episodes', which leave out an episode unfinished at the end).
     """
     steps = [r["steps"] for r in rows]
-    timesteps = int(rows[-1]["timesteps"]) if rows else 0
+    if timesteps is None:
+        timesteps = int(rows[-1]["timesteps"]) if rows else 0
     convergence = convergence_summary(rows, config.convergence)
     conv = convergence["episodes"][convergence["definition"]]
     return {
@@ -277,7 +297,8 @@ def run_summary(rows: Sequence[Row], config: ExperimentConfig, *, final_greedy: 
         "success_rate": float(np.mean([r["success"] for r in rows])) if rows else 0.0,
         "final_greedy": {
             "success": bool(final_greedy and final_greedy.success),
-            "path_length": final_greedy.steps if final_greedy else None,
+            # In cells on a continuous world (`harness.core.policy_rollout.RolloutPath`), in steps on a grid.
+            "path_length": getattr(final_greedy, "path_length", final_greedy.steps) if final_greedy else None,
             "turns": final_greedy.turns if final_greedy else None,
             "path": [list(c) for c in final_greedy.path] if final_greedy else None,
         },

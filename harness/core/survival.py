@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -37,19 +37,6 @@ class KMMedian(NamedTuple):
     median: float | None
     low: float | None
     high: float | None
-
-
-def km_text(km: KMMedian, number: Callable[[float], str], *, not_reached: str = "not reached", prefix: str = "",
-            low_when_not_reached: bool = False) -> str:
-    """A KM median as the reports print it: ``{prefix}median [low, high]``, with "-" for a bound not reached, or
-    ``not_reached`` when the median is not reached (followed by ``[low, -]`` when ``low_when_not_reached`` and the
-    lower bound is reached). ``number`` formats each value."""
-    def bound(value: float | None) -> str:
-        return "-" if value is None else number(value)
-
-    if km.median is None:
-        return f"{not_reached} [{bound(km.low)}, -]" if low_when_not_reached and km.low is not None else not_reached
-    return f"{prefix}{number(km.median)} [{bound(km.low)}, {bound(km.high)}]"
 
 
 class StepCurve(NamedTuple):

@@ -3,9 +3,10 @@ step in the environment (`RunState.move`, `RunState.settle`); the network work i
 (`harness.engines.batch_group`).
 
 A run's folder is written as `harness.run.train.train` writes it (the same writers, config, summary, TensorBoard
-events, ``model.zip``); its SB3 model is built by `harness.learners.dqn.build_model` for the run's seed, so its
-initial weights (and Glorot initialisation, with ``policy.init``) are SB3's own; the trained weights are copied
-back into it before it is saved.
+events, ``model.zip``). Its initial weights come from the SB3 model `harness.learners.dqn.build_model` builds for
+the run's seed, so they (and Glorot initialisation, with ``policy.init``) are SB3's own; the batch takes them and
+the model is let go (`RunState.model` is None from then on). At the end an SB3 model is built again, only to
+receive the trained weights, target weights and Adam state and write ``model.zip`` (`save_model`).
 
 Random draws, and what they share with the SB3 engine's run of the same seed (``harness train``):
 
@@ -57,7 +58,7 @@ class RunState:
     run_dir: Path
     env: gym.Env
     evaluator: GreedyEvaluator
-    model: PaperDQN
+    model: PaperDQN | None
     schedule: EpisodeSchedule
     replay: RunReplay
     rng: np.random.RandomState
@@ -75,6 +76,8 @@ class RunState:
     stopped: bool = False
     error: BaseException | None = None
     tag: Any = None
+    #: trainable parameters of the online network (`harness.learners.dqn.param_count`)
+    params: int = 0
     result: Any = field(default=None, repr=False)
     #: the greedy evaluation's Q-values of every state (`GreedyEvaluator.q_values`), computed by the batch for
     #: every run whose episode ended in this step; None once the recorder has read them
@@ -185,7 +188,8 @@ def _open_run(folder: RunFolder, *, hparam_keys: Sequence[str] | None,
     writers = folder.writers(env, hparam_keys)
     run = RunState(config=config, run_dir=run_dir, env=env, evaluator=GreedyEvaluator(env.unwrapped), model=model,
                    schedule=schedule, replay=RunReplay(model.buffer_size, tuple(env.observation_space.shape)),
-                   rng=np.random.RandomState(config.seed), writers=writers, on_episode=on_episode)
+                   rng=np.random.RandomState(config.seed), writers=writers, on_episode=on_episode,
+                   params=param_count(model))
     run.last_obs = env.reset(seed=config.seed)[0]
     return run
 
@@ -196,11 +200,17 @@ def recorder_for(run: RunState) -> Callable[[Learner], EpisodeRecorder]:
 
 
 def save_model(run: RunState, nets: Any, adam: Any) -> None:
-    """Copy the run's trained weights, target weights and Adam state into its SB3 model and save ``model.zip``
-    (plain ``stable_baselines3.DQN.load`` reads it, `PaperDQN.save`)."""
+    """Build the run's SB3 model, copy its trained weights, target weights and Adam state into it and save
+    ``model.zip`` (plain ``stable_baselines3.DQN.load`` reads it, `PaperDQN.save`). Building it seeds the global
+    generators; their states are put back, so that the other runs of the process draw as before."""
+    from harness.core.checkpoint import capture_rng, restore_rng
     from harness.engines.network import linear_layers
 
-    model = run.model
+    generators = capture_rng()
+    try:
+        model = build_model(run.config, run.env, run.schedule)
+    finally:
+        restore_rng(generators)
     nets.online.write_into(run.row, linear_layers(model.q_net))
     nets.target.write_into(run.row, linear_layers(model.q_net_target))
     optimizer = model.policy.optimizer
@@ -218,7 +228,7 @@ def close_run(run: RunState) -> dict[str, Any]:
     from harness.run.evaluation import evaluate_run
 
     recorder = run.recorder
-    summary = {**recorder.summary(env_optimum(run.env.unwrapped), param_count(run.model)), "interrupted": False,
+    summary = {**recorder.summary(env_optimum(run.env.unwrapped), run.params), "interrupted": False,
                "continued_from": [], "started_from": None}
     if run.config.evaluation is not None:  # the final policy on held-out maps, from model.zip
         summary["evaluation"] = evaluate_run(run.run_dir, run.config.evaluation)

@@ -1,7 +1,7 @@
 """Many runs in one process: groups of batchable runs (`harness.engines.batch_group.BatchGroup`, one per
 `BatchKey`), stepped in turn until every run has left; finished runs write their folders.
 
-`BatchTrainer` is what a batched sweep worker drives (`harness.engines.worker`); `train_batched` trains a fixed
+`BatchTrainer` is what the batched engine drives (`harness.engines.batched`); `train_batched` trains a fixed
 list of runs to the end (tests, benchmarks).
 """
 
@@ -77,6 +77,7 @@ class BatchTrainer:
         if group is None:
             group = self.groups[key] = BatchGroup(key, sb3_kernels=self.sb3_kernels)
         group.add(run, recorder_for(run))
+        run.model = None  # the batch holds its weights from now on; save_model builds the model it writes
 
     def step(self) -> list[RunState]:
         """One iteration of every group; the runs that left (finished: ``stopped``, with ``result`` its

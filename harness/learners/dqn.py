@@ -10,8 +10,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import DQN
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import ConstantSchedule
 from stable_baselines3.dqn.policies import DQNPolicy
@@ -24,6 +23,7 @@ from harness.core.interrupt import stop_requested
 from harness.core.recorder import EpisodeRecorder, argmax_actions
 from harness.core.schedules import EpisodeSchedule
 from harness.learners.masking import action_masks
+from harness.learners.periodic_eval import console_logger, periodic_eval
 
 
 class PaperPolicy(DQNPolicy):
@@ -57,8 +57,9 @@ class PaperDQN(DQN):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": PaperPolicy}
 
     def __init__(self, *args: Any, loss: str = "mse", action_masking: bool = False, mask_target: bool = False,
-                 encoding: str = "codes", movers: bool = False, **kwargs: Any) -> None:
+                 encoding: str = "codes", movers: bool = False, axes: int = 2, **kwargs: Any) -> None:
         self.loss = loss
+        self.axes = axes  # the map's axes: 3 on a voxel map, whose masks hold six moves
         self.movers = movers  # mover cells count as blocked in the masks
         self.action_masking = action_masking
         self.mask_target = mask_target
@@ -85,11 +86,11 @@ class PaperDQN(DQN):
     def masked_action(self, observations: np.ndarray, explore: bool) -> np.ndarray:
         """A random free move per observation when ``explore``, else the greedy move among the free ones."""
         obs = torch.as_tensor(observations)
-        masks = action_masks(obs, self.encoding, self.movers)
+        masks = action_masks(obs, self.encoding, self.movers, self.axes)
         if explore:
             return np.array([np.random.choice(np.flatnonzero(m)) for m in masks.numpy()])
         with torch.no_grad():
-            q = self.q_net(obs)
+            q = self.q_net(obs.to(self.device)).cpu()
         return q.masked_fill(~masks, -torch.inf).argmax(dim=1).numpy()
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None,
@@ -120,8 +121,8 @@ class PaperDQN(DQN):
             with torch.no_grad():
                 next_q = self.q_net_target(replay.next_observations)
                 if self.mask_target:  # no state is boxed in on all four sides, so a finite max remains
-                    next_q = next_q.masked_fill(~action_masks(replay.next_observations, self.encoding,
-                                                                   self.movers), -torch.inf)
+                    masks = action_masks(replay.next_observations.cpu(), self.encoding, self.movers, self.axes)
+                    next_q = next_q.masked_fill(~masks.to(next_q.device), -torch.inf)
                 next_q, _ = next_q.max(dim=1)
                 target_q = replay.rewards + (1 - replay.dones) * discounts * next_q.reshape(-1, 1)
             current_q = torch.gather(self.q_net(replay.observations), dim=1, index=replay.actions.long())
@@ -142,15 +143,19 @@ class RecorderCallback(BaseCallback):
     training when the recorder says so (budget, divergence, early stop), and takes the recorder's checkpoints
     at the start of a rollout, the point between two updates (`harness.core.checkpoint`)."""
 
-    def __init__(self, recorder: EpisodeRecorder, schedule: EpisodeSchedule) -> None:
+    def __init__(self, recorder: EpisodeRecorder, schedule: EpisodeSchedule, evaluation: Any = None) -> None:
         super().__init__()
         self.recorder = recorder
         self.schedule = schedule
+        self.evaluation = evaluation  # the periodic evaluation, whose state a checkpoint keeps too
         self._reward = 0.0
 
     def _on_rollout_start(self) -> None:
-        if self.recorder.checkpoint_due():
-            self.recorder.checkpoint({"model": sb3_state(self.model), "reward": self._reward})
+        if self.recorder.checkpoint_due(self.num_timesteps):
+            state = {"model": sb3_state(self.model), "reward": self._reward}
+            if self.evaluation is not None:
+                state["periodic_eval"] = self.evaluation.state()
+            self.recorder.checkpoint(state, self.num_timesteps)
 
     def resume(self, state: dict[str, Any]) -> None:
         """Put the model, the schedule and the episode in progress back where a checkpoint left them."""
@@ -180,7 +185,7 @@ def build_model(config: ExperimentConfig, env: gym.Env, schedule: EpisodeSchedul
     model = PaperDQN(
         "MlpPolicy", env, loss=dqn.loss, action_masking=config.aids.action_masking,
         mask_target=config.aids.mask_target, encoding=env.unwrapped.encoding,
-        movers=env.unwrapped.n_movers > 0, learning_rate=dqn.learning_rate,
+        movers=env.unwrapped.n_movers > 0, axes=env.unwrapped.grid.obstacles.ndim, learning_rate=dqn.learning_rate,
         gamma=dqn.gamma, buffer_size=dqn.buffer_size, batch_size=dqn.batch_size,
         train_freq=(dqn.train_freq, dqn.train_freq_unit),
         gradient_steps=dqn.gradient_steps, learning_starts=dqn.learning_starts,
@@ -190,7 +195,7 @@ def build_model(config: ExperimentConfig, env: gym.Env, schedule: EpisodeSchedul
                        "activation_fn": ACTIVATIONS[config.policy.activation],
                        # one fused kernel instead of ~6 per parameter tensor: 15% of a step for this network
                        "optimizer_kwargs": {"fused": True, "eps": dqn.adam_eps}},
-        seed=config.seed, device="cpu", verbose=0,
+        seed=config.seed, device=config.device, verbose=config.verbose,
     )
     if config.policy.init == "glorot_uniform":
         glorot_init(model)
@@ -230,7 +235,7 @@ class DQNLearner:
 
     def _q(self, observations: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return self.model.q_net(torch.as_tensor(observations)).numpy()
+            return self.model.q_net(torch.as_tensor(observations, device=self.model.device)).cpu().numpy()
 
     def q_values(self) -> np.ndarray:
         return self.evaluator.q_values(self._q)  # chunk by chunk: a large map's observations do not fit at once
@@ -248,23 +253,28 @@ class DQNLearner:
 
 def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
         record: Callable[[DQNLearner], EpisodeRecorder], run_dir: Path) -> int:
-    """Train DQN until the recorder stops it; save ``model.zip``; return the parameter count."""
+    """Train DQN until the recorder stops it (with the periodic evaluation of ``eval_callback``); save
+    ``model.zip``; return the parameter count."""
     schedule = EpisodeSchedule(config.exploration)
     model = build_model(config, env, schedule)
     recorder = record(DQNLearner(model, schedule, evaluator))
-    # SB3's default logger makes an empty /tmp/SB3-<time> folder per run; the recorder does the logging.
-    model.set_logger(Logger(folder=None, output_formats=[]))
-    callback = RecorderCallback(recorder, schedule)
+    model.set_logger(console_logger(config.verbose))  # the recorder writes the run's files
+    evaluation = periodic_eval(config, run_dir, recorder.writers)
+    callback = RecorderCallback(recorder, schedule, evaluation)
     resumed = recorder.resumed_state
     if resumed is not None:
         callback.model = model  # what init_callback sets in learn; restore needs it first
         callback.resume(resumed)
+        if evaluation is not None:
+            evaluation.restore(resumed["periodic_eval"])
         restore_rng(resumed["rng"])
     elif recorder.start_from is not None:  # harness train --from: a finished run's network and optimizer
-        model.set_parameters(str(recorder.start_from), exact_match=True, device="cpu")
+        model.set_parameters(str(recorder.start_from), exact_match=True, device=model.device)
     # The recorder stops training at the end of an episode, as for Q-learning; SB3's own total_timesteps cap
     # would cut the last episode short and leave its steps out of episodes.csv and summary.json.
-    model.learn(total_timesteps=10**12 - model.num_timesteps, callback=callback,
+    model.learn(total_timesteps=10**12 - model.num_timesteps,
+                callback=CallbackList([callback, *([evaluation] if evaluation else [])]),
                 reset_num_timesteps=resumed is None)
+    recorder.timesteps_run = model.num_timesteps  # a SIGINT's unfinished episode included
     model.save(run_dir / "model.zip")
     return param_count(model)

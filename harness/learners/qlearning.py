@@ -27,10 +27,10 @@ from harness.core.recorder import EpisodeRecorder, FunctionLearner, Learner
 from harness.core.schedules import EpisodeSchedule
 
 
-def tie_keys(seed: int | None, states: int) -> np.ndarray:
-    """Uniform random keys, shape (states, 4), that rank a state's tied moves in the greedy evaluation of a run
+def tie_keys(seed: int | None, states: int, actions: int = 4) -> np.ndarray:
+    """Uniform random keys, shape (states, actions), that rank a state's tied moves in the greedy evaluation of a run
     of ``seed`` (`harness.core.recorder.argmax_actions`); a stream apart from training's (spawn key 1)."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,))).random((states, 4))
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,))).random((states, actions))
 
 
 def td_target(reward: float, next_max: float, terminated: bool, gamma: float) -> float:
@@ -62,14 +62,14 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
     DQN's MSE loss averages over a batch; ``train/learning_rate`` is alpha.
     """
     params = config.qlearning
-    table = np.full((len(evaluator.states), 4), params.initial_q, dtype=np.float64)
+    table = np.full(evaluator.blocked.shape, params.initial_q, dtype=np.float64)  # (states, actions)
     masked = config.aids.action_masking
     free = ~evaluator.blocked
     allowed = free if masked else np.ones_like(free)
     schedule = EpisodeSchedule(config.exploration)
     rng = np.random.default_rng(config.seed)
     at_random = params.tie_break == "random"
-    keys = tie_keys(config.seed, len(evaluator.states)) if at_random else None
+    keys = tie_keys(config.seed, *evaluator.blocked.shape) if at_random else None
     stats = {"train/learning_rate": params.alpha}
     recorder = record(FunctionLearner(q_values=lambda: table, epsilon=lambda: schedule.value,
                                       train_stats=lambda: stats, blocked=evaluator.blocked if masked else None,
@@ -116,8 +116,9 @@ def run(config: ExperimentConfig, env: gym.Env, evaluator: GreedyEvaluator,
         schedule.advance()
         if stop or stop_requested():
             break
-        if recorder.checkpoint_due():
+        if recorder.checkpoint_due(timesteps):
             recorder.checkpoint({"table": table, "schedule": schedule, "stats": stats, "generator": rng,
-                                 "env": env, "timesteps": timesteps})
+                                 "env": env, "timesteps": timesteps}, timesteps)
+    recorder.timesteps_run = timesteps  # a SIGINT's unfinished episode included
     np.save(run_dir / "qtable.npy", table)
     return int(table.size)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from harness.core.formatting import markdown_table
 from harness.sweep import SweepRun, collect
 from harness.sweep import sweep_folder as folder
 from harness.sweep.spec import Sweep
@@ -67,16 +68,16 @@ def robust_section(sweep_dir: Path, storage: str | None = None) -> str:
     for cell in sweep.cells:
         size = cell.values["env.kwargs.map"].split(":")[1]
         by_size.setdefault(size, []).extend(s for (i, _), s in summaries.items() if i == cell.index)
-    lines = ["| map size | maps converged | median convergence episode | median s to converge | "
-             "final greedy shortest |", "|---|---|---|---|---|"]
+    rows = []
     for size, runs in by_size.items():
         conv = [s["convergence_episode"] for s in runs if s["convergence_episode"] is not None]
         walls = [s["convergence_wall_seconds"] for s in runs if s["convergence_wall_seconds"] is not None]
         shortest = sum(1 for s in runs if s["final_greedy"]["success"]
                        and s["final_greedy"]["path_length"] == s["optimal"]["path_length"])
-        lines.append(f"| {size} | {len(conv)}/{len(runs)} | {np.median(conv) if conv else '-'} | "
-                     f"{round(float(np.median(walls)), 1) if walls else '-'} | {shortest}/{len(runs)} |")
-    return "\n".join(lines) + "\n"
+        rows.append([size, f"{len(conv)}/{len(runs)}", np.median(conv) if conv else "-",
+                     round(float(np.median(walls)), 1) if walls else "-", f"{shortest}/{len(runs)}"])
+    return markdown_table(["map size", "maps converged", "median convergence episode", "median s to converge",
+                           "final greedy shortest"], rows) + "\n"
 
 
 def write_ablation(runs: Path, out: Path, storage: str | None = None) -> Path:

@@ -23,10 +23,10 @@ import numpy as np
 import yaml
 
 from harness.config.schema import ConvergenceConfig
+from harness.core.formatting import interval_text, markdown_lines, markdown_table, short
+from harness.core.formatting import km_text as format_km
 from harness.core.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.core.survival import KMMedian, censoring_point, km_median
-from harness.core.survival import km_text as survival_km_text
-from harness.run import run_folder
 from harness.sweep import sweep_folder as folder
 from harness.sweep.spec import cell_label
 from harness.sweep.table import median_interval
@@ -79,22 +79,22 @@ class CellResult:
 
 
 def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellResult], dict[str, Any]]:
-    """Every cell of a sweep folder with every definition recomputed from its runs' episodes.csv."""
+    """Every cell of a sweep folder (`harness.sweep.sweep_folder.read_runs`: every finished run, in seed order)
+    with every definition recomputed from its runs' episodes.csv."""
     results = []
-    for cell in folder.read_cells(sweep_dir):
-        label = cell_label(cell.values, base="literal (Table 2)")
-        result = CellResult(label, cell.values, cell.config["env"]["id"], cell.paper,
-                            cell.config.get("convergence", {}).get("definition", "greedy_window"))
-        budget = cell.config.get("budget", {}).get("episodes")
-        # Every finished seed folder: a sweep resumed with fewer --seeds keeps the runs it had.
-        for run in folder.finished_seed_dirs(sweep_dir, cell.index).values():
-            rows = run_folder.read_episodes(run)
+    for cell in folder.read_runs(sweep_dir):
+        label = cell_label(cell.cell.values, base="literal (Table 2)")
+        result = CellResult(label, cell.cell.values, cell.config.env.id, cell.cell.paper,
+                            cell.config.convergence.definition)
+        for run in cell.runs:
+            rows = run.episodes
             columns = {key: rows[key].astype(int if key == "steps" else bool).tolist()
                        for key in ("steps", "success", "greedy_success")}
             for definition, episode in convergence_episodes(columns, params).items():
                 result.episodes[definition].append(episode)
-            summary = run_folder.read_summary(run)
-            result.censored_at.append(censoring_point(budget, summary.get("episodes", len(rows))))
+            summary = run.summary
+            result.censored_at.append(censoring_point(cell.config.budget.episodes,
+                                                      summary.get("episodes", len(rows))))
             final = summary["final_greedy"]
             result.seconds.append(float(summary["wall_seconds"]))
             result.greedy_success.append(bool(final["success"]))
@@ -104,14 +104,13 @@ def read_sweep(sweep_dir: Path, params: ConvergenceConfig) -> tuple[list[CellRes
 
 
 def _num(value: float | None) -> str:
-    if value is None:
-        return "-"
-    return str(int(value)) if float(value).is_integer() else f"{value:.1f}"
+    """An episode or a second count of this report (`harness.core.formatting.short`)."""
+    return short(value)
 
 
 def km_text(cell: CellResult, definition: str) -> str:
     """``KM median [lo, hi]`` over every seed ("-" for a bound not reached), or ``KM not reached``."""
-    return survival_km_text(cell.km(definition), _num, not_reached="KM not reached", prefix="KM ")
+    return format_km(cell.km(definition), _num, not_reached="KM not reached", prefix="KM ")
 
 
 def cell_text(cell: CellResult, definition: str) -> str:
@@ -122,23 +121,23 @@ def cell_text(cell: CellResult, definition: str) -> str:
     if not found:
         return f"0/{cell.seeds}"
     interval = cell.interval(definition)
-    ci = f" [{_num(interval[0])}, {_num(interval[1])}]" if interval else ""
-    return f"{len(found)}/{cell.seeds}: {_num(cell.median(definition))}{ci}; {km_text(cell, definition)}"
+    median = _num(cell.median(definition))
+    estimate = interval_text(median, _num(interval[0]), _num(interval[1])) if interval else median
+    return f"{len(found)}/{cell.seeds}: {estimate}; {km_text(cell, definition)}"
 
 
 def definitions_table(cells: list[CellResult]) -> str:
+    """One row per cell: every definition's `cell_text`, the final greedy successes and the median turns."""
     header = ["choice", *DEFINITIONS, "final greedy reaches G", "turns (median)"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = []
     for cell in cells:
         if not cell.seeds:
-            lines.append("| " + " | ".join([cell.label, *["not run"] * (len(header) - 1)]) + " |")
+            rows.append([cell.label, *["not run"] * (len(header) - 1)])
             continue
         ok_turns = [t for t in cell.turns if t is not None]
-        lines.append("| " + " | ".join([
-            cell.label, *(cell_text(cell, d) for d in DEFINITIONS),
-            f"{sum(cell.greedy_success)}/{cell.seeds}", _num(float(np.median(ok_turns)) if ok_turns else None),
-        ]) + " |")
-    return "\n".join(lines) + "\n"
+        rows.append([cell.label, *(cell_text(cell, d) for d in DEFINITIONS), f"{sum(cell.greedy_success)}/{cell.seeds}",
+                     _num(float(np.median(ok_turns)) if ok_turns else None)])
+    return markdown_table(header, rows) + "\n"
 
 
 def effects(cells: list[CellResult]) -> list[tuple[str, int]]:
@@ -205,20 +204,20 @@ def claim_verdict(cells: list[CellResult], claim: dict[str, Any]) -> list[str]:
 
 def trend_rows(cells: list[CellResult], definition: str) -> list[str]:
     """Tables 3 / 4 row by row: which rows converge, and the ordering of their episodes, ours against the paper's."""
-    lines = ["| row | paper | ours | agrees |", "|---|---|---|---|"]
-    ours_order, paper_order = [], []
+    rows, ours_order, paper_order = [], [], []
     for i, cell in enumerate(cells):
         paper = (cell.paper or {}).get("convergence_episode")
         ours = cell.median(definition) if cell.majority(definition) else None
-        agrees = (paper is None) == (ours is None)
-        lines.append(f"| {cell.label} | {paper if paper is not None else 'No convergence'} | "
+        rows.append([cell.label, paper if paper is not None else "No convergence",
                      f"{cell_text(cell, definition) if ours is not None else 'No convergence'} "
-                     f"({len(cell.converged(definition))}/{cell.seeds}) | {'yes' if agrees else 'no'} |")
+                     f"({len(cell.converged(definition))}/{cell.seeds})",
+                     "yes" if (paper is None) == (ours is None) else "no"])
         if paper is not None and ours is not None:
             paper_order.append((paper, i))
             ours_order.append((ours, i))
+    lines = markdown_lines(["row", "paper", "ours", "agrees"], rows)
     same = [i for _, i in sorted(paper_order)] == [i for _, i in sorted(ours_order)]
-    agreeing = sum(line.endswith("| yes |") for line in lines)
+    agreeing = sum(row[-1] == "yes" for row in rows)
     paper_rows = [i + 1 for i, c in enumerate(cells) if (c.paper or {}).get("convergence_episode") is not None]
     ours_rows = [i + 1 for i, c in enumerate(cells) if c.majority(definition)]
     lines.append("")

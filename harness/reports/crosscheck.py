@@ -25,14 +25,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from harness.config.errors import ConfigError
 from harness.config.schema import ConvergenceConfig
+from harness.core.formatting import general, interval_text, markdown_lines
 from harness.core.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.core.survival import converged_fraction_curve, km_median, logrank
-from harness.run import run_folder
 from harness.sweep import sweep_folder as folder
 
 #: The definition the figure draws beside the configs' own.
@@ -104,19 +103,17 @@ def _timing(folder_path: Path) -> tuple[float | None, int | None, int | None]:
 
 
 def harness_runs(sweep_dir: Path) -> tuple[Runs, dict]:
-    """The seeds of a one-cell cross-check sweep folder, and that cell's resolved config (as a dict)."""
-    cells = folder.read_cells(sweep_dir)
+    """The finished seeds of a one-cell cross-check sweep folder (`harness.sweep.sweep_folder.read_runs`), and that
+    cell's resolved config (as a dict)."""
+    cells = folder.read_runs(sweep_dir)
     if len(cells) != 1:
         raise ConfigError(str(sweep_dir / folder.CELLS_FILE), "",
                           f"a cross-check sweep has one cell, not {len(cells)}.")
-    config = cells[0].config
-    seeds = folder.seed_dirs(sweep_dir, cells[0].index)
-    episodes = {seed: run_folder.read_episodes(path) for seed, path in seeds.items()
-                if (path / run_folder.EPISODES).exists()}
+    cell = cells[0]
+    episodes = {run.seed: run.episodes for run in cell.runs}
     wall, workers, ran = _timing(sweep_dir)
-    seconds = sum(run_folder.read_summary(path)["wall_seconds"] for path in seeds.values()
-                  if (path / run_folder.SUMMARY).exists())
-    return Runs("harness", episodes, int(config["budget"]["episodes"]), wall, workers, seconds, ran), config
+    seconds = sum(run.summary["wall_seconds"] for run in cell.runs)
+    return Runs("harness", episodes, int(cell.config.budget.episodes), wall, workers, seconds, ran), cell.cell.config
 
 
 def reference_runs(folder: Path, budget: int) -> Runs:
@@ -194,26 +191,26 @@ def identical_training(ours: Runs, theirs: Runs) -> int:
                for seed in ours.episodes)
 
 
-def _fmt(value: float | None) -> str:
-    return "-" if value is None or (isinstance(value, float) and np.isnan(value)) else f"{value:g}"
-
-
 def _km_text(row: pd.Series, side: str) -> str:
-    median = row[f"{side}_km_median_episode"]
-    interval = f"[{_fmt(row[f'{side}_km_ci_low'])}, {_fmt(row[f'{side}_km_ci_high'])}]"
-    return f"{row[f'{side}_converged']}/{row[f'{side}_seeds']}, {_fmt(median)} {interval}"
+    """``k/n, median [low, high]``: one side's converged seeds and Kaplan-Meier median ("-": not reached)."""
+    median = interval_text(general(row[f"{side}_km_median_episode"]), general(row[f"{side}_km_ci_low"]),
+                           general(row[f"{side}_km_ci_high"]))
+    return f"{row[f'{side}_converged']}/{row[f'{side}_seeds']}, {median}"
 
 
 def pair_markdown(pair: Pair, table: pd.DataFrame, ours: Runs, theirs: Runs, headline: str) -> str:
-    lines = [f"### {pair.name}", "",
-             f"Harness: `{pair.harness_dir}`, {_cost(ours)}; reference: `{pair.reference_dir}`, {_cost(theirs)}.", "",
-             "| definition | harness: converged, KM median [95% CI] | reference: converged, KM median [95% CI] "
-             "| log-rank p | verdict |", "|---|---|---|---|---|"]
+    """One pair's section: the cost of each side, the `compare` table (``headline``'s row in bold) and how often
+    each side's greedy policy reached G."""
+    rows = []
     for _, row in table.iterrows():
         bold = "**" if row["definition"] == headline else ""
-        lines.append(f"| {bold}{row['definition']}{bold} | {_km_text(row, 'harness')} | {_km_text(row, 'reference')} "
-                     f"| {_fmt(row['logrank_p'] if row['logrank_p'] is None else round(row['logrank_p'], 3))} "
-                     f"| {bold}{row['verdict']}{bold} |")
+        p = row["logrank_p"]
+        rows.append([f"{bold}{row['definition']}{bold}", _km_text(row, "harness"), _km_text(row, "reference"),
+                     general(p if p is None else round(p, 3)), f"{bold}{row['verdict']}{bold}"])
+    lines = [f"### {pair.name}", "",
+             f"Harness: `{pair.harness_dir}`, {_cost(ours)}; reference: `{pair.reference_dir}`, {_cost(theirs)}.", "",
+             *markdown_lines(["definition", "harness: converged, KM median [95% CI]",
+                              "reference: converged, KM median [95% CI]", "log-rank p", "verdict"], rows)]
     (hs, hr), (rs, rr) = _greedy_reached(ours), _greedy_reached(theirs)
     lines += ["", f"Seeds whose greedy policy ever reached G: harness {hs}/{len(ours.episodes)}, reference "
               f"{rs}/{len(theirs.episodes)}; greedy rollouts that reached G, over all episodes of all seeds: "
@@ -257,8 +254,8 @@ def draw(checks: Sequence[Check], path: Path) -> None:
 
 
 def _cost(runs: Runs) -> str:
-    last = (f"the last invocation ran {_fmt(runs.ran)} of them in {_fmt(runs.wall_seconds)} s of wall time on "
-            f"{_fmt(runs.workers)} workers (`timing.json`)")
+    last = (f"the last invocation ran {general(runs.ran)} of them in {general(runs.wall_seconds)} s of wall time on "
+            f"{general(runs.workers)} workers (`timing.json`)")
     return f"{len(runs.episodes)} seeds, {runs.run_seconds:,.0f} s of training added up over its runs; {last}"
 
 

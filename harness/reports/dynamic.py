@@ -28,25 +28,12 @@ from typing import Any
 
 import numpy as np
 
-from envs.gridnav import GridNavEnv
 from envs.planning import env_optimum
-from harness.config.errors import ConfigError
-from harness.config.loader import validate
 from harness.core.environment import make_env
+from harness.core.formatting import MISSING, fixed, interval_text, markdown_lines
 from harness.reports import sota
-from harness.run import run_folder
-from harness.run.play import CELL_PIXELS, draw, write_gif
+from harness.run.play import canvas_for, draw, write_gif
 from harness.sweep import sweep_folder as folder
-
-
-def _check(sweep_dir: Path) -> None:
-    if not (sweep_dir / folder.CELLS_FILE).exists():
-        raise ConfigError(str(sweep_dir), "", f"not a sweep folder (no {folder.CELLS_FILE}).")
-
-
-def _first_config(sweep_dir: Path) -> Any:
-    cell = folder.read_cells(sweep_dir)[0]
-    return validate(cell.config, str(sweep_dir / folder.CELLS_FILE))
 
 
 def _rank(learner: sota.Learner) -> tuple[float, int]:
@@ -64,17 +51,16 @@ def best_learner(learners: list[sota.Learner]) -> sota.Learner | None:
     return min(ran, key=_rank) if ran else None
 
 
-def best_path_gif(sweep_dir: Path, learner_index: int, config: Any, out: Path) -> str:
-    """Write the GIF of one learner's best final greedy path (see the module docstring) among the movers; a
-    sentence saying which run it shows."""
+def best_path_gif(cell: folder.CellRuns, config: Any, out: Path) -> str:
+    """Write the GIF of one learner's (``cell``'s) best final greedy path (see the module docstring) among the
+    movers; a sentence saying which run it shows."""
     env = make_env(config).unwrapped
-    runs = sorted(folder.finished_seed_dirs(sweep_dir, learner_index).items())
-    summaries = [(seed, run_folder.read_summary(d)["final_greedy"]) for seed, d in runs]
+    summaries = [(run.seed, run.summary["final_greedy"]) for run in cell.runs]
     good = [(len(g["path"]), seed, g) for seed, g in summaries if g["success"]]
     seed, greedy = (min(good)[1], min(good)[2]) if good else summaries[0]
     schedule = env.mover_schedule
-    canvas = GridNavEnv(map=env.grid, render_mode="rgb_array", cell_pixels=CELL_PIXELS)
-    cells = [(int(r), int(c)) for r, c in greedy["path"]]
+    canvas = canvas_for(env.grid)  # a voxel map's floors side by side
+    cells = [tuple(int(i) for i in cell) for cell in greedy["path"]]
     frames = [draw(canvas, cells[: t + 1], [tuple(m) for m in schedule[t % len(schedule)]])
               for t in range(len(cells))]
     write_gif(frames, out)
@@ -85,9 +71,9 @@ def best_path_gif(sweep_dir: Path, learner_index: int, config: Any, out: Path) -
 
 def dynamic_section(sweep_dir: Path, definition: str, out: Path) -> tuple[list[str], list[sota.Learner]]:
     """One dynamic map's section: the learner table beside the space-time optimum, the figure and the GIF."""
-    _check(sweep_dir)
+    cells = folder.read_runs(sweep_dir)
     learners, grid_map, timing = sota.read_sweep(sweep_dir, definition)
-    config = _first_config(sweep_dir)
+    config = cells[0].config
     env = make_env(config).unwrapped
     best_opt = env_optimum(env)
     env.close()
@@ -97,7 +83,7 @@ def dynamic_section(sweep_dir: Path, definition: str, out: Path) -> tuple[list[s
                 png)
     best = best_learner(learners)
     gif = out.with_name(f"{sweep_dir.name}.gif")
-    shown = best_path_gif(sweep_dir, learners.index(best), config, gif) if best else ""
+    shown = best_path_gif(cells[learners.index(best)], config, gif) if best else ""
     total = sum(sum(lr.seconds) for lr in learners)
     wall = timing.get("wall_seconds")
     lines = [f"### {sweep_dir.name} ({config.env.id})", "",
@@ -121,13 +107,13 @@ def _mean_interval(values: Sequence[float]) -> str:
     """``mean [low, high]``: the mean over seeds with its 95% percentile bootstrap interval (`sota.stratified_interval`
     with one stratum; the mean alone where the interval is a point, "-" for no value)."""
     if not len(values):
-        return "-"
+        return MISSING
     mean = float(np.mean(values))
     low, high = sota.stratified_interval([values], sota.pooled_mean)
-    return f"{mean:.2f}" if low == high else f"{mean:.2f} [{low:.2f}, {high:.2f}]"
+    return fixed(mean) if low == high else interval_text(fixed(mean), fixed(low), fixed(high))
 
 
-def generalise_row(name: str, runs: list[dict[str, Any]]) -> str:
+def generalise_row(name: str, runs: list[dict[str, Any]]) -> list[str]:
     """One learner's held-out results (see the module docstring) from its runs' summaries."""
     evals = [s["evaluation"] for s in runs if s.get("evaluation")]
     by_map = [{m["map"]: m for m in e["maps"]} for e in evals]
@@ -140,19 +126,16 @@ def generalise_row(name: str, runs: list[dict[str, Any]]) -> str:
              f"{np.mean(ratios):.2f}" if ratios else "-",
              f"{np.mean([e['collisions'] for e in evals]):.1f}" if evals else "-",
              f"{np.mean([s['wall_seconds'] for s in runs]):.1f}" if runs else "-"]
-    return "| " + " | ".join(cells) + " |"
+    return cells
 
 
 def generalise_section(sweep_dir: Path) -> list[str]:
     """The held-out maps table: one row per cell (learner x training maps) of the generalisation sweep."""
-    _check(sweep_dir)
-    lines = ["| learner (training maps) | runs | success on M1 | success on M2 | success on held-out random maps | "
-             "path / optimum (mean) | collisions per run (mean) | s per run |", "|---|---|---|---|---|---|---|---|"]
-    for cell in folder.read_cells(sweep_dir):
-        config = validate(cell.config, str(sweep_dir / folder.CELLS_FILE))
-        dirs = sorted(folder.finished_seed_dirs(sweep_dir, cell.index).items())
-        lines.append(generalise_row(f"{config.name} ({config.env.kwargs.get('map')})",
-                                    [run_folder.read_summary(d) for _, d in dirs]))
+    rows = [generalise_row(f"{cell.config.name} ({cell.config.env.kwargs.get('map')})",
+                           [run.summary for run in cell.runs]) for cell in folder.read_runs(sweep_dir)]
+    lines = markdown_lines(["learner (training maps)", "runs", "success on M1", "success on M2",
+                            "success on held-out random maps", "path / optimum (mean)", "collisions per run (mean)",
+                            "s per run"], rows)
     wall = folder.read_timing(sweep_dir).get("wall_seconds")
     return [f"### {sweep_dir.name}", "", *([f"Sweep wall time {wall:.0f} s (timing.json).", ""] if wall else []),
             *lines, ""]

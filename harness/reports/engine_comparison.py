@@ -31,6 +31,7 @@ from typing import Any
 import optuna
 
 from harness.config.errors import ConfigError
+from harness.core.formatting import general, interval_text, markdown_table
 from harness.core.survival import censoring_point, km_median, logrank
 from harness.run.run_folder import SUMMARY, read_episodes, read_summary
 from harness.sweep import SweepRun
@@ -81,15 +82,14 @@ def _episodes(summaries: list[dict[str, Any]], definition: str) -> tuple[list[in
     return episodes, points
 
 
-def _fmt(value: float | None) -> str:
-    return "-" if value is None else f"{value:g}"
-
-
 def _km(summaries: list[dict[str, Any]], definition: str) -> str:
+    """``k/n, KM median m [low, high]``: the runs converged by ``definition`` and their Kaplan-Meier median ("-"
+    for a value not reached)."""
     episodes, points = _episodes(summaries, definition)
     km = km_median(episodes, points)
     converged = sum(e is not None and e <= p for e, p in zip(episodes, points, strict=True))
-    return f"{converged}/{len(episodes)}, KM median {_fmt(km.median)} [{_fmt(km.low)}, {_fmt(km.high)}]"
+    median = interval_text(general(km.median), general(km.low), general(km.high))
+    return f"{converged}/{len(episodes)}, KM median {median}"
 
 
 def first_difference(a: Path, b: Path) -> int | None:
@@ -122,7 +122,7 @@ def cpu_text(sweep_dir: Path, summaries: list[dict[str, Any]]) -> str:
 
 
 def same_run_row(label: str, sb3_dir: Path, batched_dir: Path, sb3: list[dict[str, Any]],
-                 batched: list[dict[str, Any]]) -> str:
+                 batched: list[dict[str, Any]]) -> list[str]:
     """How many seeds finished on both engines ran the same episodes throughout, and where the others parted."""
     on_both = {(s["_cell"], s["seed"]) for s in batched} & {(s["_cell"], s["seed"]) for s in sb3}
     parted, same = [], 0
@@ -133,11 +133,11 @@ def same_run_row(label: str, sb3_dir: Path, batched_dir: Path, sb3: list[dict[st
         else:
             parted.append(first)
     where = (f"{min(parted)} / {statistics.median(parted):g} / {max(parted)}" if parted else "-")
-    return f"| {label} | {same + len(parted)} | {same} | {len(parted)} | {where} |"
+    return [label, str(same + len(parted)), str(same), str(len(parted)), where]
 
 
 def pair_rows(label: str, sb3_dir: Path, batched_dir: Path, storage: str | None = None
-              ) -> tuple[list[str], list[str], str]:
+              ) -> tuple[list[list[str]], list[list[str]], list[str]]:
     """The comparison rows, the timing rows and the same-run row of one pair of sweeps (``storage``: `_runs`)."""
     sb3, sb3_timing, sb3_targets = _runs(sb3_dir, storage)
     batched, batched_timing, batched_targets = _runs(batched_dir, storage)
@@ -151,15 +151,14 @@ def pair_rows(label: str, sb3_dir: Path, batched_dir: Path, storage: str | None 
             p = "-" if test is None else f"{test.pvalue:.3f}"
             z = "-" if test is None else f"{test.statistic:+.2f}"
             verdict = "-" if test is None else ("differ" if test.pvalue < ALPHA else "not told apart")
-            rows.append(f"| {label} | {which} | `{definition}` | {_km(a, definition)} | {_km(b, definition)} | {z} "
-                        f"| {p} | {verdict} |")
+            rows.append([label, which, f"`{definition}`", _km(a, definition), _km(b, definition), z, p, verdict])
     timing = []
     for engine, where, t, n, target in (("sb3", sb3_dir, sb3_timing, len(sb3), sb3_targets),
                                        ("batched", batched_dir, batched_timing, len(batched), batched_targets)):
         steps = sum(s["timesteps"] for s in (sb3 if engine == "sb3" else batched))
         runs = sb3 if engine == "sb3" else batched
-        timing.append(f"| {label} | {engine} | `{where}` | {n}/{target} | {t.get('wall_seconds', '?')} | "
-                      f"{t.get('workers', '?')} | {steps} | {cpu_text(where, runs)} |")
+        timing.append([label, engine, f"`{where}`", f"{n}/{target}", t.get("wall_seconds", "?"), t.get("workers", "?"),
+                       steps, cpu_text(where, runs)])
     return rows, timing, same_run_row(label, sb3_dir, batched_dir, sb3, batched)
 
 
@@ -182,9 +181,8 @@ def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = ""
         "would say the engines' convergence curves differ.", "",
         "Runs compared: every finished run of each engine, and only the seeds that finished on both (the fair "
         "comparison while a sweep is unfinished: a batch finishes first the runs with the fewest steps).", "",
-        "| config | runs | definition | SB3 engine: converged, KM median [95% CI] | batched engine | log-rank z | p "
-        "| verdict |",
-        "|---|---|---|---|---|---|---|---|", *rows, "",
+        markdown_table(["config", "runs", "definition", "SB3 engine: converged, KM median [95% CI]", "batched engine",
+                        "log-rank z", "p", "verdict"], rows), "",
         "## Run by run", "",
         "A batched run draws the same random numbers as the SB3 engine's run of its seed, so the two are one run "
         "until float32 rounding (the batched matrix products against `nn.Linear`'s; Adam and the target update are "
@@ -194,17 +192,16 @@ def write_engines(out: Path, pairs: list[tuple[str, Path, Path]], note: str = ""
         "part within a few episodes and agree in distribution only (the log-rank tests above). The CPU of each "
         "side is in the last table. Per seed finished on both engines: the same `episodes.csv` throughout "
         "(every column but `wall_seconds`), or the first episode where they differ.", "",
-        "| config | seeds on both | same throughout | parted | first differing episode: min / median / max |",
-        "|---|---|---|---|---|", *same, "",
+        markdown_table(["config", "seeds on both", "same throughout", "parted",
+                        "first differing episode: min / median / max"], same), "",
         "## Runs and time", "",
         "Sweep wall time from each sweep folder's `timing.json` (seconds, from start to the last run stored), "
         f"on {platform.node() or 'this machine'} ({os.cpu_count()} cores; the note above says what else ran "
         "beside them). `bench/batched.py` measures speed; these are the sweeps' own times. CPU: the model each "
         "side's runs trained on and the vector instructions torch's kernels used there (`versions` in each run's "
         "`summary.json`; \"not recorded\" for runs of a harness that did not record it).", "",
-        "| config | engine | sweep folder | runs complete | wall s | workers | environment steps | CPU (torch "
-        "capability) |",
-        "|---|---|---|---|---|---|---|---|", *timing, "",
+        markdown_table(["config", "engine", "sweep folder", "runs complete", "wall s", "workers", "environment steps",
+                        "CPU (torch capability)"], timing), "",
     ])
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text, encoding="utf-8")

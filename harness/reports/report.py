@@ -17,6 +17,7 @@ Animations (GIF, `harness.run.play`): the robot along the final greedy path, ``g
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,12 +31,15 @@ import pandas as pd
 from envs.gridmap import GridMap
 from envs.planning import fewest_turn_shortest_path
 from harness.config.errors import ConfigError
+from harness.core.formatting import markdown_table
 from harness.core.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes
 from harness.core.survival import StepCurve, converged_fraction_curve
 from harness.run.run_folder import SUMMARY, read_config, read_episodes, read_summary
 from harness.sweep.sweep_folder import SWEEP_FILE, is_sweep_folder, map_of, read_sweep
 
 SMOOTH_EPISODES = 10
+#: What the run report says of a convergence episode that never came.
+NO_CONVERGENCE = "No convergence"
 
 
 def _smooth(values: np.ndarray, window: int = SMOOTH_EPISODES) -> np.ndarray:
@@ -79,20 +83,33 @@ def plot_converged_fraction(ax: Any, curves: list[tuple[str, StepCurve]], title:
         ax.legend(fontsize=7)
 
 
+def _map_image(grid: GridMap) -> tuple[np.ndarray, Callable[[Sequence[int]], tuple[int, int]]]:
+    """The map as one grey image, a voxel map's floors side by side (floor 0 on the left, a column of gap between
+    two), and the (row, column) in that image of a cell."""
+    if grid.obstacles.ndim == 2:
+        return np.where(grid.obstacles, 0.15, 1.0), lambda cell: (cell[0], cell[1])
+    floors, _, width = grid.shape
+    gap = np.ones((grid.height, 1))
+    image = np.hstack([part for f in range(floors) for part in (np.where(grid.obstacles[f], 0.15, 1.0), gap)][:-1])
+    return image, lambda cell: (cell[1], cell[0] * (width + 1) + cell[2])
+
+
 def plot_paths(ax: Any, grid: GridMap, paths: list[list[list[int]] | None], title: str) -> None:
-    """The map, the planner's fewest-turn shortest path (dashed) and the learned greedy paths."""
-    ax.imshow(np.where(grid.obstacles, 0.15, 1.0), cmap="gray", vmin=0, vmax=1)
+    """The map, the planner's fewest-turn shortest path (dashed) and the learned greedy paths (on a voxel map
+    its floors side by side, a change of floor a jump between them)."""
+    image, place = _map_image(grid)
+    ax.imshow(image, cmap="gray", vmin=0, vmax=1)
     optimum = fewest_turn_shortest_path(grid) or []
     if optimum:
-        rows, cols = zip(*optimum, strict=True)
+        rows, cols = zip(*map(place, optimum), strict=True)
         ax.plot(cols, rows, "--", color="tab:green", lw=2.5, label="planner optimum")
     for i, path in enumerate(p for p in paths if p):
-        rows, cols = zip(*path, strict=True)
+        rows, cols = zip(*map(place, path), strict=True)
         jitter = (i - len(paths) / 2) * 0.04
         ax.plot(np.array(cols) + jitter, np.array(rows) + jitter, "-", color="tab:blue", lw=1.2, alpha=0.7,
                 label="greedy (per seed)" if i == 0 else None)
-    ax.plot(*grid.start[::-1], "o", color="tab:orange")
-    ax.plot(*grid.goal[::-1], "*", color="tab:red", ms=12)
+    ax.plot(*place(grid.start)[::-1], "o", color="tab:orange")
+    ax.plot(*place(grid.goal)[::-1], "*", color="tab:red", ms=12)
     ax.set_title(title, fontsize=8)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -145,22 +162,22 @@ def run_report(run_dir: Path) -> Path:
     # A summary written before the convergence block: every definition recomputed from the run's episodes.csv.
     by_definition = summary["convergence"]["episodes"] if "convergence" in summary else \
         convergence_episodes({c: episodes[c].tolist() for c in episodes.columns}, config.convergence)
-    definitions = "".join(f"| convergence episode: `{name}` | {by_definition.get(name) or 'No convergence'} | - |\n"
-                          for name in CONVERGENCE_DEFINITIONS)
     c = config.convergence
     params = f"W {c.window}, p {c.fraction}, t {c.tolerance}"
+    rows = [[f"convergence episode (`{c.definition}`, {params})", summary["convergence_episode"] or NO_CONVERGENCE,
+             "-"],
+            *([f"convergence episode: `{name}`", by_definition.get(name) or NO_CONVERGENCE, "-"]
+              for name in CONVERGENCE_DEFINITIONS),
+            ["maximum steps", summary["max_steps"], "-"],
+            ["minimum steps", summary["min_steps"] if summary["min_steps"] is not None else "-", "-"],
+            ["final greedy path reaches the goal", greedy["success"], True],
+            ["final greedy path length", greedy["path_length"], optimal["path_length"]],
+            ["final greedy turns", greedy["turns"], optimal["turns"]],
+            ["episodes / timesteps", f"{summary['episodes']} / {summary['timesteps']}", "-"],
+            ["wall seconds / fps", f"{summary['wall_seconds']} / {summary['fps']}", "-"]]
     text = f"""# Run report: {config.name}, seed {config.seed}
 
-| measure | ours | planner optimum |
-|---|---|---|
-| convergence episode (`{c.definition}`, {params}) | {summary['convergence_episode'] or 'No convergence'} | - |
-{definitions}| maximum steps | {summary['max_steps']} | - |
-| minimum steps | {summary['min_steps'] if summary['min_steps'] is not None else '-'} | - |
-| final greedy path reaches the goal | {greedy['success']} | True |
-| final greedy path length | {greedy['path_length']} | {optimal['path_length']} |
-| final greedy turns | {greedy['turns']} | {optimal['turns']} |
-| episodes / timesteps | {summary['episodes']} / {summary['timesteps']} | - |
-| wall seconds / fps | {summary['wall_seconds']} / {summary['fps']} | - |
+{markdown_table(["measure", "ours", "planner optimum"], rows)}
 
 ![steps per episode](steps_per_episode.png)
 

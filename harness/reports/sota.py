@@ -22,14 +22,19 @@ search each) join the map's learners as "<learner> (tuned)". Per run:
   learner's, every run that did not converge censored at the step budget (the one unit every learner shares:
   an "episode" of a learner with 8 environments is not one of a learner with one).
 
-Aggregates follow Agarwal et al. (NeurIPS 2021), computed with scipy rather than by hand: the interquartile
-mean (``scipy.stats.trim_mean``, 25% cut at each end) with a 95% stratified bootstrap interval
-(``scipy.stats.bootstrap`` with one sample per map, each resampled on its own: the stratified bootstrap), the
-probability of improvement P(X < Y) of each learner over the paper's literal setting (the Mann-Whitney U
-statistic over n*m, ``scipy.stats.mannwhitneyu``, averaged over maps), and performance profiles (the fraction
-of runs that converged within a fraction tau of the budget). rliable itself is not used: rliable 1.2.0 needs
-``arch < 8``, and arch 7.2.0 fails to import with pandas 3 (``TypeError: deprecate_kwarg() missing 1 required
-positional argument``), the pandas this project installs.
+Aggregates follow Agarwal et al. (NeurIPS 2021) and the definitions of their library, rliable (``rliable.metrics``,
+``rliable.library``), computed with scipy: the interquartile mean (``scipy.stats.trim_mean``, 25% cut at each end,
+over all runs pooled: rliable's ``aggregate_iqm``) with a 95% stratified bootstrap interval (``scipy.stats.bootstrap``
+with one sample per map, each resampled on its own: rliable's ``StratifiedBootstrap``), the probability of
+improvement P(X < Y) + P(X = Y) / 2 of each learner over the paper's literal setting (the Mann-Whitney U statistic
+over n*m, ``scipy.stats.mannwhitneyu``, averaged over maps: rliable's ``probability_of_improvement`` with lower
+steps better), and performance profiles (`performance_profile`: the fraction of runs that converged within a
+fraction tau of the budget: rliable's ``create_performance_profile`` of the steps to converge, a run counted at
+tau when it converged at or before it). rliable itself is not installed: its last release (1.2.0) needs
+``arch >= 5.3.1, < 8``, and arch 7.2.0, the newest below 8, fails to import under pandas 3 (``TypeError:
+deprecate_kwarg() missing 1 required positional argument``), the pandas this project installs. Forced beside arch
+8 (which pip refuses: ResolutionImpossible), rliable's ``aggregate_iqm`` and ``probability_of_improvement`` equal
+the figures here, but its bootstrap and profiles fail (arch 8 takes ``random_state`` for data: TypeError).
 """
 
 from __future__ import annotations
@@ -50,13 +55,12 @@ import scipy.stats
 
 from envs.planning import optimum
 from harness.config.errors import ConfigError
-from harness.config.loader import validate
 from harness.config.schema import ConvergenceConfig
+from harness.core.formatting import MISSING, fixed, interval_text, markdown_lines, p_value
+from harness.core.formatting import km_text as format_km
 from harness.core.metrics import convergence_episodes
 from harness.core.survival import censoring_point, km_median, logrank
-from harness.core.survival import km_text as survival_km_text
 from harness.reports.report import plot_paths
-from harness.run import run_folder
 from harness.sweep import sweep_folder as folder
 
 #: Resamples of every bootstrap, and its generator's seed (the report is reproducible).
@@ -120,26 +124,26 @@ def display_name(config_name: str, tuned: bool = False) -> str:
 
 
 def read_sweep(sweep_dir: Path, definition: str, tuned: bool = False) -> tuple[list[Learner], Any, dict[str, Any]]:
-    """Every learner (cell) of a sweep folder, the map, and the sweep's timing."""
+    """Every learner (cell) of a sweep folder (`harness.sweep.sweep_folder.read_runs`), the map, and the sweep's
+    timing."""
     learners, grid = [], None
-    for cell in folder.read_cells(sweep_dir):
-        config = validate(cell.config, str(sweep_dir / folder.CELLS_FILE))
+    for cell in folder.read_runs(sweep_dir):
+        config = cell.config
         grid = grid or folder.map_of(config)
         params = config.convergence.model_copy(update={"definition": definition})
-        source = cell.values.get("config")  # configs mode: the experiment file of the cell
+        source = cell.cell.values.get("config")  # configs mode: the experiment file of the cell
         name = display_name(Path(source).stem if source else config.name, tuned)
         learner = Learner(name, config.env.id, int(config.budget.timesteps), config.budget.episodes)
         # By folder name (seed-10 before seed-2): the order this report's bootstrap draws have always resampled.
-        for seed_dir in sorted(folder.finished_seed_dirs(sweep_dir, cell.index).values()):
-            read_run(seed_dir, learner, params)
+        for run in sorted(cell.runs, key=lambda run: run.path):
+            read_run(run, learner, params)
         learners.append(learner)
     return learners, grid, folder.read_timing(sweep_dir)
 
 
-def read_run(seed_dir: Path, learner: Learner, params: ConvergenceConfig) -> None:
-    """Add one finished run of ``learner`` (its seed folder), judged by ``params``."""
-    summary = run_folder.read_summary(seed_dir)
-    rows = run_folder.read_episodes(seed_dir)
+def read_run(run: folder.FinishedRun, learner: Learner, params: ConvergenceConfig) -> None:
+    """Add one finished run of ``learner``, judged by ``params``."""
+    summary, rows = run.summary, run.episodes
     episode = convergence_episodes(rows, params)[params.definition] if len(rows) else None
     at = int(rows["timesteps"].iloc[episode - 1]) if episode else None
     if at is not None and at > learner.budget:  # dqn and qlearning finish the episode that crosses the budget
@@ -227,75 +231,83 @@ def success_curve(curves: Sequence[tuple[np.ndarray, np.ndarray]], grid: np.ndar
 
 
 def fmt(value: float | None, digits: int = 2) -> str:
-    return "-" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
+    """A statistic of this report: ``digits`` decimals, "-" for none (`harness.core.formatting.fixed`)."""
+    return fixed(value, digits)
 
 
 def km_text(learner: Learner) -> str:
     """The Kaplan-Meier median convergence episode ``median [low, high]`` ("-": a bound not reached), or "not
     reached"."""
-    return survival_km_text(km_median(learner.episodes, learner.censored_at), lambda value: fmt(value, 0))
+    return format_km(km_median(learner.episodes, learner.censored_at), lambda value: fmt(value, 0))
 
 
 def logrank_text(learner: Learner, baseline: Learner | None) -> str:
     """The log-rank p-value of ``learner``'s steps to converge against ``baseline``'s, both censored at their step
     budget; "-" for the baseline itself, without one, or where the test is undefined (neither converged)."""
     if baseline is None or learner is baseline:
-        return "-"
+        return MISSING
     test = logrank(learner.converged_at, learner.budget, baseline.converged_at, baseline.budget)
-    return f"{test.pvalue:.3g}" if test is not None else "-"
+    return p_value(test.pvalue) if test is not None else MISSING
+
+
+#: The columns of a map's learner table.
+LEARNER_COLUMNS = ("learner", "seeds converged", "IQM steps to converge (share of budget) [95% CI]",
+                   "median steps to converge", "KM median episode [95% CI]", "log-rank p vs paper literal (steps)",
+                   "final greedy reaches G", "final path length (median)", "turns (median)", "s per run")
+
+
+def _median_text(values: Sequence[float], none: str = MISSING) -> str:
+    return fmt(float(np.median(values)), 0) if values else none
+
+
+def learner_row(learner: Learner, baseline: Learner | None) -> list[str]:
+    """One learner's row of `learner_table`."""
+    if not learner.steps:
+        return [learner.name, "0 runs", *[MISSING] * (len(LEARNER_COLUMNS) - 2)]
+    low, high = stratified_interval([learner.steps], pooled_iqm)
+    reached = [s * learner.budget for s, c in zip(learner.steps, learner.converged, strict=True) if c]
+    return [learner.name, f"{sum(learner.converged)}/{len(learner.steps)}",
+            interval_text(fmt(float(iqm(np.array(learner.steps)))), fmt(low), fmt(high)),
+            _median_text(reached, "never"), km_text(learner), logrank_text(learner, baseline),
+            f"{sum(learner.success)}/{len(learner.success)}",
+            _median_text([v for v in learner.path_length if v is not None]),
+            _median_text([v for v in learner.turns if v is not None]), fmt(float(np.mean(learner.seconds)), 1)]
 
 
 def learner_table(learners: list[Learner], optimum: dict[str, int], baseline: Learner | None = None) -> list[str]:
-    """One row per learner of a map; ``baseline`` (the map's paper literal learner) is what the log-rank column
-    tests each learner against."""
-    lines = ["| learner | seeds converged | IQM steps to converge (share of budget) [95% CI] | median steps to "
-             "converge | KM median episode [95% CI] | log-rank p vs paper literal (steps) | final greedy reaches G | "
-             "final path length (median) | turns (median) | s per run |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for learner in learners:
-        if not learner.steps:
-            lines.append(f"| {learner.name} | 0 runs | - | - | - | - | - | - | - | - |")
-            continue
-        low, high = stratified_interval([learner.steps], pooled_iqm)
-        reached = [s * learner.budget for s, c in zip(learner.steps, learner.converged, strict=True) if c]
-        lengths = [v for v in learner.path_length if v is not None]
-        turns = [v for v in learner.turns if v is not None]
-        point = fmt(float(iqm(np.array(learner.steps))))
-        median_steps = fmt(float(np.median(reached)), 0) if reached else "never"
-        length = fmt(float(np.median(lengths)), 0) if lengths else "-"
-        turn = fmt(float(np.median(turns)), 0) if turns else "-"
-        lines.append(
-            f"| {learner.name} | {sum(learner.converged)}/{len(learner.steps)} | {point} [{fmt(low)}, {fmt(high)}] | "
-            f"{median_steps} | {km_text(learner)} | {logrank_text(learner, baseline)} | "
-            f"{sum(learner.success)}/{len(learner.success)} | {length} | {turn} | "
-            f"{fmt(float(np.mean(learner.seconds)), 1)} |")
-    lines.append(f"| planner optimum | - | - | - | - | - | yes | {optimum['path_length']} | {optimum['turns']} | - |")
-    return lines
+    """One row per learner of a map, then the planner's optimum; ``baseline`` (the map's paper literal learner)
+    is what the log-rank column tests each learner against."""
+    planner = ["planner optimum", *[MISSING] * 5, "yes", optimum["path_length"], optimum["turns"], MISSING]
+    return markdown_lines(LEARNER_COLUMNS, [*(learner_row(lr, baseline) for lr in learners), planner])
+
+
+def aggregate_row(name: str, by_name: list[dict[str, Learner]], baseline: list[list[float]]) -> list[str] | None:
+    """One learner's row of `aggregate_table`, both maps pooled; None for a learner with no runs."""
+    steps = [m[name].steps for m in by_name if name in m and m[name].steps]
+    success = [np.asarray(m[name].success, dtype=float) for m in by_name if name in m and m[name].success]
+    if not steps:
+        return None
+    s_low, s_high = stratified_interval(steps, pooled_iqm)
+    f_low, f_high = stratified_interval(success, pooled_mean)
+    point = float(pooled_iqm(*[np.asarray(s) for s in steps]))
+    rate = float(pooled_mean(*success))
+    if name == BASELINE or len(baseline) != len(steps):
+        poi = MISSING
+    else:
+        p, p_low, p_high = improvement_interval(list(zip(steps, baseline, strict=True)))
+        poi = interval_text(fmt(p), fmt(p_low), fmt(p_high))
+    return [name, interval_text(fmt(point), fmt(s_low), fmt(s_high)),
+            interval_text(fmt(rate), fmt(f_low), fmt(f_high)), poi]
 
 
 def aggregate_table(maps: list[list[Learner]]) -> list[str]:
-    names = [learner.name for learner in maps[0]]
+    """One row per learner of the first map, its runs on every map pooled: IQM steps to converge and final
+    success with their stratified intervals, and the probability of improvement over the paper literal learner."""
     by_name = [{learner.name: learner for learner in learners} for learners in maps]
     baseline = [m[BASELINE].steps for m in by_name if BASELINE in m]
-    lines = ["| learner | IQM steps to converge [95% CI] | final success [95% CI] | P(improvement over paper "
-             "literal) [95% CI] |", "|---|---|---|---|"]
-    for name in names:
-        steps = [m[name].steps for m in by_name if name in m and m[name].steps]
-        success = [np.asarray(m[name].success, dtype=float) for m in by_name if name in m and m[name].success]
-        if not steps:
-            continue
-        s_low, s_high = stratified_interval(steps, pooled_iqm)
-        f_low, f_high = stratified_interval(success, pooled_mean)
-        point = float(pooled_iqm(*[np.asarray(s) for s in steps]))
-        rate = float(pooled_mean(*success))
-        if name == BASELINE or len(baseline) != len(steps):
-            poi = "-"
-        else:
-            p, p_low, p_high = improvement_interval(list(zip(steps, baseline, strict=True)))
-            poi = f"{fmt(p)} [{fmt(p_low)}, {fmt(p_high)}]"
-        lines.append(f"| {name} | {fmt(point)} [{fmt(s_low)}, {fmt(s_high)}] | {fmt(rate)} [{fmt(f_low)}, "
-                     f"{fmt(f_high)}] | {poi} |")
-    return lines
+    rows = [aggregate_row(learner.name, by_name, baseline) for learner in maps[0]]
+    return markdown_lines(["learner", "IQM steps to converge [95% CI]", "final success [95% CI]",
+                           "P(improvement over paper literal) [95% CI]"], [row for row in rows if row is not None])
 
 
 def figure(learners: list[Learner], grid_map: Any, title: str, out: Path) -> None:
@@ -332,17 +344,24 @@ def figure(learners: list[Learner], grid_map: Any, title: str, out: Path) -> Non
     plt.close(fig)
 
 
+def performance_profile(steps: np.ndarray, converged: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """The performance profile of some runs: for each tau of ``taus`` the fraction of the runs that converged
+    within tau of the budget (``converged`` and ``steps <= tau``, steps a share of the budget)."""
+    return np.array([(converged & (steps <= tau)).mean() for tau in taus])
+
+
 def profile_figure(maps: list[list[Learner]], out: Path) -> None:
-    """Performance profiles: the fraction of all runs (both maps) that converged within tau of the budget."""
+    """Performance profiles (`performance_profile`): the fraction of all runs (every map) that converged within
+    tau of the budget."""
     taus = np.linspace(0, 1, 101)
     fig, ax = plt.subplots(figsize=(8, 5))
     for name in [learner.name for learner in maps[0]]:
-        values = np.concatenate([np.asarray(next(lr.steps for lr in m if lr.name == name), dtype=float)
-                                 for m in maps if any(lr.name == name and lr.steps for lr in m)] or [np.array([])])
-        converged = np.concatenate([np.asarray(next(lr.converged for lr in m if lr.name == name))
-                                    for m in maps if any(lr.name == name and lr.steps for lr in m)] or [np.array([])])
-        if len(values):
-            ax.plot(taus, [(converged & (values <= t)).mean() for t in taus], label=name,
+        firsts = (next((lr for lr in m if lr.name == name), None) for m in maps)  # each map's learner of that name
+        ran = [lr for lr in firsts if lr is not None and lr.steps]
+        if ran:
+            steps = np.concatenate([np.asarray(lr.steps, dtype=float) for lr in ran])
+            converged = np.concatenate([np.asarray(lr.converged) for lr in ran])
+            ax.plot(taus, performance_profile(steps, converged, taus), label=name,
                     ls="--" if "tuned" in name else "-")
     ax.set_xlabel("tau (share of the step budget)")
     ax.set_ylabel("fraction of runs converged within tau")
@@ -355,8 +374,7 @@ def profile_figure(maps: list[list[Learner]], out: Path) -> None:
 def tuning_table(tune_dirs: Sequence[Path]) -> list[str]:
     """One row per ``harness tune`` folder (``runs/tune-sota-m2-<learner>-tune``): its trials by state, the best
     trial's score and values, and the search's wall time (first trial's start to last trial's end, tune.csv)."""
-    lines = ["| learner | trials (complete / pruned / failed) | best median score (steps) | best values | "
-             "search wall time |", "|---|---|---|---|---|"]
+    rows = []
     for tune_dir in tune_dirs:
         trials = pd.read_csv(tune_dir / "tune.csv")
         best = json.loads((tune_dir / "best.json").read_text(encoding="utf-8"))
@@ -367,9 +385,9 @@ def tuning_table(tune_dirs: Sequence[Path]) -> list[str]:
         values = ", ".join(f"{k.split('.', 1)[1]} {v:.3g}" if isinstance(v, float) else f"{k.split('.', 1)[1]} {v}"
                            for k, v in best["params"].items())
         learner = tune_dir.name.removeprefix("tune-sota-").removesuffix("-tune")
-        lines.append(f"| {display_name(learner, tuned=True)} | {counts} | {best['value']:.0f} | {values} | "
-                     f"{wall:.0f} s |")
-    return lines
+        rows.append([display_name(learner, tuned=True), counts, f"{best['value']:.0f}", values, f"{wall:.0f} s"])
+    return markdown_lines(["learner", "trials (complete / pruned / failed)", "best median score (steps)",
+                           "best values", "search wall time"], rows)
 
 
 def map_section(sweep_dir: Path, learners: list[Learner], grid_map: Any, timing: dict[str, Any],
@@ -404,8 +422,6 @@ def write_sota(out: Path, sweeps: Sequence[Path], tuned: Sequence[Path] = (), tu
     sections: list[str] = []
     folders = [(i, d, False) for i, d in enumerate(sweeps)] + [(i, d, True) for i, d in enumerate(tuned)]
     for index, sweep_dir, is_tuned in folders:
-        if not (sweep_dir / folder.CELLS_FILE).exists():
-            raise ConfigError(str(sweep_dir), "", f"not a sweep folder (no {folder.CELLS_FILE}).")
         learners, grid_map, timing = read_sweep(sweep_dir, definition, is_tuned)
         if maps[index] and maps[index][0].env_id != learners[0].env_id:
             raise ConfigError(str(sweep_dir), "", f"runs on {learners[0].env_id}, but its map's first folder on "

@@ -130,4 +130,5 @@ class RunFolder:
         return [EpisodesCsv(self.path / EPISODES), SummaryJson(self.path / SUMMARY),
                 TensorBoardEvents(self.tb_path, run_hparams(self.config, hparam_keys),
                                   time_limit=env.spec.max_episode_steps if env.spec is not None else None,
-                                  collision_ends=env.unwrapped.on_collision == "terminate")]
+                                  collision_ends=env.unwrapped.on_collision == "terminate",
+                                  greedy_eval=self.config.eval_callback is None)]

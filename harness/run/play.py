@@ -28,9 +28,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from envs.continuous.render import draw_world
 from envs.gridmap import Cell
 from envs.gridnav import MOVER_RGB, GridNavEnv
 from envs.planning import env_optimum
+from envs.world3d import GridNav3DEnv
 from harness.config.errors import ConfigError
 from harness.config.learner_table import ALGORITHMS
 from harness.config.schema import ExperimentConfig
@@ -74,7 +76,7 @@ class QTablePolicy:
 
     def __init__(self, table: np.ndarray, evaluator: GreedyEvaluator, masked: bool,
                  tie_keys: np.ndarray | None = None) -> None:
-        if table.shape != (len(evaluator.states), 4):
+        if table.shape != evaluator.blocked.shape:  # (states, actions): 4 moves, 6 on a voxel map
             raise ValueError(f"the Q-table has shape {table.shape}, the map has {len(evaluator.states)} states")
         self.table = table
         self.evaluator = evaluator
@@ -90,7 +92,7 @@ class QTablePolicy:
         return self._rows[(np.ascontiguousarray(observation, dtype=self._dtype).tobytes(), phase)]
 
     def q_values(self, observation: np.ndarray, phase: int = 0) -> np.ndarray:
-        """The 4 Q-values of one observation (-inf for blocked moves when ``masked``)."""
+        """The Q-values of one observation (4, 6 on a voxel map) (-inf for blocked moves when ``masked``)."""
         row = self.state(observation, phase)
         q = self.table[row].astype(np.float64)
         return np.where(self.evaluator.blocked[row], -np.inf, q) if self.masked else q
@@ -149,7 +151,7 @@ def _qtable_policy(path: Path, config: ExperimentConfig, env: gym.Env, trust: bo
     """`QTablePolicy` of a ``qtable.npy``, read without pickles unless ``trust``."""
     try:
         table = np.load(path, allow_pickle=trust)
-        keys = tie_keys(config.seed, len(table)) if config.qlearning.tie_break == "random" else None
+        keys = tie_keys(config.seed, *table.shape) if config.qlearning.tie_break == "random" else None
         return QTablePolicy(table, GreedyEvaluator(env.unwrapped), config.aids.action_masking, keys)
     except (OSError, EOFError, ValueError, TypeError) as exc:
         raise ConfigError(str(path), "", f"is not a Q-table of this run's map ({exc}).") from None
@@ -180,7 +182,7 @@ def load_sb3_model(path: Path, config: ExperimentConfig, trust: bool = False) ->
         params = read_parameters(path, [f"{name}.pth" for name in state_dicts])
         model.set_parameters({name: params[f"{name}.pth"] for name in state_dicts}, exact_match=True, device="cpu")
         if variables:  # SB3's load: each torch variable's data, from pytorch_variables.pth
-            from stable_baselines3.common.utils import recursive_setattr
+            from stable_baselines3.common.save_util import recursive_setattr
 
             saved = read_parameters(path, ["pytorch_variables.pth"])["pytorch_variables.pth"]
             for name in variables:
@@ -282,8 +284,10 @@ def greedy_episode(model: Any, env: gym.Env, record: bool = False, seed: int = 0
     """Roll ``model`` out greedily on ``env`` from its start (reset with ``seed``) until the goal, a terminating
     collision, the time limit, or a repeated state (a deterministic policy on a static map would loop for ever;
     with movers the state includes their phase, and random movers never repeat one for sure)."""
+    if isinstance(env.action_space, gym.spaces.Box):
+        return continuous_episode(model, env, record, seed)
     obs, info = env.reset(seed=seed)
-    canvas = GridNavEnv(map=env.unwrapped.grid, render_mode="rgb_array", cell_pixels=CELL_PIXELS)
+    canvas = canvas_for(env.unwrapped.grid)
     path: list[Cell] = [info["position"]]
     seen = {(info["position"], info["heading"])}
     frames = [draw(canvas, path, info.get("movers", ()))] if record else []
@@ -299,7 +303,8 @@ def greedy_episode(model: Any, env: gym.Env, record: bool = False, seed: int = 0
         if record:
             frames.append(draw(canvas, path, info.get("movers", ())))
         state = (info["position"], info["heading"], info.get("phase"))
-        looped = state in seen and ("movers" not in info or "phase" in info)
+        # A coverage state also holds the covered cells, which a cell and heading do not show: no loop test there.
+        looped = state in seen and ("movers" not in info or "phase" in info) and "coverage" not in info
         outcome = ("goal" if info["is_success"] else "collision" if terminated else "time limit" if truncated
                    else "loop" if looped else None)
         if outcome is not None:
@@ -307,9 +312,42 @@ def greedy_episode(model: Any, env: gym.Env, record: bool = False, seed: int = 0
         seen.add(state)
 
 
+def continuous_episode(model: Any, env: gym.Env, record: bool = False, seed: int = 0) -> Episode:
+    """`greedy_episode` on the continuous world (`envs.continuous`): until the goal, a terminating collision or
+    the time limit; ``path`` the robot's positions (x, y), ``turns`` its direction changes, and frames with its
+    disc, heading and trajectory."""
+    obs, info = env.reset(seed=seed)
+    world = env.unwrapped
+    path, frames = [_rounded(info["position"])], []
+    while True:
+        if record:
+            frames.append(draw_world(world.grid, world.pose, world.radius, world.trajectory, CELL_PIXELS))
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        path.append(_rounded(info["position"]))
+        if terminated or truncated:
+            if record:
+                frames.append(draw_world(world.grid, world.pose, world.radius, world.trajectory, CELL_PIXELS))
+            outcome = "goal" if info["is_success"] else "collision" if terminated else "time limit"
+            return Episode(path, outcome, info["steps"], info["turns"], frames)
+
+
+def _rounded(position: tuple[float, float]) -> tuple[float, float]:
+    """A continuous position to the millicell, as ``harness play`` prints it."""
+    return round(position[0], 3), round(position[1], 3)
+
+
+def canvas_for(grid: Any) -> GridNavEnv:
+    """An ``rgb_array`` env that draws ``grid``: `GridNavEnv`, or `GridNav3DEnv` for a voxel map."""
+    kind = GridNav3DEnv if grid.obstacles.ndim == 3 else GridNavEnv
+    return kind(map=grid, render_mode="rgb_array", cell_pixels=CELL_PIXELS)
+
+
 def draw(canvas: GridNavEnv, path: Sequence[Cell], movers: Sequence[Cell] = ()) -> np.ndarray:
     """The map as ``canvas`` renders it (an ``rgb_array`` env), the robot on the last cell of ``path``, the
     cells it visited before shaded, and the movers on their cells ``movers``."""
+    if isinstance(canvas, GridNav3DEnv):  # its floors side by side: it draws the path and movers itself
+        return canvas.draw_path(path, movers)
     canvas.position = path[-1]
     image = canvas.render()
     trail = [cell for cell in path[:-1] if tuple(cell) != tuple(path[-1])]  # with movers a path revisits cells
@@ -323,8 +361,8 @@ def draw(canvas: GridNavEnv, path: Sequence[Cell], movers: Sequence[Cell] = ()) 
 def path_frames(grid: Any, path: Sequence[Sequence[int]]) -> list[np.ndarray]:
     """One frame per cell of a recorded path (``summary.json``'s ``final_greedy.path``), the robot moving along
     it."""
-    canvas = GridNavEnv(map=grid, render_mode="rgb_array", cell_pixels=CELL_PIXELS)
-    cells: list[Cell] = [(int(r), int(c)) for r, c in path]
+    canvas = canvas_for(grid)
+    cells: list[Cell] = [tuple(int(i) for i in cell) for cell in path]
     return [draw(canvas, cells[: i + 1]) for i in range(len(cells))]
 
 

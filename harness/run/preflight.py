@@ -11,6 +11,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import gymnasium as gym
+
+from envs.coverage import CoverageEnv
 from harness.config import limits, sections
 from harness.config.errors import ConfigError
 from harness.config.learner_table import ALGORITHMS
@@ -27,6 +30,19 @@ def check_threads(config: ExperimentConfig, source: str) -> None:
     if config.torch_threads > cores:
         raise ConfigError(source, "torch_threads", f"is {config.torch_threads} but this machine has {cores} CPU "
                           "cores for this process.")
+
+
+
+def check_device(config: ExperimentConfig, source: str) -> None:
+    """Refuse ``device: cuda`` where torch sees no CUDA device, a check of the machine as `check_threads` is
+    (torch is imported only then)."""
+    if config.device != "cuda":
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        raise ConfigError(source, "device", f"is cuda but torch {torch.__version__} sees no CUDA device on this "
+                          "machine; use device: cpu (or auto, which takes cuda only where there is one).")
 
 
 def check_memory(config: ExperimentConfig, observation_shape: Sequence[int], source: str) -> None:
@@ -48,10 +64,27 @@ def check_memory(config: ExperimentConfig, observation_shape: Sequence[int], sou
                           f"{limits.MEMORY_FRACTION:.0%} of this machine's {limits.human_bytes(have)} is allowed.")
 
 
+def check_actions(config: ExperimentConfig, env: gym.Env, source: str) -> None:
+    """Refuse a learner that cannot act in the environment's action space (SAC on the grid's 4 moves, the paper's
+    DQN on continuous actions), naming the learners that can."""
+    continuous = isinstance(env.action_space, gym.spaces.Box)
+    if isinstance(env.unwrapped, CoverageEnv) and not ALGORITHMS[config.algo].sb3:
+        raise ConfigError(source, "algo", f"{config.algo}'s greedy evaluation lists the robot's cells, and a coverage "
+                          "state also holds the covered cells; train the coverage task with an SB3 learner (ppo, "
+                          "maskable_ppo, dqn_sb3, qrdqn, a2c).")
+    if ALGORITHMS[config.algo].takes(continuous):
+        return
+    kind = "continuous (Box)" if continuous else "discrete"
+    able = sorted(name for name, algorithm in ALGORITHMS.items() if algorithm.takes(continuous))
+    raise ConfigError(source, "algo", f"{config.algo} cannot learn {config.env.id}'s {kind} actions; these can: "
+                      f"{', '.join(able)}.")
+
+
 def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
     """Build the environment once and close it (and an SB3 learner's model on it), so that a bad option, map,
     thread count, memory estimate or constructor value fails before any run folder exists."""
     check_threads(config, source)
+    check_device(config, source)
     env = make_env(config, source)
     try:
         check_movers(env.unwrapped, source)
@@ -60,6 +93,7 @@ def check_env_config(config: ExperimentConfig, source: str = "config") -> None:
             from harness.run.evaluation import check_evaluation  # imports SB3: only where there is one to check
 
             check_evaluation(config, env.observation_space.shape, source)
+        check_actions(config, env, source)
         check_memory(config, env.observation_space.shape, source)
         if ALGORITHMS[config.algo].sb3:
             from harness.learners.sb3 import check_build  # imports Stable-Baselines3 (and torch)

@@ -30,12 +30,14 @@ MODEL = "model.zip"  #: an SB3 model (the paper's DQN and the SB3 learners)
 QTABLE = "qtable.npy"  #: tabular Q-learning's table, shape (states, 4)
 TB = "tb"  #: TensorBoard event files
 CHECKPOINT = "checkpoint.pt"  #: a run in training, to continue from (`harness.core.checkpoint`); removed when it ends
+EVALUATIONS = "evaluations.npz"  #: the periodic evaluations, SB3's format (`harness.learners.periodic_eval`)
+BEST_MODEL = "best_model.zip"  #: the model of the periodic evaluation's best mean reward
 #: The lock a training run holds on its folder for its life (`RunFolderLock`); removed when the run ends, and
 #: left unlocked by a killed one. Not a run file: a run never removes another's lock.
 LOCK = ".lock"
 
 #: Everything a run writes.
-RUN_FILES = (CONFIG, EPISODES, SUMMARY, MODEL, QTABLE, TB, CHECKPOINT)
+RUN_FILES = (CONFIG, EPISODES, SUMMARY, MODEL, QTABLE, TB, CHECKPOINT, EVALUATIONS, BEST_MODEL)
 #: Files made from a run's files (``harness report``, ``harness play --gif``) and a writer's temporary files.
 DERIVED_FILES = ("report.md", "steps_per_episode.png", "greedy_paths.png", "greedy_path.gif", f"{CONFIG}.tmp",
                  f"{EPISODES}.tmp", f"{SUMMARY}.tmp", f"{CHECKPOINT}.tmp")

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import random
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
 import pandas as pd
 import torch
+from stable_baselines3.common.utils import set_random_seed
 
 from envs.planning import env_optimum
 from harness.config.errors import ConfigError
@@ -28,6 +27,7 @@ from harness.core.checkpoint import (
 from harness.core.environment import make_env
 from harness.core.greedy import GreedyEvaluator
 from harness.core.interrupt import stop_on_sigint, stop_requested
+from harness.core.policy_rollout import greedy_evaluator
 from harness.core.progress import progress_bar
 from harness.core.recorder import EpisodeRecorder, EpisodeWriter, Learner
 from harness.learners import RUNNERS
@@ -69,22 +69,16 @@ def default_run_dir(config: ExperimentConfig) -> Path:
     return Path("runs") / config.name / f"seed-{config.seed}"
 
 
-def seed_everything(seed: int) -> None:
-    """Seed Python's ``random``, NumPy's global generator and torch."""
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
 def resolve(config: ExperimentConfig | Mapping[str, Any] | str | Path, seed: int | None = None,
-            overrides: dict[str, Any] | None = None) -> tuple[ExperimentConfig, str]:
+            overrides: dict[str, Any] | None = None, *, checked: bool = False) -> tuple[ExperimentConfig, str]:
     """The effective config and the name of its source; ``seed`` (if given) wins over the config's.
 
     ``config`` is a config object, a mapping of the YAML file's content (validated here; its source is
     ``config``) or the path of a YAML file. A config object was validated when it was made: with no
     ``overrides`` it is not validated again, and a seed is set on it by `ExperimentConfig.with_seed`, which
     checks the seed alone. A pre-flight problem (`check_env_config`) at a key that an override sets, or lies
-    under, names ``--set``, as a schema problem there does (`validate_overridden`).
+    under, names ``--set``, as a schema problem there does (`validate_overridden`). ``checked``: the config was
+    pre-flight checked already (no overrides: `train`'s).
     """
     overrides = overrides or {}
     if isinstance(config, ExperimentConfig | Mapping):
@@ -97,6 +91,8 @@ def resolve(config: ExperimentConfig | Mapping[str, Any] | str | Path, seed: int
         config = load_config(config, overrides)
     if seed is not None:
         config = config.with_seed(seed)
+    if checked and not overrides:
+        return config, source
     try:
         check_env_config(config, source)
     except ConfigError as exc:
@@ -159,7 +155,8 @@ def train(config: ExperimentConfig | Mapping[str, Any] | str | Path, *, seed: in
           on_episode: Callable[[dict[str, Any]], None] | None = None, log_every: int | None = None,
           log_stream: TextIO | None = None, hparam_keys: Sequence[str] | None = None,
           tb_dir: str | Path | None = None, overwrite: bool = False,
-          start_from: str | Path | None = None, trust_run_folder: bool = False) -> RunResult:
+          start_from: str | Path | None = None, trust_run_folder: bool = False,
+          checked: bool = False) -> RunResult:
     """Train one run and write its folder (see the README, "What a run writes").
 
     Args:
@@ -180,8 +177,11 @@ def train(config: ExperimentConfig | Mapping[str, Any] | str | Path, *, seed: in
         trust_run_folder: continue from a checkpoint that an older harness wrote as a pickle (unpickling it runs
             whatever code it holds: only for folders from a trusted source); a checkpoint of this harness never
             needs it.
+        checked: ``config`` (a config object) was pre-flight checked already (`check_env_config`; a sweep checks
+            each cell once), so it is not built once more here to check it.
 
-    A folder holding a checkpoint of this config (``checkpoint_every``, `harness.core.checkpoint`) is continued from
+    A folder holding a checkpoint of this config (``checkpoint_every``, ``checkpoint_every_timesteps``,
+    `harness.core.checkpoint`) is continued from
     it: its episodes up to the checkpoint are kept, the rest run again, as a run that never stopped runs them.
     The run holds its folder's lock (`harness.run.run_folder.RunFolderLock`) from before it reads the folder to its
     end: a second ``train`` on the same folder meanwhile is refused.
@@ -190,7 +190,7 @@ def train(config: ExperimentConfig | Mapping[str, Any] | str | Path, *, seed: in
         ConfigError: for a bad config, a foreign run folder or one in use, before anything is written.
         TrainingInterrupted: after SIGINT stopped the run and its folder was written.
     """
-    config, _ = resolve(config, seed, overrides)
+    config, _ = resolve(config, seed, overrides, checked=checked)
     run_dir = Path(out) if out is not None else default_run_dir(config)
     start = start_from_run(config, Path(start_from), run_dir) if start_from is not None else None
     source = "--out" if out is not None else "run folder"
@@ -213,11 +213,13 @@ def _train_in(config: ExperimentConfig, folder: RunFolder, source: str, *, start
     folder.prepare(continuing=resumed is not None)
     if resumed is not None:
         print(f"{run_dir}: continuing from its checkpoint after episode {len(resumed.rows)} "
-              f"({resumed.rows[-1]['timesteps'] if resumed.rows else 0} timesteps)", file=sys.stderr)
+              f"({resumed.timesteps} timesteps)", file=sys.stderr)
     torch.set_num_threads(config.torch_threads)
-    seed_everything(config.seed)
+    # Python's random, NumPy's global generator and torch (SB3's own seeding: the runs are CPU-only, so its
+    # CUDA flags never apply); the environment and its action space take the seed from the learner.
+    set_random_seed(config.seed)
     env = make_env(config)
-    evaluator = GreedyEvaluator(env.unwrapped)
+    evaluator = greedy_evaluator(env)
     writers: list[EpisodeWriter] = folder.writers(env, hparam_keys)
     bar = progress_bar(progress, total=config.budget.episodes, desc=f"{config.name} seed {config.seed}", unit="ep",
                        leave=False)
@@ -237,16 +239,17 @@ def _train_in(config: ExperimentConfig, folder: RunFolder, source: str, *, start
             writer.flush()
         write_checkpoint(run_dir / CHECKPOINT, Checkpoint(
             config_yaml, list(recorder.rows), recorder.last_greedy, recorder.wall_seconds,
-            {**state, "rng": capture_rng()}, continued_from))
+            {**state, "rng": capture_rng()}, continued_from, recorder.checkpointed_timesteps))
 
     recorders: list[EpisodeRecorder] = []
+    checkpoints = config.checkpoint_every is not None or config.checkpoint_every_timesteps is not None
 
     def record(learner: Learner) -> EpisodeRecorder:
         recorder = EpisodeRecorder(config, evaluator, learner, writers, on_episode=on_episode,
-                                   save_checkpoint=save_checkpoint if config.checkpoint_every else None,
-                                   start_from=start)
+                                   save_checkpoint=save_checkpoint if checkpoints else None, start_from=start)
         if resumed is not None:
-            recorder.resume(resumed.rows, resumed.last_greedy, resumed.wall_seconds, resumed.learner)
+            recorder.resume(resumed.rows, resumed.last_greedy, resumed.wall_seconds, resumed.learner,
+                            resumed.timesteps)
         recorders.append(recorder)
         return recorder
 

@@ -125,21 +125,25 @@ class TensorBoardEvents:
       second since this process started training, SB3's definition) and ``time/episodes``, the learner's
       ``train/loss`` and ``train/learning_rate``, and the zoo's ``EvalCallback`` series from the greedy
       evaluation after each episode: ``eval/success_rate`` (1 when the greedy path reaches the goal) and
-      ``eval/mean_ep_length`` (`greedy_episode_length`);
+      ``eval/mean_ep_length`` (`greedy_episode_length`); with ``eval_callback:`` the ``eval/*`` series are
+      instead SB3's ``EvalCallback``'s own (`evaluation`, `harness.learners.periodic_eval`);
     - at the end, the HPARAMS tab: ``hparams`` and the run's headline metrics (``hparam/*``).
 
     A continued run (`resume`) keeps the events of the episodes up to its checkpoint from the event files
-    already in ``log_dir`` and drops the rest, so its curves run on without a repeat.
+    already in ``log_dir`` and drops the rest, so its curves run on without a repeat (the periodic evaluation
+    hands its evaluations up to the checkpoint over again when it is restored).
 
     Args:
         log_dir: folder of the event file (TensorBoard names the run by it).
         hparams: hyper-parameters by dotted config key (`hparam_value` makes each showable).
         time_limit: the episode time limit in steps, for ``eval/mean_ep_length``.
         collision_ends: a collision ends the episode (``on_collision: terminate``).
+        greedy_eval: write the ``eval/*`` series of the greedy rollout after each episode; False where the
+            run's periodic evaluation writes its own (`evaluation`).
     """
 
     def __init__(self, log_dir: Path, hparams: Mapping[str, Any], time_limit: int | None = None,
-                 collision_ends: bool = True) -> None:
+                 collision_ends: bool = True, greedy_eval: bool = True) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
         self.log_dir = Path(log_dir)
@@ -148,7 +152,7 @@ class TensorBoardEvents:
         self.writer = SummaryWriter(log_dir=str(log_dir), max_queue=2 * TB_BATCH_EPISODES + 8,
                                     flush_secs=int(TB_FLUSH_SECONDS))
         self.hparams = {key: hparam_value(value) for key, value in hparams.items()}
-        self.time_limit, self.collision_ends = time_limit, collision_ends
+        self.time_limit, self.collision_ends, self.greedy_eval = time_limit, collision_ends, greedy_eval
         self._lengths: deque[float] = deque(maxlen=SB3_WINDOW)
         self._rewards: deque[float] = deque(maxlen=SB3_WINDOW)
         self._successes: deque[float] = deque(maxlen=SB3_WINDOW)
@@ -182,13 +186,20 @@ class TensorBoardEvents:
         sb3 = {"rollout/ep_len_mean": _mean(self._lengths), "rollout/ep_rew_mean": _mean(self._rewards),
                "rollout/success_rate": _mean(self._successes), "rollout/exploration_rate": row["epsilon"],
                "time/fps": int((row["timesteps"] - self._timesteps_at_start) / elapsed),
-               "time/episodes": row["episode"], "eval/success_rate": float(row["greedy_success"]),
-               "eval/mean_ep_length": greedy_episode_length(row, self.time_limit, self.collision_ends), **stats}
+               "time/episodes": row["episode"], **stats}
+        if self.greedy_eval:
+            sb3["eval/success_rate"] = float(row["greedy_success"])
+            sb3["eval/mean_ep_length"] = greedy_episode_length(row, self.time_limit, self.collision_ends)
         by_timesteps = _scalars(sb3.items())
         self._pending.append((Summary(value=per_episode), row["episode"], wall_time))
         self._pending.append((Summary(value=by_timesteps), row["timesteps"], wall_time))
         if len(self._pending) >= 2 * TB_BATCH_EPISODES or time.monotonic() - self._flushed >= TB_FLUSH_SECONDS:
             self._hand_over()
+
+    def evaluation(self, timesteps: int, values: dict[str, float], wall_time: float) -> None:
+        """A periodic evaluation after ``timesteps`` environment steps (`harness.learners.periodic_eval`): its
+        ``eval/*`` values at that step, with its wall time."""
+        self._pending.append((Summary(value=_scalars(values.items())), timesteps, wall_time))
 
     def _hand_over(self) -> None:
         """Hand the buffered events, each with its own wall time, to the event file writer (its thread writes

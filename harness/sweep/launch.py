@@ -12,10 +12,8 @@ from __future__ import annotations
 import contextlib
 import datetime
 import multiprocessing.connection
-import os
 import signal
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -29,12 +27,13 @@ from harness.sweep.out_folder import write_file
 from harness.sweep.spec import Sweep
 from harness.sweep.storage import DiskFullError, StorageUnavailableError, SweepError
 from harness.sweep.sweep_folder import CELLS_FILE
-from harness.sweep.trial import objective_value, run_trial, space_of
+from harness.sweep.trial import objective_value, space_of
+from harness.sweep.worker_loop import plan, work
 from harness.sweep.workers import SweepRun, Worker, Workers, describe_exit, stop_signum, worker_process
 
-__all__ = ["execute", "objective_value", "prepare", "run_trial", "space_of", "work"]
+__all__ = ["execute", "objective_value", "prepare", "space_of", "work"]
 
-#: Seconds a worker with nothing to claim waits before looking again (for retries of dead workers' trials).
+#: Seconds between two looks of the parent at its workers and the study.
 POLL_SECONDS = 0.5
 #: New workers started per worker slot after deaths, per invocation; beyond that the sweep ends unfinished.
 RESTARTS_PER_WORKER = 2
@@ -43,29 +42,7 @@ EXIT_STORAGE = 75  # EX_TEMPFAIL: the storage did not answer within the retry bo
 EXIT_DISK_FULL = 74  # EX_IOERR
 
 
-# --- a worker -------------------------------------------------------------------------------------------------
-
-def work(run: SweepRun, sweep: Sweep) -> None:
-    """One worker: claim and run trials until every target pair is complete or failed (the batched engine's
-    worker, `harness.sweep.batched_worker.work_batched`, trains many at once)."""
-    if run.engine == "batched":
-        from harness.sweep.batched_worker import work_batched
-
-        work_batched(run, sweep)
-        return
-    parent = os.getppid()
-    study = run.open(sweep, wait_for_server=True)
-    targets = run.targets(sweep)
-    while os.getppid() == parent:  # an orphaned worker stops (where PR_SET_PDEATHSIG is not available)
-        claim = study.claim()
-        if claim is not None:
-            run_trial(run, sweep, study, claim)
-            continue
-        if study.progress(targets).finished:
-            return
-        study.enqueue_missing(targets, retry_failed=False)
-        time.sleep(POLL_SECONDS)
-
+# --- a worker ---------------------------------------------------------------------------------------------------
 
 def _worker_main(run: SweepRun, sweep: Sweep, report: multiprocessing.connection.Connection) -> None:
     with worker_process():
@@ -118,10 +95,7 @@ def execute(run: SweepRun, workers: int, show_progress: bool | None = None,
     the workers died more often than `RESTARTS_PER_WORKER` allows."""
     sweep = sweep or run.load()  # loaded once, here: the workers are handed it
     study = prepare(run, sweep)
-    if run.engine == "batched":  # the workers' runs per batch; the parent's run keeps the user's choice
-        from harness.sweep.batched_worker import plan
-
-        run = plan(run, sweep, workers)
+    run = plan(run, sweep, workers)  # the workers' runs at once; the parent's run keeps the user's choice
     targets = run.targets(sweep)
     bar = progress_bar(show_progress, total=len(targets), desc="sweep", unit="run")
     log = RunLog(sweep, targets, study.trials()) if not sys.stdout.isatty() else None

@@ -37,6 +37,7 @@ from harness.sweep.trial_state import (
     SETTLE_POLL_SECONDS,
     Claim,
     Pair,
+    lineage,
     pair_of,
     param_value,
     process_start,
@@ -170,7 +171,7 @@ class ResultStore:
         template = optuna.trial.create_trial(
             state=TrialState.RUNNING, params=params, distributions={key: distributions[key] for key in params},
             user_attrs={"cell": pair[0], "seed": pair[1], **attrs, "stored_late_for": number, **mine,
-                        "ppid": os.getppid(), COMPLETING_ATTR: True})
+                        **lineage(), COMPLETING_ATTR: True})
         trial_id = self.backend.create_new_trial(self.study_id, template_trial=template)
         self._beat(trial_id)
         return trial_id

@@ -5,9 +5,9 @@ is unreachable, as `harness.sweep.storage.storage_call` does for the sweep's own
 parameters, intermediate values, user attributes, heartbeats, tell); wrapping the storage is the one place where
 all of them can be retried. Definitions:
 
-* A call is retried with backoff while it raises an error `is_unreachable` accepts (a dropped connection, a
-  server that refuses connections), for at most ``Timing.retry_seconds`` seconds; then
-  `StorageUnavailableError`.
+* A call is retried by `retry_unreachable` (tenacity; 0.25 s doubling to 5 s) while it raises an error
+  `is_unreachable` accepts (a dropped connection, a server that refuses connections), for at most
+  ``Timing.retry_seconds`` seconds; then `StorageUnavailableError`.
 * Once one call has given up, every later call of the same process raises `StorageUnavailableError` at once:
   the outage has outlasted the bound, and Optuna's bookkeeping after a failed objective (tell, then
   ``get_trial``) would otherwise wait one bound per call before the worker can say so.

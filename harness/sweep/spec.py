@@ -29,6 +29,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from harness.config import limits
+from harness.config.builtins import sweep_file
 from harness.config.errors import ConfigError
 from harness.config.loader import (
     apply_overrides,
@@ -262,8 +263,9 @@ def cell_label(values: dict[str, Any], base: str = "base") -> str:
 
 
 def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> Sweep:
-    """Read and validate a sweep spec and every cell's config; ``overrides`` apply to every cell's base."""
-    path = Path(path)
+    """Read and validate a sweep spec (a file, or the built-in spec of that name:
+    `harness.config.builtins.sweep_file`) and every cell's config; ``overrides`` apply to every cell's base."""
+    path = sweep_file(path)
     raw = read_yaml(path)
     try:
         spec = SweepSpec.model_validate(raw)

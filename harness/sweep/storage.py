@@ -9,7 +9,8 @@ Everything here is plumbing below the claim protocol (`harness.sweep.study`) and
   error naming its line. Reports read a journal without its lock (`ReadOnlyJournal`). A full disk is
   `DiskFullError`.
 * **Retry.** With an RDB storage, a call that fails because the server is unreachable is retried with backoff for
-  `Timing.retry_seconds`; then `StorageUnavailableError` (`storage_call`, `open_storage`).
+  `Timing.retry_seconds` (tenacity: `retry_unreachable`); then `StorageUnavailableError` (`storage_call`,
+  `open_storage`).
 * **Studies and trials.** Joining a study that must hold one sweep (`join_study`), naming its objective
   (`name_metric`).
 * **The output folder.** Files written whole or not at all (`write_file`); ``--out`` refused unless new, empty or
@@ -27,14 +28,14 @@ import json
 import os
 import shutil
 import sys
-import time
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 import optuna
+import tenacity
 from optuna.storages import BaseStorage, JournalStorage, RDBStorage
 from optuna.storages.journal import BaseJournalBackend, JournalFileBackend, JournalFileOpenLock
 
@@ -309,24 +310,26 @@ def _cause_line(exc: BaseException) -> str:
     return _first_line(exc)
 
 
+#: The backoff between two attempts of a storage call that cannot reach its server: 0.25 s, doubling up to 5 s.
+RETRY_BACKOFF = tenacity.wait_exponential(multiplier=0.25, max=5.0)
+
+
 def retry_unreachable(call: Callable[[], T], *, url: str | None, seconds: float, what: str,
-              retry_if: Callable[[BaseException], bool] = is_unreachable) -> T:
-    """``call()``, again with backoff (0.25 s doubling to 5 s) while it raises an error ``retry_if`` accepts, for
-    at most ``seconds``; then `StorageUnavailableError`."""
-    deadline = time.monotonic() + seconds
-    wait = 0.25
-    while True:
-        try:
-            return call()
-        except Exception as exc:
-            if not retry_if(exc):
-                raise
-            if time.monotonic() + wait > deadline:
-                raise StorageUnavailableError("--storage: " + mask_url(url), scrub(
-                    f"the study storage did not answer for {seconds:g} s while {what} ({_cause_line(exc)})",
-                    url)) from None
-            time.sleep(wait)
-            wait = min(2 * wait, 5.0)
+                      retry_if: Callable[[BaseException], bool] = is_unreachable) -> T:
+    """``call()``, again after `RETRY_BACKOFF` while it raises an error (an `Exception`) that ``retry_if``
+    accepts; no attempt starts after ``seconds`` from the first one, counting the wait before it: then
+    `StorageUnavailableError`. An error ``retry_if`` refuses is raised as it is."""
+
+    def give_up(state: tenacity.RetryCallState) -> NoReturn:
+        assert state.outcome is not None  # tenacity gives up after a failed attempt, whose error this is
+        raise StorageUnavailableError("--storage: " + mask_url(url), scrub(
+            f"the study storage did not answer for {seconds:g} s while {what} "
+            f"({_cause_line(state.outcome.exception())})", url)) from None
+
+    retrying = tenacity.Retrying(
+        retry=tenacity.retry_if_exception(lambda exc: isinstance(exc, Exception) and retry_if(exc)),
+        wait=RETRY_BACKOFF, stop=tenacity.stop_before_delay(seconds), retry_error_callback=give_up)
+    return retrying(call)
 
 
 def open_storage(url: str | None, sweep_dir: Path, *, timing: Timing | None = None,
@@ -407,11 +410,7 @@ def join_study(storage: BaseStorage, name: str, fingerprint: str, metric: str, u
         return study
     except optuna.exceptions.DuplicatedStudyError:
         study = optuna.load_study(study_name=name, storage=storage)
-    for _ in range(100):  # the creator sets the fingerprint right after creating
-        found = study.user_attrs.get("fingerprint")
-        if found is not None:
-            break
-        time.sleep(0.1)
+    found = _fingerprint_of(study)
     if found not in (None, fingerprint):
         where = storage_place(url, sweep_dir) if url is not None or sweep_dir is not None else "--storage"
         fix = "rename the sweep or use another --storage" if url is not None else \
@@ -421,6 +420,15 @@ def join_study(storage: BaseStorage, name: str, fingerprint: str, metric: str, u
     if study.metric_names is None:  # a study made before the objective had a name
         name_metric(study, metric)
     return study
+
+
+def _fingerprint_of(study: optuna.Study) -> str | None:
+    """The fingerprint of the sweep ``study`` holds: read up to 100 times, 0.1 s apart, while it is unset (its
+    creator sets it right after creating the study); None if it is still unset then (a study made without one)."""
+    reading = tenacity.Retrying(retry=tenacity.retry_if_result(lambda found: found is None),
+                                wait=tenacity.wait_fixed(0.1), stop=tenacity.stop_after_attempt(100),
+                                retry_error_callback=lambda state: None)
+    return reading(lambda: study.user_attrs.get("fingerprint"))
 
 
 def name_metric(study: optuna.Study, name: str) -> None:

@@ -58,8 +58,9 @@ from harness.sweep.trial_state import (
     Pair,
     Progress,
     claimed_long_ago,
+    lineage,
+    orphaned,
     pair_of,
-    parent_of,
     process_start,
     progress_of,
     result_matches,
@@ -211,11 +212,14 @@ class SweepStudy(ResultStore):
         pid = int(attrs["pid"])
         if process_start(pid) != attrs.get("pid_start"):
             return True
-        if "ppid" in attrs and parent_of(pid) != attrs["ppid"]:
-            # Alive, but its sweep died: an orphan that PR_SET_PDEATHSIG could not end because it was stopped
-            # (Ctrl-Z of the process group, then the parent killed). It would hold its trial for good.
+        if orphaned(attrs):  # alive, but its sweep died: it would hold its trial for good
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
+            server = attrs.get("server_pid")
+            if server is not None and server != attrs.get("sweep_pid") and \
+                    process_start(int(server)) == attrs.get("server_start"):
+                with contextlib.suppress(ProcessLookupError):  # the dead sweep's fork server, stopped with it
+                    os.kill(int(server), signal.SIGKILL)
             return True
         return False
 
@@ -289,7 +293,8 @@ class SweepStudy(ResultStore):
         self._beat(trial_id)  # at once, so that another host can tell when this worker dies from now on
         storage.set_trial_user_attr(trial_id, "host", socket.gethostname())
         storage.set_trial_user_attr(trial_id, "pid_start", process_start(os.getpid()))
-        storage.set_trial_user_attr(trial_id, "ppid", os.getppid())
+        for key, value in lineage().items():
+            storage.set_trial_user_attr(trial_id, key, value)
         storage.set_trial_user_attr(trial_id, "pid", os.getpid())
         duplicate = self._duplicate_of(trial)
         if duplicate is not None:

@@ -8,7 +8,8 @@ A sweep folder (``runs/<name>/``, or ``--out``) holds:
   (`read_cells`);
 - ``timing.json`` (`TIMING_FILE`): the last invocation's wall seconds, workers and run counts (`read_timing`);
 - ``cell-<i>/seed-<s>/`` (`seed_dir`): one run folder per (cell, seed), with the run's ``summary.json`` and
-  ``episodes.csv`` (read by `harness.run.run_folder`, beside `harness.train`, which writes them).
+  ``episodes.csv`` (read by `harness.run.run_folder`, beside `harness.train`, which writes them); `read_runs`
+  gives every cell with its validated config and its finished runs.
 
 The writers (`harness.sweep.launch.prepare`, `harness.sweep.run_sweep`) name these files by the constants here; every
 report (`harness.reports.report`, `harness.reports`) reads them through the functions here.
@@ -19,9 +20,11 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
+import pandas as pd
 from pydantic import ValidationError
 
 from envs.gridmap import GridMap
@@ -30,7 +33,7 @@ from harness.config.limits import NestingError, load_json_text
 from harness.config.loader import load_yaml_text, validate
 from harness.config.schema import ExperimentConfig, first_error
 from harness.core.environment import make_env
-from harness.run.run_folder import is_complete
+from harness.run.run_folder import is_complete, read_episodes, read_summary
 from harness.sweep.spec import Cell, Sweep, SweepSpec, load_sweep
 from harness.sweep.urls import mask_url, same_server, url_to_open
 
@@ -155,6 +158,50 @@ def seed_dirs(sweep_dir: str | Path, cell: int) -> dict[int, Path]:
 def finished_seed_dirs(sweep_dir: str | Path, cell: int) -> dict[int, Path]:
     """The `seed_dirs` of a cell whose run finished (`harness.run.run_folder.is_complete`)."""
     return {seed: path for seed, path in seed_dirs(sweep_dir, cell).items() if is_complete(path)}
+
+
+@dataclass(frozen=True)
+class FinishedRun:
+    """One finished run of a cell: its seed and run folder; its ``summary.json`` and ``episodes.csv`` are read
+    when first asked for (a report that needs only the summaries never parses the episodes)."""
+
+    seed: int
+    path: Path
+
+    @cached_property
+    def summary(self) -> dict[str, Any]:
+        """The run's ``summary.json`` (`harness.run.run_folder.read_summary`)."""
+        return read_summary(self.path)
+
+    @cached_property
+    def episodes(self) -> pd.DataFrame:
+        """The run's ``episodes.csv``, one row per training episode (`harness.run.run_folder.read_episodes`)."""
+        return read_episodes(self.path)
+
+
+@dataclass(frozen=True)
+class CellRuns:
+    """One cell of a sweep folder: its ``cells.yaml`` entry, its effective config validated, and its finished
+    runs in ascending seed order."""
+
+    cell: CellEntry
+    config: ExperimentConfig
+    runs: list[FinishedRun]
+
+
+def read_runs(sweep_dir: str | Path) -> list[CellRuns]:
+    """Every cell of a sweep folder (``cells.yaml``, in index order) with its finished runs (`finished_seed_dirs`:
+    a sweep resumed with fewer ``--seeds`` keeps the runs it had): what the analyses of `harness.reports` read.
+
+    Raises:
+        ConfigError: the folder has no ``cells.yaml`` (not a sweep folder), or a cell's config is not valid.
+    """
+    cells_file = Path(sweep_dir) / CELLS_FILE
+    if not cells_file.exists():
+        raise ConfigError(str(sweep_dir), "", f"not a sweep folder (no {CELLS_FILE}).")
+    return [CellRuns(cell, validate(cell.config, str(cells_file)),
+                     [FinishedRun(seed, path) for seed, path in finished_seed_dirs(sweep_dir, cell.index).items()])
+            for cell in read_cells(sweep_dir)]
 
 
 def map_of(config: ExperimentConfig) -> GridMap:

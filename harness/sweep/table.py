@@ -10,9 +10,10 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
+from harness.core.formatting import interval_text, markdown_table, missing, p_value, plain, share
+from harness.core.formatting import km_text as format_km
 from harness.core.metrics import CONVERGENCE_DEFINITIONS, convergence_episodes, describe
 from harness.core.survival import KMMedian, censoring_point, km_median, logrank
-from harness.core.survival import km_text as survival_km_text
 from harness.sweep.spec import Cell, Sweep
 
 #: Columns after the swept keys; the ``paper_*`` columns hold the paper's row (empty where it has none).
@@ -181,11 +182,8 @@ def trend_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) 
 
 
 def _fmt(value: Any) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    if isinstance(value, float) and value.is_integer():
-        return str(int(value))
-    return str(value)
+    """A cell of these tables (`harness.core.formatting.plain`)."""
+    return plain(value)
 
 
 def convergence_text(row: pd.Series) -> str:
@@ -195,7 +193,7 @@ def convergence_text(row: pd.Series) -> str:
         return NO_CONVERGENCE
     interval = bootstrap_interval(row["_conv_values"])
     text = _fmt(row["convergence_episode"])
-    return f"{text} [{_fmt(round(interval[0], 1))}, {_fmt(round(interval[1], 1))}]" if interval else text
+    return interval_text(text, _fmt(round(interval[0], 1)), _fmt(round(interval[1], 1))) if interval else text
 
 
 def km_text(row: pd.Series) -> str:
@@ -204,11 +202,11 @@ def km_text(row: pd.Series) -> str:
     if not _present(row.get("seeds")) or not row["seeds"]:
         return "-"
     km = KMMedian(*(row[k] if _present(row[k]) else None for k in ("km_median_episode", "km_ci_low", "km_ci_high")))
-    return survival_km_text(km, _fmt, low_when_not_reached=True)
+    return format_km(km, _fmt, low_when_not_reached=True)
 
 
 def _present(value: Any) -> bool:
-    return value is not None and not (isinstance(value, float) and math.isnan(value))
+    return not missing(value)
 
 
 def verdict(row: pd.Series) -> str:
@@ -266,7 +264,7 @@ def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
     header += ["final greedy reaches G", "path / turns", "s to converge"]
     held_out = "held_out_success_rate" in table and table["held_out_success_rate"].notna().any()
     header += ["held-out success"] if held_out else []
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = []
     for _, row in table.iterrows():
         cells = [*(_fmt(row[k]) for k in keys), _fmt(row["seeds"]), f"{row['converged_seeds']}/{row['seeds']}",
                  convergence_text(row), km_text(row)]
@@ -276,14 +274,12 @@ def to_markdown(table: pd.DataFrame, keys: list[str]) -> str:
         else:
             cells += [_fmt(row["max_steps"]), _fmt(row["min_steps"])]
         wall = row["convergence_wall_seconds"]
-        cells += [f"{row['greedy_success_rate']:.0%}" if row["seeds"] else "-",
-                  f"{_fmt(row['path_length'])} / {_fmt(row['turns'])}",
-                  _fmt(None if wall is None or math.isnan(wall) else round(wall, 1))]
+        cells += [share(row["greedy_success_rate"]) if row["seeds"] else "-",
+                  f"{_fmt(row['path_length'])} / {_fmt(row['turns'])}", _fmt(_round(wall))]
         if held_out:
-            rate = row["held_out_success_rate"]
-            cells.append("-" if rate is None or math.isnan(rate) else f"{rate:.0%}")
-        lines.append("| " + " | ".join(cells) + " |")
-    return definition_line(table) + engines_line(table) + KM_LINE + "\n".join(lines) + "\n"
+            cells.append(share(row["held_out_success_rate"]))
+        rows.append(cells)
+    return definition_line(table) + engines_line(table) + KM_LINE + markdown_table(header, rows) + "\n"
 
 
 def comparison_table(sweep: Sweep, summaries: dict[tuple[int, int], dict[str, Any]]) -> pd.DataFrame:
@@ -347,30 +343,28 @@ def comparison_markdown(table: pd.DataFrame) -> str:
               "wall s"]
     held_out = "held_out_success_rate" in table and table["held_out_success_rate"].notna().any()
     header += ["held-out success"] if held_out else []
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = []
     for _, row in table.iterrows():
         planner = row["algo"] == "planner"
         conv = "-" if planner else (NO_CONVERGENCE if 2 * row["converged_seeds"] < row["seeds"]
                                     else _fmt(row["convergence_episode"]))
-        success = "-" if planner else f"{row['success_rate']:.0%}"
-        converged = "-" if planner else f"{int(row['converged_seeds'])}/{int(row['seeds'])}"
-        cells = [row["config"], row["algo"], converged, conv, km_text(row), _p_text(row.get("logrank_p")),
-                 _fmt(row.get("paper_convergence_episode")), success,
-                 _fmt(row["path_length"]), _fmt(row["turns"]), _fmt(row.get("paper_turns")),
+        cells = [row["config"], row["algo"], "-" if planner else f"{int(row['converged_seeds'])}/{int(row['seeds'])}",
+                 conv, km_text(row), _p_text(row.get("logrank_p")), _fmt(row.get("paper_convergence_episode")),
+                 "-" if planner else share(row["success_rate"]), _fmt(row["path_length"]), _fmt(row["turns"]),
+                 _fmt(row.get("paper_turns")),
                  "-" if planner else f"{int(row['optimal_paths'])}/{int(row['seeds'])}",
                  _fmt(_round(row.get("convergence_wall_seconds"))), _fmt(_round(row.get("wall_seconds")))]
         if held_out:
-            rate = row.get("held_out_success_rate")
-            cells.append("-" if rate is None or (isinstance(rate, float) and math.isnan(rate)) else f"{rate:.0%}")
-        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+            cells.append(share(row.get("held_out_success_rate")))
+        rows.append(cells)
     first = table["config"].iloc[0] if len(table) else ""
     logrank_line = (f"log-rank p: the log-rank test of each row's convergence episodes (censored as for the KM "
                     f"median) against the first row's, {first}; \"-\" where it is undefined (neither converges).\n\n")
-    return definition_line(table) + engines_line(table) + KM_LINE + logrank_line + "\n".join(lines) + "\n"
+    return definition_line(table) + engines_line(table) + KM_LINE + logrank_line + markdown_table(header, rows) + "\n"
 
 
 def _p_text(value: Any) -> str:
-    return f"{value:.3g}" if _present(value) else "-"
+    return p_value(value)
 
 
 # --- every convergence definition ------------------------------------------------------------------------------
@@ -417,7 +411,7 @@ def definitions_markdown(table: pd.DataFrame, keys: list[str]) -> str:
     is known), and the paper's column when the sweep has paper rows."""
     with_paper = bool(table["_has_paper"].any()) if len(table) else False
     header = [*keys, "seeds", *CONVERGENCE_DEFINITIONS, *(["paper"] if with_paper else [])]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    rows = []
     for _, row in table.iterrows():
         cells = [*(_fmt(row[k]) for k in keys), _fmt(row["seeds"])]
         for name in CONVERGENCE_DEFINITIONS:
@@ -425,5 +419,5 @@ def definitions_markdown(table: pd.DataFrame, keys: list[str]) -> str:
             cells.append(f"{int(row[f'{name}_converged'])}/{known}: {_fmt(row[f'{name}_episode'])}" if known else "-")
         if with_paper:
             cells.append(_paper_convergence_text(row))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        rows.append(cells)
+    return markdown_table(header, rows) + "\n"

@@ -1,11 +1,9 @@
-"""One trial of a sweep on the SB3 engine (`run_trial`), and what every engine does with a finished or failed run:
-store its result on its trial (`store_result`), record its failure (`record_failure`), drop a run whose claim
-was lost (`drop_lost`)."""
+"""What a sweep does with a run that left its engine (`harness.sweep.worker_loop`): store its result on its trial
+(`store_result`), record its failure (`record_failure`), drop a run whose claim was lost (`drop_lost`); and a
+trial's value and search space."""
 
 from __future__ import annotations
 
-import contextlib
-import signal
 import sys
 import traceback
 from typing import Any
@@ -14,10 +12,9 @@ from harness.config.errors import ConfigError, os_error_line
 from harness.sweep import study as st
 from harness.sweep.attrs import trial_attrs
 from harness.sweep.spec import Sweep
-from harness.sweep.storage import DiskFullError, SweepError, is_disk_full
 from harness.sweep.sweep_folder import seed_dir
-from harness.sweep.trial_state import Claim, ClaimLostError, search_space
-from harness.sweep.workers import SweepRun, stop_signum
+from harness.sweep.trial_state import Claim, search_space
+from harness.sweep.workers import SweepRun
 
 
 def space_of(sweep: Sweep) -> dict[str, Any]:
@@ -30,43 +27,6 @@ def objective_value(summary: dict[str, Any], episode_budget: int | None) -> floa
     if summary["convergence_episode"] is not None:
         return float(summary["convergence_episode"])
     return 2.0 * float(episode_budget or summary["episodes"])
-
-
-def run_trial(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: Claim) -> None:
-    """Train the claim's (cell, seed) into ``cell-<i>/seed-<s>/`` and store its results on the trial."""
-    from harness.run.train import train
-
-    cell = sweep.cells[claim.cell]
-    out = seed_dir(run.sweep_dir, claim.cell, claim.seed)
-
-    def still_ours(row: dict[str, Any]) -> None:
-        if claim.lost.is_set():  # checked after every episode: no file of the run is written after this
-            raise ClaimLostError(f"trial {claim.number}")
-
-    with study.heartbeat(claim):
-        try:
-            result = train(cell.config, seed=claim.seed, out=out, progress=False, on_episode=still_ours,
-                           **sweep.outputs(run.sweep_dir, cell, claim.seed))
-        except ClaimLostError:
-            drop_lost(claim)
-            return
-        except KeyboardInterrupt:  # harness.run.train.TrainingInterrupted included: the run folder holds what ran
-            signum = stop_signum()
-            name = signal.Signals(signum).name if signum else "SIGINT"
-            study.fail(claim, interrupted=f"stopped by {name} while training")
-            raise
-        except OSError as exc:
-            if is_disk_full(exc):
-                with contextlib.suppress(SweepError, OSError):
-                    study.fail(claim, died="no space left on the device")
-                raise DiskFullError(str(out), "no space left on the device while writing the run; free some "
-                                    "space") from None
-            record_failure(study, claim, exc)
-            return
-        except Exception as exc:  # a crash of one run is recorded on its trial, not the end of the sweep
-            record_failure(study, claim, exc)
-            return
-    store_result(run, sweep, study, claim, result, engine="sb3")
 
 
 def store_result(run: SweepRun, sweep: Sweep, study: st.SweepStudy, claim: Claim, result: Any, *,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,6 +132,39 @@ def parent_of(pid: int) -> int | None:
     """The parent pid of a living process ``pid`` (Linux ``/proc``); None if there is none."""
     fields = _stat(pid)
     return int(fields[1]) if fields is not None else None
+
+
+#: The sweep (or search) process this worker works for and its fork server (`harness.sweep.workers`), with
+#: their kernel start times: set by the worker at its start (`set_sweep_process`); a trial records them
+#: (`lineage`) so that a later sweep tells an orphan (its sweep died) from a worker.
+_lineage: dict[str, Any] = {}
+
+
+def set_sweep_process(sweep_pid: int) -> None:
+    """Record, in a worker, the pid of the sweep that started it (its parent is that sweep's fork server, or the
+    sweep itself without one)."""
+    server = os.getppid()
+    _lineage.update(sweep_pid=sweep_pid, sweep_start=process_start(sweep_pid), server_pid=server,
+                    server_start=process_start(server))
+
+
+def lineage() -> dict[str, Any]:
+    """The trial attributes naming this worker's sweep process and fork server (`set_sweep_process`; outside a
+    worker, the parent process as both)."""
+    if not _lineage:
+        parent = os.getppid()
+        return {"sweep_pid": parent, "sweep_start": process_start(parent), "server_pid": parent,
+                "server_start": process_start(parent)}
+    return dict(_lineage)
+
+
+def orphaned(attrs: dict[str, Any]) -> bool:
+    """Whether the worker that ``attrs`` (a RUNNING trial's) name, alive on this host, works for a sweep that
+    died: an orphan that PR_SET_PDEATHSIG could not end because it was stopped (Ctrl-Z of the process group, then
+    the sweep killed). Trials of older harnesses name only their worker's parent (``ppid``)."""
+    if "sweep_pid" in attrs:
+        return process_start(int(attrs["sweep_pid"])) != attrs.get("sweep_start")
+    return "ppid" in attrs and parent_of(int(attrs["pid"])) != attrs["ppid"]
 
 
 def claimed_long_ago(trial: FrozenTrial, grace: float) -> bool:

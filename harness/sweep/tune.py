@@ -387,7 +387,7 @@ def tune(spec_path: str | Path, *, trials: int, seeds: int | None = None, worker
     check_out_folder(tune_dir, TUNE_MARKER, sweep.spec.name, legacy=("study.journal", "tune.csv"))
     tune_dir.mkdir(parents=True, exist_ok=True)
     write_file(tune_dir / TUNE_MARKER, json.dumps({"name": sweep.spec.name,
-                                                   "spec": str(Path(spec_path).resolve())}, indent=2) + "\n")
+                                                   "spec": str(sweep.source.resolve())}, indent=2) + "\n")
     per_trial = sweep.spec.seeds if seeds is None else seeds
     run = SweepRun(str(spec_path), dict(overrides or {}), str(tune_dir), storage, per_trial, trials=trials,
                    first_seed=sweep.spec.first_seed)

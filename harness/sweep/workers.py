@@ -1,11 +1,15 @@
 """Worker processes of ``harness sweep`` and ``harness tune``: what a worker is handed, how it starts and stops.
 
-Both commands run their trials in local worker processes started with the ``spawn`` method (a fresh interpreter,
-which inherits no threads, locks or torch state from the parent). The parent loads and validates the sweep spec
-once; every worker is handed the loaded `Sweep` and the `SweepRun` (both pickled by ``spawn``), never the spec's
-path to load again.
+Both commands run their trials in local worker processes started with the ``forkserver`` method (`worker_context`):
+each is forked from a server process that was started fresh and imported torch, Stable-Baselines3 and the
+harness once (`PRELOAD`), so a worker inherits no threads, locks or torch state from the parent, as with
+``spawn``, without paying those imports again (about 4 s of CPU each on this project's 2-core machines). Where
+``forkserver`` is not available, ``spawn``. The parent loads and validates the sweep spec once; every worker is
+handed the loaded `Sweep` and the `SweepRun` (both pickled), never the spec's path to load again.
 
-A worker dies with its parent (Linux ``PR_SET_PDEATHSIG``: a kill -9 of the parent orphans none), and SIGINT or
+A worker dies with its sweep (a kill -9 of the sweep orphans none): Linux ``PR_SET_PDEATHSIG`` ends it with its
+parent, and its beat thread sends it SIGTERM within `BEAT_SECONDS` of its sweep's end (`_beating`: the parent of a
+worker is the fork server, which outlives the sweep while its workers run). SIGINT or
 SIGTERM raise `Interrupted` once, in the parent (`stop_signals`) as in each worker (`worker_process`). The parent
 then stops its workers: SIGTERM, and SIGKILL for those still alive `STOP_SECONDS` later (`Workers.stop`); the
 workers record the signal that stopped the parent, not that SIGTERM (`stop_signum`).
@@ -22,6 +26,7 @@ import ctypes
 import json
 import multiprocessing
 import multiprocessing.connection
+import multiprocessing.context
 import os
 import shlex
 import signal
@@ -38,7 +43,7 @@ from harness.sweep.out_folder import write_file
 from harness.sweep.spec import Sweep, load_sweep
 from harness.sweep.study import SweepStudy
 from harness.sweep.sweep_folder import SWEEP_FILE, read_meta, storage_to_open
-from harness.sweep.trial_state import Pair, process_start
+from harness.sweep.trial_state import Pair, process_start, set_sweep_process
 from harness.sweep.urls import mask_url, url_to_save
 
 #: Seconds the workers get to stop after SIGINT/SIGTERM before they are killed.
@@ -73,7 +78,7 @@ class SweepRun:
             None for a sweep.
         first_seed: a search only: the spec's ``first_seed``; a sweep's seeds always start at 0.
         engine: a sweep's training engine (`harness.engines.ENGINES`): ``sb3`` one run at a time per worker,
-            ``batched`` up to ``batch_runs`` runs at once per worker (`harness.sweep.batched_worker`).
+            ``batched`` up to ``batch_runs`` runs at once per worker (`harness.sweep.worker_loop`).
         batch_runs: the batched engine's runs per worker (None: as many as fit its memory budget).
     """
 
@@ -109,7 +114,7 @@ class SweepRun:
     def save(self, sweep: Sweep) -> None:
         """Write the sweep folder's ``sweep.json``, which `from_folder` reads back (the spec's path resolved, the
         storage URL's password masked) and ``--out`` checks the name of (`check_out_folder`)."""
-        meta = {"name": sweep.spec.name, "spec": str(Path(self.spec_path).resolve()),
+        meta = {"name": sweep.spec.name, "spec": str(sweep.source.resolve()),
                 "storage": url_to_save(self.storage_url), "seeds": self.seeds, "overrides": self.overrides,
                 "engine": self.engine, "batch_runs": self.batch_runs,
                 "fingerprint": sweep.fingerprint(), "spec_data": sweep.spec.model_dump(mode="json")}
@@ -211,19 +216,28 @@ BEAT_SECONDS = 1.0
 #: The least silence after which a worker counts as frozen, whatever the grace: three beats, so that one late beat
 #: (a loaded machine) is not taken for a stopped process.
 FROZEN_FLOOR_SECONDS = 3 * BEAT_SECONDS
-#: Seconds a worker may take to start (spawn, import torch and SB3, unpickle the sweep) before its first beat.
+#: Seconds a worker may take to start (start the fork server, import torch and SB3, unpickle the sweep) before its
+#: first beat.
 STARTUP_SECONDS = 120.0
 #: Seconds a worker that has finished its work (`Worker.finished`) may take to exit (the interpreter's clean-up:
 #: its threads, torch, the storage's connections) before it counts as frozen; it beats no more meanwhile.
 EXIT_SECONDS = 60.0
 
 
-def _beating(beat: Any) -> None:
+def _beating(beat: Any, sweep_pid: int) -> None:
     """Write the monotonic clock into ``beat`` every `BEAT_SECONDS`, from a daemon thread: a worker frozen by
-    SIGSTOP (or Ctrl-Z) stops beating with it, which its parent sees (`Workers.frozen`)."""
+    SIGSTOP (or Ctrl-Z) stops beating with it, which its parent sees (`Workers.frozen`). The same thread sends
+    the worker SIGTERM once when its sweep process ``sweep_pid`` is gone (killed with -9): PR_SET_PDEATHSIG
+    watches the worker's parent, the fork server, and the fork server ends only when every process that holds
+    its pipe has (each worker holds one), so the worker watches its sweep itself."""
+    started = process_start(sweep_pid)
+
     def loop() -> None:
         while True:
             beat.value = time.monotonic()
+            if process_start(sweep_pid) != started:
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
             time.sleep(BEAT_SECONDS)
 
     threading.Thread(target=loop, name="liveness-beat", daemon=True).start()
@@ -240,12 +254,15 @@ class _Parent:
 _parent = _Parent()
 
 
-def _run_worker(beat: Any, finished: Any, stopped_by: Any, target: Callable[..., None], *args: Any) -> None:
-    """A worker process's entry point: beat to the parent, run ``target(*args)``, and say it finished (the
-    monotonic clock into ``finished``) before the process exits, however ``target`` ended: from then on its
-    beats stop (the interpreter's exit ends their thread) and the parent must not take it for a frozen one."""
+def _run_worker(sweep_pid: int, beat: Any, finished: Any, stopped_by: Any, target: Callable[..., None],
+                *args: Any) -> None:
+    """A worker process's entry point: record its sweep process ``sweep_pid`` (`set_sweep_process`), beat to
+    the parent, run ``target(*args)``, and say it finished (the monotonic clock into ``finished``) before the
+    process exits, however ``target`` ended: from then on its beats stop (the interpreter's exit ends their
+    thread) and the parent must not take it for a frozen one."""
+    set_sweep_process(sweep_pid)
     _parent.stopped_by = stopped_by
-    _beating(beat)
+    _beating(beat, sweep_pid)
     try:
         target(*args)
     finally:
@@ -286,11 +303,26 @@ class Worker:
     finished: Any = None
 
 
+#: What the fork server imports once, before it forks any worker: the heavy libraries and the workers' code.
+PRELOAD = ("torch", "stable_baselines3", "optuna", "pandas", "harness.sweep.launch", "harness.sweep.tune",
+           "harness.run.train")
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The multiprocessing context of the workers: ``forkserver`` preloading `PRELOAD` (``spawn`` where the
+    platform has no fork server)."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(PRELOAD))
+    return context
+
+
 class Workers:
-    """The local worker processes of one sweep or search, started with ``spawn``, by sentinel."""
+    """The local worker processes of one sweep or search (`worker_context`), by sentinel."""
 
     def __init__(self) -> None:
-        self.context = multiprocessing.get_context("spawn")
+        self.context = worker_context()
         self.running: dict[int, Worker] = {}
         #: The signal that stopped this process, shared with every worker (`stop`, `stop_signum`).
         self.stopped_by = self.context.Value("i", 0, lock=False)
@@ -300,8 +332,8 @@ class Workers:
         """Start a worker process that runs ``target(*args)``, beating its liveness to this process."""
         beat = self.context.Value("d", 0.0, lock=False)  # 0: no beat yet
         finished = self.context.Value("d", 0.0, lock=False)  # 0: still working
-        proc = self.context.Process(target=_run_worker, args=(beat, finished, self.stopped_by, target, *args),
-                                    daemon=False)
+        proc = self.context.Process(target=_run_worker, daemon=False,
+                                    args=(os.getpid(), beat, finished, self.stopped_by, target, *args))
         proc.start()
         worker = Worker(proc, process_start(proc.pid), report, share, beat, time.monotonic(), finished)
         self.running[proc.sentinel] = worker

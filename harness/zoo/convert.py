@@ -46,11 +46,13 @@ from harness.zoo.syntax import (
     write_schedule,
 )
 
-#: The zoo's algorithm name (``rl_zoo3.utils.ALGOS``) -> the harness's ``algo`` for the same class; the zoo's other
-#: learners (DDPG, SAC, TD3, CrossQ, TQC, RecurrentPPO) act in continuous spaces or are recurrent, and the harness
-#: has none of them; the harness's ``dqn`` (the paper's), ``qlearning`` and ``maskable_ppo`` are not in the zoo.
+#: The zoo's algorithm name (``rl_zoo3.utils.ALGOS``) -> the harness's ``algo`` for the same class. Not mapped: the
+#: zoo's RecurrentPPO (the harness has no recurrent learner); its TD3 and DDPG entries, whose ``noise_type`` and
+#: ``noise_std`` the zoo turns into an action-noise object that no harness key holds yet; and CrossQ, whose default
+#: network (actor and critic of different sizes) no ``policy:`` states. The harness's ``dqn`` (the paper's),
+#: ``qlearning`` and ``maskable_ppo`` are not in the zoo.
 ZOO_ALGOS: dict[str, str] = {"a2c": "a2c", "dqn": "dqn_sb3", "ppo": "ppo", "qrdqn": "qrdqn", "trpo": "trpo",
-                             "ars": "ars"}
+                             "ars": "ars", "sac": "sac", "tqc": "tqc"}
 #: The harness's ``algo`` -> the zoo's name.
 HARNESS_TO_ZOO: dict[str, str] = {ours: zoo for zoo, ours in ZOO_ALGOS.items()}
 
@@ -60,6 +62,7 @@ HARNESS_TO_ZOO: dict[str, str] = {ours: zoo for zoo, ours in ZOO_ALGOS.items()}
 DEFAULT_POLICY: dict[str, tuple[list[int], str]] = {
     "a2c": ([64, 64], "tanh"), "ppo": ([64, 64], "tanh"), "trpo": ([64, 64], "tanh"),
     "dqn_sb3": ([64, 64], "relu"), "qrdqn": ([64, 64], "relu"), "ars": ([64, 64], "relu"),
+    "sac": ([256, 256], "relu"), "tqc": ([256, 256], "relu"),  # actor and critics alike
 }
 
 #: The zoo's schedule keys (``ExperimentManager._preprocess_schedules``): a string there is ``lin_<value>``.
@@ -252,8 +255,8 @@ def import_zoo(path: str | Path, env_id: str, zoo_algo: str, entry: str | None =
     from harness.run.preflight import check_env_config
 
     if zoo_algo not in ZOO_ALGOS:
-        raise ConfigError("--algo", zoo_algo, f"the harness has no learner of the zoo's {zoo_algo!r}; it imports "
-                          f"{', '.join(ZOO_ALGOS)}.")
+        raise ConfigError("--algo", zoo_algo, f"the harness does not import the zoo's {zoo_algo!r} entries; it "
+                          f"imports {', '.join(ZOO_ALGOS)}.")
     check_env_id(env_id)
     hyper, prefix = read_zoo_entry(path, env_id, entry)
     run_name = name or default_name(zoo_algo, env_id)

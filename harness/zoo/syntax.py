@@ -1,6 +1,6 @@
 """What rl-baselines3-zoo writes that is not plain YAML data, read as data: the ``OrderedDict`` tag of a zoo run's
 saved ``config.yml``, the Python expressions of ``policy_kwargs`` and the ``lin_<value>`` schedules; and the
-same forms written back for `harness.zoo.convert.export_zoo`.
+same forms written back (`harness.zoo.convert.export_zoo`, `write_ordered` for `harness.zoo.export_run`).
 
 The zoo ``eval``s these strings (``ExperimentManager._preprocess_hyperparams``); here they are parsed with
 `ast` and only literals (numbers, strings, ``True``/``False``/``None``, lists, tuples, dicts, ``dict(k=v, ...)``)
@@ -171,3 +171,27 @@ def write_expression(value: Any) -> str:
     if value is None or isinstance(value, bool | int | float | str):
         return repr(value)
     raise TypeError(f"cannot write {value!r} as a zoo expression")
+
+
+class OrderedMapping(dict):
+    """A mapping that `ZooDumper` writes with the zoo's ``OrderedDict`` tag (an inner mapping stays plain)."""
+
+
+class ZooDumper(yaml.SafeDumper):
+    """`yaml.SafeDumper` that writes an `OrderedMapping` as the zoo's ``yaml.dump`` writes an ``OrderedDict``
+    (the tag `ORDERED_DICT_TAG` over a one-item sequence of ``[key, value]`` pairs), as in a zoo run's
+    ``config.yml`` and ``args.yml``; what it holds must be plain data (no other Python tag is ever written)."""
+
+
+def _represent_ordered(dumper: ZooDumper, data: OrderedMapping) -> yaml.Node:
+    return dumper.represent_sequence(ORDERED_DICT_TAG, [[[key, value] for key, value in data.items()]])
+
+
+ZooDumper.add_representer(OrderedMapping, _represent_ordered)
+
+
+def write_ordered(data: dict[str, Any], sort: bool = True) -> str:
+    """``data`` as the zoo writes a run's ``config.yml`` or ``args.yml``: an ``OrderedDict`` of its keys, sorted
+    as the zoo sorts them when ``sort``; `ZooLoader` (and the zoo's own loader) read it back as ``data``."""
+    items = sorted(data.items()) if sort else list(data.items())
+    return yaml.dump(OrderedMapping(items), Dumper=ZooDumper, default_flow_style=False)  # inner keys sorted, as PyYAML

@@ -137,7 +137,7 @@ def test_to_yaml_loads_back_to_an_equal_config(tmp_path):
         ({"name": "x", "seed": 2**32}, "seed", "less than or equal to 4294967295"),
         ({"name": "x", "policy": {"net_arch": [64, 0]}}, "policy.net_arch", "every layer size must be >= 1"),
         ({"name": "x", "budget": {"episodes": None, "timesteps": None}}, "budget", "set at least one"),
-        ({"name": "x", "algo": "sac"}, "algo", "unknown algorithm 'sac'"),
+        ({"name": "x", "algo": "sacc"}, "algo", "unknown algorithm 'sacc'"),
         ({"name": "x", "policy": {"activation": "swish"}}, "policy.activation", "unknown activation 'swish'"),
         ({"name": "x", "dqn": {"loss": "l1"}}, "dqn.loss", "unknown loss 'l1'"),
         ({"name": "x", "exploration": {"schedule": "cosine"}}, "exploration.schedule", "'exponential' or 'linear'"),

@@ -341,8 +341,8 @@ def test_run_folder_is_the_sb3_engines_and_dqn_load_reads_the_trained_model(tmp_
 
 def test_a_batched_sweep_says_in_one_line_which_cells_run_on_sb3_and_shares_the_runs(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from harness.sweep.batched_worker import plan
     from harness.sweep.spec import load_sweep
+    from harness.sweep.worker_loop import plan
     from harness.sweep.workers import SweepRun
 
     spec = tmp_path / "mixed.yaml"

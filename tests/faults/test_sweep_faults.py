@@ -33,9 +33,9 @@ from harness.sweep.storage import JOURNAL_FILE
 from harness.sweep.trial_state import pair_of
 
 
-def worker_pids(parent: int) -> set[int]:
-    """The sweep's worker processes: the parent's children started by multiprocessing's spawn."""
-    pids = set()
+def _processes() -> dict[int, tuple[int, str, bytes]]:
+    """Every live process: its parent, state and command line, by pid."""
+    found = {}
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
@@ -45,9 +45,17 @@ def worker_pids(parent: int) -> set[int]:
         except OSError:
             continue
         fields = stat.rsplit(")", 1)[1].split()
-        if int(fields[1]) == parent and fields[0] != "Z" and b"spawn_main" in cmdline:
-            pids.add(int(entry.name))
-    return pids
+        found[int(entry.name)] = (int(fields[1]), fields[0], cmdline)
+    return found
+
+
+def worker_pids(parent: int) -> set[int]:
+    """The sweep's worker processes: the children of the sweep's fork server (`harness.sweep.workers`, itself
+    the sweep's child), or the sweep's own children started by ``spawn`` where there is no fork server."""
+    table = _processes()
+    servers = {pid for pid, (ppid, _, cmd) in table.items() if ppid == parent and b"multiprocessing.forkserver" in cmd}
+    return {pid for pid, (ppid, state, cmd) in table.items() if state != "Z" and (
+        ppid in servers or (ppid == parent and b"spawn_main" in cmd))}
 
 
 def states(out: Path, name: str) -> Counter:

@@ -13,7 +13,7 @@ import yaml
 
 from harness.cli import main
 from harness.config.errors import ConfigError
-from harness.config.learner_table import SB3_ALGORITHMS
+from harness.config.learner_table import ALGORITHMS, SB3_ALGORITHMS
 from harness.config.loader import validate
 from harness.config.sections import algorithm_class
 from harness.core.greedy import GreedyEvaluator
@@ -32,6 +32,8 @@ FAST = {
     "qrdqn": {"learning_starts": 50, "buffer_size": 5000},
     "ars": {"n_delta": 2, "n_eval_episodes": 1},
 }
+#: The learners of the grid's discrete moves (the continuous-only ones: tests/learners/test_continuous_learners.py).
+DISCRETE = sorted(name for name in SB3_ALGORITHMS if ALGORITHMS[name].takes(continuous=False))
 
 
 def write_config(tmp_path: Path, algo: str, **extra: object) -> Path:
@@ -42,7 +44,7 @@ def write_config(tmp_path: Path, algo: str, **extra: object) -> Path:
     return path
 
 
-@pytest.mark.parametrize("algo", sorted(SB3_ALGORITHMS))
+@pytest.mark.parametrize("algo", DISCRETE)
 def test_learner_trains_through_harness_train_and_writes_a_full_run_folder(tmp_path: Path, algo: str) -> None:
     out = tmp_path / "run"
     assert main(["train", str(write_config(tmp_path, algo)), "--out", str(out)]) == 0
@@ -88,7 +90,7 @@ def test_maskable_ppo_never_moves_into_an_obstacle(tmp_path: Path) -> None:
     assert "collision" not in set(rows["greedy_outcome"])
 
 
-@pytest.mark.parametrize("algo", sorted(SB3_ALGORITHMS))
+@pytest.mark.parametrize("algo", DISCRETE)
 @pytest.mark.parametrize(("value", "problem"), [({"n_stepz": 5}, "unknown key"),
                                                 ({"learning_rate": "fast"}, "must be of type")])
 def test_section_rejects_an_unknown_key_and_a_wrong_type_with_exit_2(

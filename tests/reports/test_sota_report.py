@@ -116,3 +116,37 @@ def test_the_tuning_table_reads_a_real_search(tmp_path: Path) -> None:
     cells = row.strip("| ").split(" | ")
     assert cells[:3] == ["Q-learning (tuned)", "2 / 0 / 0", f"{study.best_value:.0f}"]
     assert cells[3] == f"alpha {study.best_params['qlearning.alpha']:.3g}"
+
+
+# --- rliable's definitions (Agarwal et al. 2021), on values worked out by hand -------------------------------
+
+
+def test_the_pooled_iqm_is_rliable_s_aggregate_iqm_over_every_run_of_every_map() -> None:
+    """rliable's ``aggregate_iqm``: ``trim_mean(scores, 0.25)`` over all runs of all tasks, not a mean of per-map
+    IQMs. Pooled and sorted, 0 .1 .2 .3 .5 .6 .7 1: the middle half .2 .3 .5 .6, mean 0.4 (per map: 0.15, 0.65)."""
+    maps = [np.array([0.0, 0.1, 0.2, 0.3]), np.array([0.5, 0.6, 0.7, 1.0])]
+    assert float(sota.pooled_iqm(*maps)) == pytest.approx(0.4)
+
+
+def test_the_probability_of_improvement_is_rliable_s_with_fewer_steps_better() -> None:
+    """rliable's ``probability_of_improvement``: per map U / (n m), ties counted half, then the mean over maps.
+    Map 1: 0.1 and 0.2 beat both 0.5s, 0.9 neither: 4/6. Map 2: each 0.3 ties 0.3 and beats 0.6: 3/4."""
+    point, low, high = sota.improvement_interval([([0.1, 0.2, 0.9], [0.5, 0.5]), ([0.3, 0.3], [0.3, 0.6])])
+    assert point == pytest.approx((4 / 6 + 3 / 4) / 2)
+    assert low <= point <= high
+
+
+def test_the_stratified_interval_resamples_each_map_on_its_own() -> None:
+    """rliable's ``StratifiedBootstrap``: every resample keeps each map's number of runs. Maps [0, 0.1] and [1, 1]:
+    a resample's pooled IQM is (max of map 1's two draws + 1) / 2, 0.5 (a quarter of the draws) or 0.55; a
+    bootstrap of the four runs as one sample would also draw four from map 1 and fall to 0.05."""
+    low, high = sota.stratified_interval([[0.0, 0.1], [1.0, 1.0]], sota.pooled_iqm)
+    assert (low, high) == pytest.approx((0.5, 0.55))
+
+
+def test_the_performance_profile_counts_the_runs_converged_within_tau() -> None:
+    """rliable's ``create_performance_profile`` of the steps to converge: the share of runs at or under tau; a run
+    that never converged (steps 1.0, the whole budget) counts at no tau."""
+    steps, converged = np.array([0.2, 0.5, 1.0, 1.0]), np.array([True, True, True, False])
+    profile = sota.performance_profile(steps, converged, np.array([0.0, 0.2, 0.49, 0.5, 1.0]))
+    assert profile.tolist() == [0.0, 0.25, 0.25, 0.5, 0.75]

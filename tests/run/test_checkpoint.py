@@ -1,6 +1,7 @@
-"""Checkpoints (``checkpoint_every``) and continuing a run: a run killed by SIGKILL after a checkpoint, then
-continued by ``harness train`` on its folder, writes the episodes.csv and model of a run that never stopped
-(the paper's DQN, PPO, tabular Q-learning); ``harness train --from`` starts from a finished run's weights."""
+"""Checkpoints (``checkpoint_every``, ``checkpoint_every_timesteps``) and continuing a run: a run killed by SIGKILL
+after a checkpoint, then continued by ``harness train`` on its folder, writes the episodes.csv and model of a run
+that never stopped (the paper's DQN, PPO, tabular Q-learning; with the periodic evaluation, its files too);
+``harness train --from`` starts from a finished run's weights."""
 
 from __future__ import annotations
 
@@ -137,6 +138,58 @@ def test_qlearning_continues_from_its_checkpoint(tmp_path, ctrl_c):
     train(config, out=out, progress=False)
     same_rows(read_episodes(out), never.episodes)
     np.testing.assert_array_equal(np.load(out / "qtable.npy"), np.load(never.run_dir / "qtable.npy"))
+
+
+@pytest.mark.parametrize(("base", "every"), [(DQN, 40), (PPO, 64)])
+def test_checkpoints_by_timesteps_with_periodic_evaluation_continue_as_if_never_stopped(tmp_path, capsys, base,
+                                                                                        every):
+    # A checkpoint every 40 steps (the DQN is between two updates after every step; PPO after every 16) and an
+    # evaluation every 25: the continued run's episodes, evaluations.npz, best model and eval/* events are those of
+    # a run that never stopped.
+    from stable_baselines3 import DQN as SB3DQN
+    from stable_baselines3 import PPO as SB3PPO
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    data = {**base, "checkpoint_every": None, "checkpoint_every_timesteps": every,
+            "eval_callback": {"every_timesteps": 25, "n_eval_episodes": 2}}
+    config = write(tmp_path / "dqn.yaml", data)
+    never = train(write(tmp_path / "plain.yaml", {**data, "checkpoint_every_timesteps": None}),
+                  out=tmp_path / "never", progress=False)
+    out = tmp_path / "killed"
+    kill_after_checkpoint(config, out, after=10)
+    kept = read_checkpoint(out / CHECKPOINT, load_config(config).to_yaml())
+    assert kept.timesteps % every == 0 and kept.timesteps >= every >= 1
+    assert kept.timesteps >= kept.rows[-1]["timesteps"]
+    continue_run(config, out, capsys)
+    same_rows(read_episodes(out), never.episodes)
+    mine, theirs = np.load(out / "evaluations.npz"), np.load(never.run_dir / "evaluations.npz")
+    assert mine.files == theirs.files and len(theirs["timesteps"]) >= 4
+    for name in theirs.files:
+        np.testing.assert_array_equal(mine[name], theirs[name])
+    cls = SB3DQN if base is DQN else SB3PPO
+    best, plain = cls.load(out / "best_model.zip"), cls.load(never.run_dir / "best_model.zip")
+    for a, b in zip(best.policy.parameters(), plain.policy.parameters(), strict=True):
+        assert torch.equal(a, b)
+    events = EventAccumulator(str(out / "tb"), size_guidance={"scalars": 0})
+    events.Reload()
+    assert [e.step for e in events.Scalars("eval/mean_reward")] == theirs["timesteps"].tolist()  # each once
+    assert len(events.Scalars("greedy/success")) == len(never.episodes)
+
+
+def test_checkpoint_every_episodes_or_timesteps_whichever_comes_first(tmp_path):
+    from harness.core.recorder import EpisodeRecorder, FunctionLearner
+
+    config = validate({**tiny_dqn(5), "checkpoint_every": 3, "checkpoint_every_timesteps": 100}, "x")
+    learner = FunctionLearner(q_values=lambda: np.zeros((1, 4)), epsilon=lambda: 0.0)
+    taken: list[int] = []
+    recorder = EpisodeRecorder(config, None, learner, save_checkpoint=lambda r, state: taken.append(r.episodes))
+    for episode, timesteps in enumerate([10, 20, 30, 140, 150, 160, 170], start=1):
+        recorder.rows.append({"episode": episode, "timesteps": timesteps})
+        if recorder.checkpoint_due(timesteps):
+            recorder.checkpoint({}, timesteps)
+    # after 3 episodes (30 steps), after 100 steps more (episode 4, 140 steps), after 3 episodes more (7)
+    assert taken == [3, 4, 7]
+    assert recorder.checkpointed_timesteps == 170
 
 
 @pytest.mark.parametrize(("content", "problem"), [

@@ -9,6 +9,7 @@ import copy
 import csv
 import io
 import json
+import random
 import sys
 from pathlib import Path
 from typing import Any
@@ -547,7 +548,15 @@ def test_run_result_episodes_come_from_the_rows_not_from_rereading_the_csv(tmp_p
 # --- determinism ----------------------------------------------------------------------------------------
 
 
+def scramble_global_generators() -> None:
+    """Leave Python's, NumPy's and torch's global generators where no run starts them: a run seeds them itself."""
+    random.seed(12345)
+    np.random.seed(12345)
+    torch.manual_seed(12345)
+
+
 def test_dqn_same_config_and_seed_give_the_same_episodes(dqn_run, tmp_path):
+    scramble_global_generators()
     again = train(tiny(), out=tmp_path / "again")
     assert without_time(again.run_dir / "episodes.csv") == without_time(dqn_run.run_dir / "episodes.csv")
     strip = lambda s: {k: v for k, v in s.items() if k not in TIME_KEYS}  # noqa: E731
@@ -555,6 +564,7 @@ def test_dqn_same_config_and_seed_give_the_same_episodes(dqn_run, tmp_path):
 
 
 def test_qlearning_same_config_and_seed_give_the_same_episodes(qlearning_run, tmp_path):
+    scramble_global_generators()
     again = train(tiny({"algo": "qlearning"}), out=tmp_path / "again")
     assert without_time(again.run_dir / "episodes.csv") == without_time(qlearning_run.run_dir / "episodes.csv")
     assert np.array_equal(np.load(again.run_dir / "qtable.npy"), np.load(qlearning_run.run_dir / "qtable.npy"))

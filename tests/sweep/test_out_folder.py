@@ -165,8 +165,11 @@ def test_sigint_stops_train_at_a_step_writes_the_run_and_exits_130(tmp_path):
     assert all(" episode " in line and "convergence_episode=" not in line for line in stdout.splitlines())
     episodes = pd.read_csv(out / "episodes.csv")
     assert 1 <= len(episodes) == summary["episodes"] < 1_000_000
-    assert episodes["timesteps"].iloc[-1] == summary["timesteps"]  # ends at the last finished episode
-    assert (out / "model.zip").stat().st_size > 0
+    # every step taken, the unfinished episode's too, as the saved model counts them (SB3's num_timesteps)
+    assert episodes["timesteps"].iloc[-1] <= summary["timesteps"] < episodes["timesteps"].iloc[-1] + 10_000
+    from stable_baselines3 import DQN
+
+    assert DQN.load(out / "model.zip").num_timesteps == summary["timesteps"]
     events = EventAccumulator(str(out / "tb"))
     events.Reload()
     assert len(events.Scalars("episode/length")) == len(episodes)

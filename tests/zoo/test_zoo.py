@@ -66,14 +66,16 @@ def test_zoo_names_are_the_zoos_own_classes():
         assert ALGOS[zoo] is algorithm_class(ours)
     zoo_classes = set(ALGOS.values())
     missing = [a for a in ALGORITHMS if a not in HARNESS_TO_ZOO]
-    assert missing == ["dqn", "qlearning", "maskable_ppo"]  # the paper's DQN, tabular, and a class the zoo lacks
-    assert all(not ALGORITHMS[a].sb3 or algorithm_class(a) not in zoo_classes for a in missing)
+    # the paper's DQN, tabular, and a class the zoo lacks; then the zoo's TD3, DDPG and CrossQ (see ZOO_ALGOS)
+    assert missing == ["dqn", "qlearning", "maskable_ppo", "td3", "ddpg", "crossq"]
+    assert all(not ALGORITHMS[a].sb3 or algorithm_class(a) not in zoo_classes for a in missing[:3])
 
 
 @pytest.mark.parametrize("algo", sorted(DEFAULT_POLICY))
 def test_default_policy_is_the_one_the_library_builds(algo):
     cls = algorithm_class(algo)
-    model = cls("MlpPolicy", gym.make("GridNav-M1-v0"), device="cpu")
+    continuous = ALGORITHMS[algo].actions == "box"
+    model = cls("MlpPolicy", gym.make("GridNav-Continuous-M1-v0" if continuous else "GridNav-M1-v0"), device="cpu")
     net_arch, activation = DEFAULT_POLICY[algo]
     built = model.policy.net_arch
     # actor-critic learners build one network per head, the Q-networks one list
@@ -96,8 +98,12 @@ def test_export_then_import_gives_the_same_config(tmp_path, algo):
     assert load_config(back) == original
 
 
-def _zoo_entry(zoo_algo: str) -> dict[str, Any]:
-    return yaml.safe_load((ZOO_HYPERPARAMS / f"{zoo_algo}.yml").read_text())["CartPole-v1"]
+#: The zoo entry and GridNav id of the learners the zoo has no CartPole-v1 entry for (continuous actions).
+ZOO_ENTRY = {"sac": ("Pendulum-v1", "GridNav-Continuous-M1-v0"), "tqc": ("Pendulum-v1", "GridNav-Continuous-M1-v0")}
+
+
+def _zoo_entry(zoo_algo: str, entry: str = "CartPole-v1") -> dict[str, Any]:
+    return yaml.safe_load((ZOO_HYPERPARAMS / f"{zoo_algo}.yml").read_text())[entry]
 
 
 def _normal(key: str, value: Any) -> Any:
@@ -111,14 +117,16 @@ def _normal(key: str, value: Any) -> Any:
 
 @pytest.mark.parametrize("zoo_algo", list(ZOO_ALGOS))
 def test_zoo_entries_import_then_export_keep_every_key(tmp_path, zoo_algo):
-    """The zoo's own CartPole-v1 entry of each learner, imported for GridNav and exported again: every key it
-    sets comes back with the same value; the keys added state the library's defaults."""
-    original = _zoo_entry(zoo_algo)
+    """The zoo's own CartPole-v1 entry of each learner (Pendulum-v1 for the continuous ones), imported for GridNav
+    (its continuous world for those) and exported again: every key it sets comes back with the same value; the
+    keys added state the library's defaults."""
+    entry, env_id = ZOO_ENTRY.get(zoo_algo, ("CartPole-v1", "GridNav-M1-v0"))
+    original = _zoo_entry(zoo_algo, entry)
     ours, hyper = tmp_path / "ours.yaml", tmp_path / "hyper.yml"
-    args = ["--env-id", "GridNav-M1-v0", "--algo", zoo_algo, "--entry", "CartPole-v1"]
+    args = ["--env-id", env_id, "--algo", zoo_algo, "--entry", entry]
     assert main(["import-zoo", str(ZOO_HYPERPARAMS / f"{zoo_algo}.yml"), *args, "--out", str(ours)]) == 0
     assert main(["export-zoo", str(ours), "--out", str(hyper)]) == 0
-    exported = yaml.safe_load(hyper.read_text())["GridNav-M1-v0"]
+    exported = yaml.safe_load(hyper.read_text())[env_id]
     net_arch, activation = DEFAULT_POLICY[ZOO_ALGOS[zoo_algo]]
     if original.get("policy") == "LinearPolicy":  # ARS: no hidden layer, no output bias
         net_arch = []
@@ -230,7 +238,7 @@ def test_import_drops_only_the_listed_logging_key_and_says_so(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("args", "expected"), [
-    (["--algo", "sac"], "error: --algo: sac: the harness has no learner of the zoo's 'sac'"),
+    (["--algo", "td3"], "error: --algo: td3: the harness does not import the zoo's 'td3' entries"),
     (["--algo", "ppo", "--entry", "Nope-v0"], "Nope-v0: no such entry; the file has GridNav-M1-v0."),
 ])
 def test_import_refuses_an_unknown_algo_or_entry(tmp_path, capsys, args, expected):

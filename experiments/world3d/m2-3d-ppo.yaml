@@ -1,0 +1,8 @@
+# PPO (SB3) on M2-3D; rollout and batch as the 2-D comparison's (experiments/sota/m1-ppo.yaml,
+# rl-baselines3-zoo's MiniGrid entry).
+name: m2-3d-ppo
+env: {id: GridNav3D-M2-v0, kwargs: {on_collision: terminate}, n_envs: 8}
+algo: ppo
+ppo: {n_steps: 128, batch_size: 64, gae_lambda: 0.95, gamma: 0.99, n_epochs: 10, ent_coef: 0.0,
+      learning_rate: 2.5e-4, clip_range: 0.2}
+budget: {episodes: null, timesteps: 15000}

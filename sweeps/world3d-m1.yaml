@@ -1,0 +1,17 @@
+# The voxel world M1-3D (envs/maps/m1-3d.txt): the
+# paper's DQN (literal and best variant), tabular Q-learning, PPO and MaskablePPO, 10 seeds under one budget of
+# 15,000 environment steps. `make world3d` runs it; `harness analyze dynamic` writes results/world3d.md.
+name: world3d-m1
+mode: configs
+configs:
+  - ../experiments/world3d/m1-3d-paper.yaml          # the paper's literal setting (Table 2)
+  - ../experiments/world3d/m1-3d-best.yaml           # our best variant of the paper's learner
+  - ../experiments/world3d/m1-3d-qlearning.yaml      # the paper's comparator
+  - ../experiments/world3d/m1-3d-ppo.yaml
+  - ../experiments/world3d/m1-3d-maskable-ppo.yaml
+seeds: 10
+set:
+  env.kwargs.n_movers: 0
+  budget.episodes: null
+  budget.timesteps: 15000
+  early_stop: false
