@@ -267,21 +267,30 @@ def random_map(height: int, width: int, density: float = 0.25, seed: int | None 
     Draws are repeated from one ``numpy`` generator seeded by ``seed`` until G is reachable from S,
     so the same arguments always give the same map.
     """
-    if height < 2 or width < 2:
-        raise ValueError(f"random_map needs at least 2x2 cells, got {height}x{width}")
-    if height * width > MAX_MAP_CELLS:
-        raise ValueError(f"{height}x{width} = {height * width} cells; at most {MAX_MAP_CELLS} are allowed")
+    return random_grid("random_map", (height, width), density, seed, max_tries)
+
+
+def random_grid(maker: str, shape: tuple[int, ...], density: float, seed: int | None, max_tries: int) -> GridMap:
+    """`random_map` on a grid of any ``shape`` (2-D, or 3-D for `envs.world3d.voxels.random_voxels`): S at the
+    first corner, G at the last, obstacles drawn until G is reachable; ``maker`` names the caller in errors and
+    in the map's ``source``."""
+    size = "x".join(map(str, shape))
+    if min(shape) < 2:
+        raise ValueError(f"{maker} needs at least {'x'.join(['2'] * len(shape))} cells, got {size}")
+    cells = int(np.prod(shape))
+    if cells > MAX_MAP_CELLS:
+        raise ValueError(f"{size} = {cells} cells; at most {MAX_MAP_CELLS} are allowed")
     if not 0.0 <= density < 1.0:
         raise ValueError(f"density must be in [0, 1), got {density}")
     rng = np.random.default_rng(seed)
-    start, goal = (0, 0), (height - 1, width - 1)
+    start, goal = tuple(0 for _ in shape), tuple(n - 1 for n in shape)
     for _ in range(max_tries):
-        obstacles = rng.random((height, width)) < density
+        obstacles = rng.random(shape) < density
         obstacles[start] = obstacles[goal] = False
         if reachable(obstacles, start, goal):
             return GridMap(obstacles=obstacles, start=start, goal=goal,
-                           source=f"random_map({height}, {width}, {density}, seed={seed})")
-    raise ValueError(f"no solvable {height}x{width} map at density {density} in {max_tries} draws")
+                           source=f"{maker}({', '.join(map(str, shape))}, {density}, seed={seed})")
+    raise ValueError(f"no solvable {size} map at density {density} in {max_tries} draws")
 
 
 def builtin_map_path(name: str) -> Path:

@@ -300,13 +300,11 @@ class GridNavEnv(gym.Env):
         when ``on_collision`` is ``terminate``), or the new cell (reward 1 at the goal, else -step_penalty, less
         turn_penalty for a change of heading)."""
         action = int(action)
-        d_row, d_col = MOVES[action]
-        row, col = self.position[0] + d_row, self.position[1] + d_col
+        target, wall = self._target(action)
         self.steps += 1
-        wall = not (0 <= row < self._free.shape[0] and 0 <= col < self._free.shape[1] and self._free[row, col])
         if self.n_movers:  # a collision too: moving into a mover's cell (a swap included), or one moving into ours
-            wall = wall or (row, col) in self.movers.cells
-            end = self.position if wall else (row, col)
+            wall = wall or target in self.movers.cells
+            end = self.position if wall else target
             wall = end in self.movers.advance(self.steps, end, self.np_random) or wall
         if wall:
             terminated = self.on_collision == "terminate"
@@ -316,10 +314,17 @@ class GridNavEnv(gym.Env):
             self.turns += 1
             reward -= self.turn_penalty
         self.heading = action
-        self.position = (row, col)
+        self.position = target
         success = self.position == self.grid.goal
         reward += 1.0 if success else -self.step_penalty
         return self._observe(), reward, success, False, self._info(success=success)
+
+    def _target(self, action: int) -> tuple[tuple[int, ...], bool]:
+        """The cell ``action`` leads to from the current one, and whether it is an obstacle or off the map."""
+        d_row, d_col = MOVES[action]
+        row, col = self.position[0] + d_row, self.position[1] + d_col
+        return (row, col), not (0 <= row < self._free.shape[0] and 0 <= col < self._free.shape[1]
+                                and self._free[row, col])
 
     def action_masks(self) -> np.ndarray:
         """Bool array of the 4 actions, True where the move leads into a free cell that no mover occupies now

@@ -79,29 +79,17 @@ class GridNav3DEnv(GridNavEnv):
         self._trail = [self.position]
         return observation, info
 
-    def _move(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
-        """The move ``action`` from the current voxel, by the rules of `GridNavEnv._move`."""
-        action = int(action)
+    def _target(self, action: int) -> tuple[tuple[int, ...], bool]:
+        """The voxel ``action`` leads to from the current one, and whether it is an obstacle or off the map."""
         target = tuple(p + d for p, d in zip(self.position, self.grid.moves[action], strict=True))
-        self.steps += 1
-        wall = not self.grid.is_free(target)
-        if self.n_movers:  # a collision too: moving into a mover's cell (a swap included), or one moving into ours
-            wall = wall or target in self.movers.cells
-            end = self.position if wall else target
-            wall = end in self.movers.advance(self.steps, end, self.np_random) or wall
-        if wall:
-            terminated = self.on_collision == "terminate"
-            return self._observe(), -1.0 - self.step_penalty, terminated, False, self._info(collision=True)
-        reward = 0.0
-        if self.heading is not None and action != self.heading:
-            self.turns += 1
-            reward -= self.turn_penalty
-        self.heading = action
-        self.position = target
-        self._trail.append(target)
-        success = self.position == self.grid.goal
-        reward += 1.0 if success else -self.step_penalty
-        return self._observe(), reward, success, False, self._info(success=success)
+        return target, not self.grid.is_free(target)
+
+    def _move(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """`GridNavEnv._move` in 3-D, the path drawn (`draw_path`) keeping every voxel entered."""
+        result = super()._move(action)
+        if not result[4]["collision"]:
+            self._trail.append(self.position)
+        return result
 
     def action_masks(self) -> np.ndarray:
         """Bool array of the 6 actions, as `GridNavEnv.action_masks`."""

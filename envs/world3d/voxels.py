@@ -30,6 +30,7 @@ from envs.gridmap import (
     START_CHAR,
     GridMap,
     MapError,
+    random_grid,
     reachable,
 )
 
@@ -115,22 +116,7 @@ def random_voxels(floors: int, height: int, width: int, density: float = 0.25, s
     (0 <= density < 1); draws from one ``numpy`` generator seeded by ``seed`` are repeated until G is reachable
     from S, so the map is solvable by construction and the same arguments always give the same map.
     """
-    if floors < 2 or height < 2 or width < 2:
-        raise ValueError(f"random_voxels needs at least 2x2x2 cells, got {floors}x{height}x{width}")
-    if floors * height * width > MAX_MAP_CELLS:
-        raise ValueError(f"{floors}x{height}x{width} = {floors * height * width} cells; at most {MAX_MAP_CELLS} "
-                         "are allowed")
-    if not 0.0 <= density < 1.0:
-        raise ValueError(f"density must be in [0, 1), got {density}")
-    rng = np.random.default_rng(seed)
-    start, goal = (0, 0, 0), (floors - 1, height - 1, width - 1)
-    for _ in range(max_tries):
-        obstacles = rng.random((floors, height, width)) < density
-        obstacles[start] = obstacles[goal] = False
-        if reachable(obstacles, start, goal):
-            return GridMap(obstacles=obstacles, start=start, goal=goal,
-                           source=f"random_voxels({floors}, {height}, {width}, {density}, seed={seed})")
-    raise ValueError(f"no solvable {floors}x{height}x{width} map at density {density} in {max_tries} draws")
+    return random_grid("random_voxels", (floors, height, width), density, seed, max_tries)
 
 
 def random_voxels_from_spec(spec: str) -> GridMap:
