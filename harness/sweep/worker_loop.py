@@ -45,9 +45,9 @@ def plan(run: SweepRun, sweep: Sweep, workers: int) -> SweepRun:
         return run
     from harness.engines.trainer import default_batch_size
 
-    batchable = [cell for cell in sweep.cells if unbatchable(cell.config) is None]
-    others = [f"cell {cell.index} ({unbatchable(cell.config)})" for cell in sweep.cells
-              if unbatchable(cell.config) is not None]
+    why = {cell.index: unbatchable(cell.config) for cell in sweep.cells}
+    batchable = [cell for cell in sweep.cells if why[cell.index] is None]
+    others = [f"cell {cell.index} ({why[cell.index]})" for cell in sweep.cells if why[cell.index] is not None]
     if others:
         print(f"engine batched: {len(others)} of {len(sweep.cells)} cells cannot be batched and run on the SB3 "
               f"engine: {'; '.join(others)}", file=sys.stderr)
@@ -74,6 +74,7 @@ class WorkerEngines:
         self.kind, self.sweep = run.engine, sweep
         self.capacity = (run.batch_runs or 1) if run.engine == "batched" else 1
         self.engines: dict[str, Engine] = {}
+        self.sb3_cells: set[int] | None = None  # a batched sweep's cells on the SB3 engine, once first needed
 
     def __len__(self) -> int:
         return sum(len(e) for e in self.engines.values())
@@ -83,8 +84,10 @@ class WorkerEngines:
         return [job for engine in self.engines.values() for job in engine.jobs]
 
     def for_cell(self, cell: int) -> Engine:
-        config = self.sweep.cells[cell].config
-        name = self.kind if self.kind != "batched" or unbatchable(config) is None else "sb3"
+        """The engine that trains ``cell``'s runs (which cells the batched engine takes is decided once)."""
+        if self.kind == "batched" and self.sb3_cells is None:
+            self.sb3_cells = {c.index for c in self.sweep.cells if unbatchable(c.config) is not None}
+        name = "sb3" if self.kind != "batched" or cell in self.sb3_cells else "batched"
         if name not in self.engines:
             self.engines[name] = make_engine(name)
         return self.engines[name]
